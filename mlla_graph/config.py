@@ -1,0 +1,256 @@
+"""Configuration: one pydantic model per component, unknown keys are errors.
+
+Every field's unit is in its name or its description; angles are in degrees here (the
+config boundary) and converted once by the ``*_rad`` properties. The defaults are the
+paper's scenario; ``configs/paper.yaml`` spells them out with their sources.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from mlla_graph import ConfigError
+
+Vec2 = tuple[float, float]
+Vec3 = tuple[float, float, float]
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SceneConfig(_Section):
+    size_m: Vec2 = Field((250.0, 250.0), description="scene extent east x north, centred on the origin [m]")
+    dem_spacing_m: float = Field(0.5, gt=0, description="DEM grid spacing [m]")
+    relief_rms_m: float = Field(1.2, ge=0, description="RMS height of the gentle relief [m]")
+    relief_corr_length_m: float = Field(40.0, gt=0, description="correlation length of the relief [m]")
+    roughness_rms_m: float = Field(0.03, ge=0, description="RMS height of small-scale roughness [m]")
+    roughness_corr_length_m: float = Field(2.0, gt=0, description="correlation length of roughness [m]")
+
+
+class CraterConfig(_Section):
+    equilibrium_coeff_per_m2: float = Field(
+        0.0794, ge=0,
+        description="cumulative density N(>=D) = coeff * D^-slope per m^2, D in m (lunar equilibrium 10^-1.1 km^-2 at D in km)",
+    )
+    density_fraction: float = Field(1.0, ge=0, description="fraction of the equilibrium density [-]")
+    slope_index: float = Field(2.0, gt=0, description="cumulative size-frequency slope [-]")
+    min_diameter_m: float = Field(1.0, gt=0)
+    max_diameter_m: float = Field(30.0, gt=0)
+    rimmed_fraction: float = Field(0.5, ge=0, le=1, description="fraction of craters with a raised rim [-]")
+    depth_to_diameter: float = Field(0.1, ge=0, description="bowl depth over diameter [-]")
+    rim_height_to_diameter: float = Field(0.03, ge=0, description="rim height over diameter, rimmed craters [-]")
+
+    @model_validator(mode="after")
+    def _range(self) -> "CraterConfig":
+        if self.max_diameter_m <= self.min_diameter_m:
+            raise ValueError("max_diameter_m must exceed min_diameter_m")
+        return self
+
+
+class RockConfig(_Section):
+    density_per_m2: float = Field(0.02, ge=0, description="rocks with size >= min_size_m per m^2")
+    slope_index: float = Field(2.5, gt=0, description="cumulative size-frequency slope [-]")
+    min_size_m: float = Field(0.2, gt=0)
+    max_size_m: float = Field(3.0, gt=0)
+    n_fields: int = Field(6, ge=0, description="number of rock fields (clusters)")
+    field_radius_m: float = Field(15.0, gt=0, description="1-sigma radius of a rock field [m]")
+    fraction_in_fields: float = Field(0.7, ge=0, le=1, description="fraction of rocks placed in fields [-]")
+    aspect_y_range: Vec2 = Field((0.6, 1.0), description="size_y / size_x range [-]")
+    aspect_z_range: Vec2 = Field((0.4, 0.8), description="size_z / size_x range [-]")
+    burial_fraction: float = Field(0.3, ge=0, lt=1, description="fraction of a rock's height below the surface [-]")
+
+    @model_validator(mode="after")
+    def _range(self) -> "RockConfig":
+        if self.max_size_m <= self.min_size_m:
+            raise ValueError("max_size_m must exceed min_size_m")
+        return self
+
+
+class OrbitalMapConfig(_Section):
+    min_crater_diameter_m: float = Field(2.0, gt=0, description="smallest crater resolved at 1 m GSD [m]")
+    min_rock_size_m: float = Field(1.0, gt=0, description="smallest rock resolved at 1 m GSD, helped by its shadow [m]")
+    sigma_m: Vec3 = Field((0.5, 0.5, 0.5), description="per-axis map position error sigma [m] (paper eq. 9, footnote 1)")
+    rho_xy: float = Field(0.7, gt=-1, lt=1, description="horizontal error correlation [-] (paper footnote 1)")
+    registration_bias_m: Vec3 = Field((0.0, 0.0, 0.0), description="common map offset [m]")
+    size_sigma_rel: float = Field(0.05, ge=0, description="relative sigma of catalogued sizes [-]")
+
+
+class TrajectoryConfig(_Section):
+    source: Literal["spline", "tum"] = "spline"
+    tum_file: str | None = Field(None, description="TUM trajectory (t x y z qx qy qz qw) when source = tum")
+    length_m: float = Field(241.0, gt=0, description="horizontal path length [m]")
+    speed_mps: float = Field(1.0, gt=0, description="cruise speed [m/s]")
+    ramp_s: float = Field(3.0, ge=0, description="smooth start/stop duration [s]")
+    waypoints_m: list[Vec2] = Field(
+        default_factory=lambda: [(-90.0, -70.0), (-50.0, -30.0), (-30.0, 20.0), (10.0, 40.0), (50.0, 20.0), (80.0, 50.0)],
+        description="commanded path shape in G (x, y) [m]; scaled about its start to length_m",
+    )
+    body_height_m: float = Field(0.8, gt=0, description="IMU height above the terrain [m]")
+    terrain_filter_m: float = Field(1.5, gt=0, description="wheelbase: terrain smoothing under the rover [m]")
+    sample_rate_hz: float = Field(20.0, gt=0, description="knot rate of the time splines [Hz]")
+
+    @model_validator(mode="after")
+    def _source(self) -> "TrajectoryConfig":
+        if self.source == "tum" and not self.tum_file:
+            raise ValueError("source 'tum' needs tum_file")
+        if self.source == "spline" and len(self.waypoints_m) < 2:
+            raise ValueError("waypoints_m needs at least 2 points")
+        return self
+
+
+class ImuConfig(_Section):
+    rate_hz: float = Field(200.0, gt=0, description="sample rate [Hz] (paper §3.1.1)")
+    accel_noise_density: float = Field(4.9e-4, ge=0, description="white noise [m/s^2/sqrt(Hz)] (chosen: 50 ug/sqrt(Hz), tactical grade)")
+    gyro_noise_density: float = Field(1.45e-5, ge=0, description="white noise [rad/s/sqrt(Hz)] (chosen: ARW 0.05 deg/sqrt(h))")
+    accel_bias_random_walk: float = Field(1.0e-5, ge=0, description="bias random walk [m/s^3/sqrt(Hz)] (chosen)")
+    gyro_bias_random_walk: float = Field(1.0e-7, ge=0, description="bias random walk [rad/s^2/sqrt(Hz)] (chosen)")
+    accel_bias_repeatability_mg: float = Field(1.0, ge=0, description="initial bias sigma [mg, 1 mg = 9.80665e-3 m/s^2] (paper footnote 2)")
+    gyro_bias_repeatability_dph: float = Field(1.0, ge=0, description="initial bias sigma [deg/h] (paper footnote 2)")
+
+    @property
+    def accel_bias_repeatability_mps2(self) -> float:
+        return self.accel_bias_repeatability_mg * 9.80665e-3
+
+    @property
+    def gyro_bias_repeatability_radps(self) -> float:
+        return math.radians(self.gyro_bias_repeatability_dph) / 3600.0
+
+
+class CameraConfig(_Section):
+    width_px: int = Field(640, gt=0)
+    height_px: int = Field(480, gt=0)
+    hfov_deg: float = Field(60.0, gt=0, lt=180)
+    pixel_pitch_m: float = Field(24e-6, gt=0, description="pixel pitch [m] (paper §3.1)")
+    p_CinB_m: Vec3 = Field((0.5, 1.25, 0.075), description="left camera lever arm in B [m] (paper t^B_BC)")
+    tilt_down_deg: float = Field(0.0, description="camera pitch below the body x axis [deg]")
+    frame_rate_hz: float = Field(5.0, gt=0, description="processed (detection) frame rate [Hz]")
+
+    @property
+    def focal_px(self) -> float:
+        return 0.5 * self.width_px / math.tan(0.5 * math.radians(self.hfov_deg))
+
+
+class StereoConfig(_Section):
+    baseline_m: float = Field(1.0, gt=0, description="stereo baseline B [m] (chosen: with disparity_sigma_px 0.5 gives the paper's sigma_z = Z^2 P / (2 f))")
+    disparity_sigma_px: float = Field(0.5, gt=0, description="disparity noise sigma_d [px]")
+    min_range_m: float = Field(1.6, gt=0, description="nearest usable stereo range [m] (paper §3.1.1)")
+    max_range_m: float = Field(150.0, gt=0, description="farthest usable stereo range [m] (paper §3.1.1)")
+    bearing_cone_deg: float = Field(1.0, gt=0, description="full angle of the bearing uncertainty cone, 3-sigma [deg] (paper eq. 8)")
+
+    @model_validator(mode="after")
+    def _range(self) -> "StereoConfig":
+        if self.max_range_m <= self.min_range_m:
+            raise ValueError("max_range_m must exceed min_range_m")
+        return self
+
+
+class DetectorConfig(_Section):
+    omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
+    commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")
+    class_confusion: float = Field(0.0, ge=0, le=1, description="probability a detection gets a wrong class [-]")
+    size_noise_rel: float = Field(0.05, ge=0, description="relative sigma of the box size [-]")
+    bbox_noise_px: float = Field(0.5, ge=0, description="sigma of each box edge [px]")
+    min_box_px: float = Field(3.0, ge=0, description="boxes narrower than this are not detected [px]")
+    min_crater_view_elevation_deg: float = Field(
+        0.5, ge=0, description="a crater is seen only above this elevation of the line of sight over its rim plane [deg]"
+    )
+
+
+class VoConfig(_Section):
+    keyframe_interval_s: float = Field(1.0, gt=0, description="time between visual-odometry keyframes [s]")
+    trans_sigma_per_m: float = Field(0.02, ge=0, description="translation sigma per axis per metre travelled [-] (calibrated later)")
+    rot_sigma_deg_per_m: float = Field(0.02, ge=0, description="rotation sigma per axis per metre travelled [deg/m]")
+    rot_sigma_floor_deg: float = Field(0.005, ge=0, description="rotation sigma per keyframe pair at rest [deg]")
+    trans_sigma_floor_m: float = Field(0.002, ge=0, description="translation sigma per keyframe pair at rest [m]")
+
+
+class InitialConfig(_Section):
+    sigma_pos_m: Vec3 = Field((0.05, 0.05, 0.05), description="initial position sigma [m]")
+    sigma_att_deg: Vec3 = Field((0.05, 0.05, 0.2), description="initial attitude sigma about G x, y, z [deg]")
+    sigma_vel_mps: Vec3 = Field((0.01, 0.01, 0.01), description="initial velocity sigma [m/s]")
+
+
+class MllaConfig(_Section):
+    detectable_area: Literal["sector", "circle"] = Field("sector", description="sector ahead of the camera, or a full circle (paper §1)")
+    sector_fov_deg: float = Field(60.0, gt=0, le=360, description="opening angle of the detectable sector [deg]")
+    sector_range_m: float = Field(150.0, gt=0, description="radius of the detectable area [m]")
+    ellipse_sigma: float = Field(3.0, gt=0, description="confidence ellipse scale [sigma] (paper Alg. 1)")
+    polygon_vertices: int = Field(32, ge=8, description="vertices of the polygonised ellipse and sector arc [-]")
+    size_gate_rel: float = Field(0.5, ge=0, description="size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m")
+    size_gate_abs_m: float = Field(0.3, ge=0, description="absolute part of the size gate [m]")
+    gate_probability: float = Field(0.99, gt=0, lt=1, description="Mahalanobis gate, chi-square probability, 3 dof [-]")
+    ambiguity_ratio: float = Field(3.0, ge=1, description="reject when best / second-best likelihood is below this [-]")
+    joint_assignment: bool = Field(True, description="assign a frame's detections jointly (no landmark used twice)")
+    reprojection_gate_px: float = Field(20.0, gt=0, description="stage-1 geometric consistency gate [px]")
+    min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
+
+
+class Config(_Section):
+    gravity_mps2: Vec3 = Field((0.0, 0.0, -1.62), description="gravity in G [m/s^2] (lunar)")
+    scene: SceneConfig = SceneConfig()
+    craters: CraterConfig = CraterConfig()
+    rocks: RockConfig = RockConfig()
+    orbital_map: OrbitalMapConfig = OrbitalMapConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig()
+    imu: ImuConfig = ImuConfig()
+    camera: CameraConfig = CameraConfig()
+    stereo: StereoConfig = StereoConfig()
+    detector: DetectorConfig = DetectorConfig()
+    vo: VoConfig = VoConfig()
+    initial: InitialConfig = InitialConfig()
+    mlla: MllaConfig = MllaConfig()
+
+
+def _format_validation_error(source: str, err: ValidationError) -> str:
+    first = err.errors()[0]
+    key = ".".join(str(p) for p in first["loc"]) or "(top level)"
+    msg = first["msg"]
+    if first["type"] == "extra_forbidden":
+        msg = "unknown key"
+    extra = f" (and {err.error_count() - 1} more)" if err.error_count() > 1 else ""
+    return f"{source}: key '{key}': {msg}{extra}"
+
+
+def config_from_dict(data: dict, source: str = "<config>") -> Config:
+    """Validate a nested dict into a Config; errors name the source and the key path."""
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: expected a mapping at the top level, got {type(data).__name__}")
+    try:
+        return Config.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(_format_validation_error(source, err)) from None
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load a YAML config file; ``None`` gives the paper defaults."""
+    if path is None:
+        return Config()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read config: {err.strerror}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"{path}:{mark.line + 1}" if mark is not None else str(path)
+        raise ConfigError(f"{where}: invalid YAML: {getattr(err, 'problem', err)}") from None
+    return config_from_dict(data, str(path))
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """Plain nested dict (lists, not tuples), the form written to meta.yaml and shown."""
+    return cfg.model_dump(mode="json")
+
+
+def dump_config(cfg: Config) -> str:
+    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None)

@@ -1,0 +1,45 @@
+"""Rotations and frames (stateless), built on scipy's Rotation.
+
+Quaternions are (x, y, z, w) as in scipy and TUM files. ``R_AtoB`` maps a vector's
+coordinates in frame A to frame B: ``v_B = R_AtoB @ v_A``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+# Camera axes (x right, y down, z forward) in the body frame (x forward, y left, z up),
+# for a camera looking along body x with no tilt.
+R_CtoB_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix: skew(a) @ b == cross(a, b)."""
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector (rad)."""
+    return Rotation.from_rotvec(phi).as_matrix()
+
+
+def log_so3(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (rad) of a rotation matrix."""
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def quat_to_matrix(q_xyzw: np.ndarray) -> np.ndarray:
+    return Rotation.from_quat(q_xyzw).as_matrix()
+
+
+def matrix_to_quat(R: np.ndarray) -> np.ndarray:
+    """Quaternion (x, y, z, w) with w >= 0, so that the output is unique."""
+    q = Rotation.from_matrix(R).as_quat()
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def yaw_of(R_BtoG: np.ndarray) -> float:
+    """Heading of body x in G, counter-clockwise from east (rad)."""
+    return float(np.arctan2(R_BtoG[1, 0], R_BtoG[0, 0]))

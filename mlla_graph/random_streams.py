@@ -1,0 +1,28 @@
+"""One random generator per stream, all spawned from one seed (DESIGN.md §3).
+
+The stream list is fixed and only ever appended to, so switching one stream's use on or
+off (say, detector errors) leaves every other stream bit-identical.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+STREAMS = (
+    "terrain",
+    "craters",
+    "rocks",
+    "map_error",
+    "trajectory",
+    "imu",
+    "stereo",
+    "detector",
+    "vo",
+    "initial",
+)
+
+
+def spawn_streams(seed: int) -> dict[str, np.random.Generator]:
+    """Named, independent generators for one run."""
+    children = np.random.SeedSequence(seed).spawn(len(STREAMS))
+    return {name: np.random.default_rng(ss) for name, ss in zip(STREAMS, children)}

@@ -1,0 +1,208 @@
+"""Plain data that crosses stages (world -> sim -> dataset -> detect -> mlla -> estimators).
+
+Conventions (DESIGN.md §3): SI units, float64 seconds, quaternions (x, y, z, w), names that
+carry frames. World G: x east, y north, z up. Body B (IMU): x forward, y left, z up.
+Camera C: x right, y down, z forward.
+
+Dataclasses holding numpy arrays are frozen (fields cannot be rebound) but compare by
+identity (``eq=False``); use ``numpy`` functions to compare their contents.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+
+class LandmarkClass(IntEnum):
+    """Semantic classes of the detector and the orbital map (paper §3.4)."""
+
+    CRATER_RIMMED = 0
+    CRATER_FLAT = 1
+    ROCK = 2
+
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+    @classmethod
+    def from_label(cls, label: str) -> "LandmarkClass":
+        try:
+            return cls[label.upper()]
+        except KeyError:
+            raise ValueError(
+                f"unknown landmark class '{label}' (expected one of "
+                f"{', '.join(c.label for c in cls)})"
+            ) from None
+
+    @property
+    def is_crater(self) -> bool:
+        return self is not LandmarkClass.ROCK
+
+
+@dataclass(frozen=True, eq=False)
+class Landmarks:
+    """A columnar set of landmarks (true scene or orbital map).
+
+    ``size_m`` is (N, 3): rocks carry their extents (size_x, size_y, size_z) along the
+    world axes; craters carry (diameter, diameter, 0). ``position_m`` is the centre in G;
+    for a crater, the centre of its rim plane (the undisturbed surface at the centre).
+    ``id`` is unique within a scene; an orbital-map entry keeps the id of the true
+    landmark it was mapped from.
+    """
+
+    id: np.ndarray  # (N,) int64
+    cls: np.ndarray  # (N,) int8, LandmarkClass values
+    position_m: np.ndarray  # (N, 3) float64, in G
+    size_m: np.ndarray  # (N, 3) float64
+
+    def __post_init__(self) -> None:
+        n = len(self.id)
+        if self.cls.shape != (n,) or self.position_m.shape != (n, 3) or self.size_m.shape != (n, 3):
+            raise ValueError("Landmarks arrays must have shapes (N,), (N,), (N, 3), (N, 3)")
+
+    def __len__(self) -> int:
+        return len(self.id)
+
+    @property
+    def horizontal_size_m(self) -> np.ndarray:
+        """Largest horizontal extent: the size a detector's box measures (N,)."""
+        return np.maximum(self.size_m[:, 0], self.size_m[:, 1])
+
+    def subset(self, mask_or_index: np.ndarray) -> "Landmarks":
+        return Landmarks(
+            id=self.id[mask_or_index],
+            cls=self.cls[mask_or_index],
+            position_m=self.position_m[mask_or_index],
+            size_m=self.size_m[mask_or_index],
+        )
+
+    @staticmethod
+    def concat(*parts: "Landmarks") -> "Landmarks":
+        return Landmarks(
+            id=np.concatenate([p.id for p in parts]).astype(np.int64),
+            cls=np.concatenate([p.cls for p in parts]).astype(np.int8),
+            position_m=np.concatenate([p.position_m for p in parts]).reshape(-1, 3),
+            size_m=np.concatenate([p.size_m for p in parts]).reshape(-1, 3),
+        )
+
+    @staticmethod
+    def empty() -> "Landmarks":
+        return Landmarks(
+            id=np.zeros(0, np.int64),
+            cls=np.zeros(0, np.int8),
+            position_m=np.zeros((0, 3)),
+            size_m=np.zeros((0, 3)),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class ImuSeries:
+    """IMU samples: specific force and angular rate of B relative to inertial, in B."""
+
+    t_s: np.ndarray  # (N,)
+    accel_mps2: np.ndarray  # (N, 3)
+    gyro_radps: np.ndarray  # (N, 3)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """Poses of B in G over time (ground truth or an estimate)."""
+
+    t_s: np.ndarray  # (N,)
+    p_BinG_m: np.ndarray  # (N, 3)
+    q_BtoG: np.ndarray  # (N, 4) x, y, z, w
+    v_BinG_mps: np.ndarray | None = None  # (N, 3)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass(frozen=True, eq=False)
+class NavState:
+    """Full inertial navigation state at one time."""
+
+    t_s: float
+    q_BtoG: np.ndarray  # (4,) x, y, z, w
+    p_BinG_m: np.ndarray  # (3,)
+    v_BinG_mps: np.ndarray  # (3,)
+    bias_gyro_radps: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    bias_accel_mps2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass(frozen=True, eq=False)
+class InitialState:
+    """The estimators' starting point: a perturbed truth with the sigmas used to perturb it.
+
+    Attitude sigmas are small rotation-vector errors about the axes of G (rad).
+    """
+
+    state: NavState
+    sigma_att_rad: np.ndarray  # (3,)
+    sigma_pos_m: np.ndarray  # (3,)
+    sigma_vel_mps: np.ndarray  # (3,)
+    sigma_bias_gyro_radps: np.ndarray  # (3,)
+    sigma_bias_accel_mps2: np.ndarray  # (3,)
+
+
+@dataclass(frozen=True, eq=False)
+class Detection:
+    """One detector output in one frame, with stereo range and size.
+
+    ``bbox_px`` is (u_min, v_min, u_max, v_max) in pixels. ``range_m`` is the raw stereo
+    range to the box centre (not bias-corrected; see ``stereo.correct_range``), measured
+    along the bearing. ``true_id`` is the id of the true landmark (-1 for a false positive);
+    it is for evaluation only and never read by the matcher or the estimators.
+    """
+
+    cls: LandmarkClass
+    bbox_px: tuple[float, float, float, float]
+    confidence: float
+    range_m: float
+    size_m: float
+    partial: bool
+    true_id: int = -1
+
+    @property
+    def center_px(self) -> tuple[float, float]:
+        u0, v0, u1, v1 = self.bbox_px
+        return 0.5 * (u0 + u1), 0.5 * (v0 + v1)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One processed camera frame and its detections."""
+
+    t_s: float
+    detections: tuple[Detection, ...]
+
+
+@dataclass(frozen=True, eq=False)
+class VoMeasurement:
+    """Relative pose of B between two keyframes, expressed in the earlier body frame.
+
+    ``cov`` is 6x6 over the tangent vector (rotation [rad], translation [m]), GTSAM's Pose3
+    ordering, with the rotation and translation perturbations both in the body frame B0.
+    """
+
+    t0_s: float
+    t1_s: float
+    q_B1toB0: np.ndarray  # (4,)
+    p_B1inB0_m: np.ndarray  # (3,)
+    cov: np.ndarray  # (6, 6)
+
+
+@dataclass(frozen=True, eq=False)
+class PositionFix:
+    """An absolute position of B in G with its covariance (MLLA match or external)."""
+
+    t_s: float
+    p_BinG_m: np.ndarray  # (3,)
+    cov_m2: np.ndarray  # (3, 3)
+    source: str = "external"
+    landmark_id: int = -1
