@@ -1,0 +1,1 @@
+"""Command-line front end (thin: parse, load config, call the library)."""

@@ -1,0 +1,79 @@
+"""A run's headline numbers, as printed by ``mlla simulate`` and ``mlla info``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from mlla_graph.data.dataset import Dataset
+from mlla_graph.types import LandmarkClass, Landmarks
+
+
+@dataclass(frozen=True)
+class DatasetSummary:
+    duration_s: float
+    imu_samples: int
+    path_length_m: float | None
+    true_craters: int | None
+    true_rocks: int | None
+    map_craters: int | None
+    map_rocks: int | None
+    frames: int | None
+    detections_per_frame: float | None
+    full_view_detections_per_frame: float | None
+    vo_measurements: int | None
+    external_fixes: int | None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def format(self) -> str:
+        def show(v, fmt="{}"):
+            return "-" if v is None else fmt.format(v)
+
+        return "\n".join(
+            [
+                f"duration          {self.duration_s:.1f} s, {self.imu_samples} IMU samples",
+                f"path length       {show(self.path_length_m, '{:.1f}')} m",
+                f"true landmarks    {show(self.true_craters)} craters, {show(self.true_rocks)} rocks",
+                f"orbital map       {show(self.map_craters)} craters, {show(self.map_rocks)} rocks",
+                f"frames            {show(self.frames)}, detections/frame {show(self.detections_per_frame, '{:.1f}')}"
+                f" ({show(self.full_view_detections_per_frame, '{:.1f}')} full view)",
+                f"visual odometry   {show(self.vo_measurements)} keyframe pairs",
+                f"external fixes    {show(self.external_fixes)}",
+            ]
+        )
+
+
+def _counts(lm: Landmarks | None) -> tuple[int | None, int | None]:
+    if lm is None:
+        return None, None
+    rocks = int(np.count_nonzero(lm.cls == LandmarkClass.ROCK))
+    return len(lm) - rocks, rocks
+
+
+def summarize(ds: Dataset) -> DatasetSummary:
+    gt = ds.groundtruth
+    length = None if gt is None else float(np.linalg.norm(np.diff(gt.p_BinG_m, axis=0), axis=1).sum())
+    tc, tr = _counts(ds.true_landmarks)
+    mc, mr = _counts(ds.map_landmarks)
+    frames = ds.frames
+    per_frame = full = None
+    if frames:
+        per_frame = float(np.mean([len(f.detections) for f in frames]))
+        full = float(np.mean([sum(not d.partial for d in f.detections) for f in frames]))
+    return DatasetSummary(
+        duration_s=float(ds.imu.t_s[-1] - ds.imu.t_s[0]),
+        imu_samples=len(ds.imu),
+        path_length_m=length,
+        true_craters=tc,
+        true_rocks=tr,
+        map_craters=mc,
+        map_rocks=mr,
+        frames=None if frames is None else len(frames),
+        detections_per_frame=per_frame,
+        full_view_detections_per_frame=full,
+        vo_measurements=None if ds.vo is None else len(ds.vo),
+        external_fixes=None if ds.fixes is None else len(ds.fixes),
+    )
