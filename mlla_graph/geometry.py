@@ -20,6 +20,16 @@ def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
+def skew_batch(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of the rows of v (n, 3) -> (n, 3, 3)."""
+    v = np.asarray(v, dtype=float)
+    S = np.zeros((len(v), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -v[:, 2], v[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = v[:, 2], -v[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -v[:, 1], v[:, 0]
+    return S
+
+
 def exp_so3(phi: np.ndarray) -> np.ndarray:
     """Rotation matrix of a rotation vector (rad)."""
     return Rotation.from_rotvec(phi).as_matrix()

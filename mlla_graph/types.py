@@ -186,8 +186,9 @@ class Frame:
 class VoMeasurement:
     """Relative pose of B between two keyframes, expressed in the earlier body frame.
 
-    ``cov`` is 6x6 over the tangent vector (rotation [rad], translation [m]), GTSAM's Pose3
-    ordering, with the rotation and translation perturbations both in the body frame B0.
+    ``cov`` is 6x6 over the tangent vector xi = (rotation [rad], translation [m]), GTSAM's
+    Pose3 ordering, perturbation on the right: T_meas = T_true * Exp(xi), as in GTSAM's
+    BetweenFactorPose3.
     """
 
     t0_s: float
@@ -199,10 +200,19 @@ class VoMeasurement:
 
 @dataclass(frozen=True, eq=False)
 class PositionFix:
-    """An absolute position of B in G with its covariance (MLLA match or external)."""
+    """An absolute position of B in G with its covariance (MLLA match or external).
+
+    For an MLLA fix, ``p_LinB_m`` is the measured landmark position in B (lever arm +
+    range x bearing) from which the fix was made with the estimated attitude, so that an
+    estimator can model the fix's dependence on its attitude error:
+    p_fix = p_map - R_BtoG p_LinB. It is None for external fixes (e.g. GNSS), whose
+    ``cov_m2`` is the whole error. For an MLLA fix ``cov_m2`` holds the measurement and map
+    errors only, not the attitude's.
+    """
 
     t_s: float
     p_BinG_m: np.ndarray  # (3,)
     cov_m2: np.ndarray  # (3, 3)
     source: str = "external"
     landmark_id: int = -1
+    p_LinB_m: np.ndarray | None = None

@@ -9,8 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,8 +16,9 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from mlla_graph import DataError, MllaError, data_error
+from mlla_graph import DataError, data_error
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.data.atomic import atomic_directory
 from mlla_graph.config import Config, config_from_dict, config_to_dict
 from mlla_graph.data.csvio import read_table, require_increasing, write_table
 from mlla_graph.data.tum import read_tum, write_tum
@@ -217,14 +216,7 @@ def write_dataset(ds: Dataset, out: str | Path, force: bool = False) -> Path:
     """Write ``ds`` to directory ``out``. The files go to a temporary sibling first and
     the directory appears only when complete. An existing ``out`` needs ``force``."""
     out = Path(out)
-    if out.exists() and not force:
-        raise MllaError(f"{out}: already exists (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir()
-    try:
+    with atomic_directory(out, force) as tmp:
         imu = ds.imu
         write_table(
             tmp / "imu.csv", IMU_COLUMNS, np.column_stack([imu.t_s, imu.accel_mps2, imu.gyro_radps]),
@@ -251,12 +243,6 @@ def write_dataset(ds: Dataset, out: str | Path, force: bool = False) -> Path:
                 write_rocks(tmp / f"{prefix}_rocks.csv", lm)
         # meta.yaml last: its presence marks the file set as written.
         (tmp / "meta.yaml").write_text(yaml.safe_dump(_meta_dict(ds), sort_keys=False, default_flow_style=None))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

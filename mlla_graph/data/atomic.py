@@ -1,0 +1,33 @@
+"""Write a directory so that it appears only when complete."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+from mlla_graph import MllaError
+
+
+@contextmanager
+def atomic_directory(out: str | Path, force: bool = False) -> Iterator[Path]:
+    """Yield a hidden temporary sibling of ``out`` to write into; on success it replaces
+    ``out`` (which needs ``force`` when it exists), on any error it is removed."""
+    out = Path(out)
+    if out.exists() and not force:
+        raise MllaError(f"{out}: already exists (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.parent / f".{out.name}.partial-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir()
+    try:
+        yield tmp
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

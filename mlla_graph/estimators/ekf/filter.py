@@ -1,0 +1,139 @@
+"""The EKF over a run: events in time order, IMU propagation between them, updates at them.
+
+Events at one time are handled in a fixed order: visual odometry (which closes the
+interval ending at its t1), cloning for the next interval, external fixes, then the
+frame's MLLA matches; the estimate is recorded after the frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from mlla_graph.config import Config
+from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.base import EstimatorResult, FixRecord
+from mlla_graph.estimators.ekf.propagation import ImuNoise, imu_segment, propagate
+from mlla_graph.estimators.ekf.state import P as IP
+from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state
+from mlla_graph.estimators.ekf.updates import update_pose_fix, update_position_fixes, update_vo
+from mlla_graph.geometry import matrix_to_quat
+from mlla_graph.mlla.matcher import Matcher
+from mlla_graph.types import Trajectory
+
+log = logging.getLogger(__name__)
+
+_VO, _CLONE, _FIX, _FRAME = range(4)
+
+
+@dataclass
+class _Recorder:
+    t: list
+    p: list
+    q: list
+    v: list
+    cov_pos: list
+    cov_att: list
+    bg: list
+    ba: list
+
+    @classmethod
+    def empty(cls) -> "_Recorder":
+        return cls([], [], [], [], [], [], [], [])
+
+    def add(self, s: EkfState) -> None:
+        self.t.append(s.t_s)
+        self.p.append(s.p_BinG)
+        self.q.append(matrix_to_quat(s.R_BtoG))
+        self.v.append(s.v_BinG)
+        self.cov_pos.append(s.P[IP, IP])
+        self.cov_att.append(s.P[TH, TH])
+        self.bg.append(s.bias_gyro)
+        self.ba.append(s.bias_accel)
+
+
+def imu_noise(ds: Dataset, cfg: Config) -> ImuNoise:
+    c, k = ds.imu_calibration, cfg.ekf.imu_noise_scale
+    return ImuNoise(
+        gyro=k * c.gyro_noise_density, accel=k * c.accel_noise_density,
+        gyro_bias_rw=k * c.gyro_bias_random_walk, accel_bias_rw=k * c.accel_bias_random_walk,
+    )
+
+
+def _events(ds: Dataset, cfg: Config, use_mlla: bool) -> list[tuple[float, int, object]]:
+    t_min, t_max = ds.initial.state.t_s, float(ds.imu.t_s[-1])
+    ev: list[tuple[float, int, object]] = []
+    if cfg.ekf.use_vo and ds.vo:
+        for m in ds.vo:
+            ev.append((m.t0_s, _CLONE, None))
+            ev.append((m.t1_s, _VO, m))
+    for fix in ds.fixes or []:
+        ev.append((fix.t_s, _FIX, fix))
+    for frame in ds.frames or []:
+        ev.append((frame.t_s, _FRAME, frame if use_mlla else None))
+    if not ds.frames:
+        # Without frames, record at the measurement times (or at 5 Hz for IMU only runs).
+        times = sorted({e[0] for e in ev}) or list(np.arange(t_min, t_max, 0.2))
+        ev.extend((t, _FRAME, None) for t in times)
+    return sorted((e for e in ev if t_min - 1e-9 <= e[0] <= t_max + 1e-9), key=lambda e: (e[0], e[1]))
+
+
+def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
+    """Run the filter over a dataset. ``use_mlla`` switches the MLLA matches off (the
+    VINS baseline: IMU + visual odometry, plus any external fixes)."""
+    wall0 = time.perf_counter()
+    noise = imu_noise(ds, cfg)
+    gravity = ds.gravity_G
+    matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
+    state = initial_state(ds.initial)
+    rec = _Recorder.empty()
+    fix_log: list[FixRecord] = []
+    match_counts: dict[str, int] = {}
+    ecfg = cfg.ekf
+    for t, kind, payload in _events(ds, cfg, use_mlla):
+        if t > state.t_s:
+            ts, f, w = imu_segment(ds.imu, state.t_s, t)
+            state = propagate(state, ts, f, w, noise, gravity)
+        if kind == _VO:
+            if abs(payload.t0_s - state.t_clone_s) < 1e-6:
+                state, _ = update_vo(state, payload, ecfg.vo_gate_probability)
+        elif kind == _CLONE:
+            state = clone_pose(state)
+        elif kind == _FIX:
+            state, (out,) = update_position_fixes(state, [payload], ecfg.fix_gate_probability)
+            fix_log.append(FixRecord(t, "external", -1, -1, out.accepted, out.nis))
+        elif kind == _FRAME:
+            if payload is not None and matcher is not None:
+                state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
+            rec.add(state)
+    runtime = time.perf_counter() - wall0
+    traj = Trajectory(t_s=np.array(rec.t), p_BinG_m=np.array(rec.p), q_BtoG=np.array(rec.q), v_BinG_mps=np.array(rec.v))
+    return EstimatorResult(
+        trajectory=traj, cov_pos=np.array(rec.cov_pos), cov_att=np.array(rec.cov_att),
+        bias_gyro=np.array(rec.bg), bias_accel=np.array(rec.ba), fixes=fix_log, runtime_s=runtime,
+        matches=match_counts,
+    )
+
+
+def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState:
+    """Match the frame with the filter's own estimate and covariance, then update."""
+    res = matcher.match_frame(
+        frame, state.R_BtoG, state.p_BinG, state.P[IP, IP], P_att=state.P[TH, TH], P_att_pos=state.P[TH, IP]
+    )
+    for reason, n in res.counts().items():
+        match_counts[reason] = match_counts.get(reason, 0) + n
+    if ecfg.use_pose_fixes and res.pose_fix is not None:
+        pf = res.pose_fix
+        state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, ecfg.pose_gate_probability)
+        for fix, true_id in zip(res.fixes, res.fix_true_ids):
+            fix_log.append(FixRecord(frame.t_s, "mlla", fix.landmark_id, true_id, out.accepted, out.nis))
+        return state
+    if not res.fixes:
+        return state
+    state, outs = update_position_fixes(state, res.fixes, ecfg.fix_gate_probability)
+    for fix, true_id, out in zip(res.fixes, res.fix_true_ids, outs):
+        fix_log.append(FixRecord(frame.t_s, "mlla", fix.landmark_id, true_id, out.accepted, out.nis))
+    return state

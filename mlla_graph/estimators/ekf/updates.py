@@ -1,0 +1,124 @@
+"""EKF measurement updates as pure functions (state in, state and outcome out).
+
+Every update is ``r = H dx + n`` with the error state of ``state.py``; the covariance update
+is Joseph's form, and the normalised innovation squared (NIS) is kept for gating and
+consistency checks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, EkfState, inject
+from mlla_graph.geometry import log_so3, quat_to_matrix, skew
+from mlla_graph.types import PositionFix, VoMeasurement
+
+
+@dataclass(frozen=True)
+class UpdateOutcome:
+    nis: float
+    dof: int
+    accepted: bool
+
+
+def gate(probability: float | None, dof: int) -> float:
+    """Chi-square gate for ``dof`` degrees of freedom (inf when gating is off)."""
+    return np.inf if probability is None else float(chi2.ppf(probability, dof))
+
+
+def nis(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> float:
+    S = H @ state.P @ H.T + R_meas
+    return float(r @ np.linalg.solve(S, r))
+
+
+def kalman_update(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> EkfState:
+    """Joseph-form update, then injection of the correction into the nominal state."""
+    Pm = state.P
+    PHt = Pm @ H.T
+    S = H @ PHt + R_meas
+    K = np.linalg.solve(S, PHt.T).T
+    IKH = np.eye(DIM) - K @ H
+    P_new = IKH @ Pm @ IKH.T + K @ R_meas @ K.T
+    return inject(state, K @ r, P_new)
+
+
+def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Residual, Jacobian and noise of an absolute position fix (paper eq. 17 with the
+    lever arm): p_fix = p_map - R_BtoG p_LinB, so r = p_fix - p_hat = dp - [R_hat p_LinB]x dtheta."""
+    H = np.zeros((3, DIM))
+    H[:, P] = np.eye(3)
+    if fix.p_LinB_m is not None:
+        H[:, TH] = -skew(state.R_BtoG @ fix.p_LinB_m)
+    return fix.p_BinG_m - state.p_BinG, H, fix.cov_m2
+
+
+def update_position_fixes(
+    state: EkfState, fixes: list[PositionFix], gate_probability: float | None
+) -> tuple[EkfState, list[UpdateOutcome]]:
+    """Gate each fix alone (chi-square, 3 dof), then apply the accepted ones in one
+    stacked update, so that all fixes of a frame see the same linearisation point."""
+    threshold = gate(gate_probability, 3)
+    outcomes, rs, Hs, Rs = [], [], [], []
+    for fix in fixes:
+        r, H, Rm = position_fix_model(state, fix)
+        d2 = nis(state, r, H, Rm)
+        ok = d2 <= threshold
+        outcomes.append(UpdateOutcome(d2, 3, ok))
+        if ok:
+            rs.append(r)
+            Hs.append(H)
+            Rs.append(Rm)
+    if rs:
+        n = len(rs)
+        R_all = np.zeros((3 * n, 3 * n))
+        for k, Rm in enumerate(Rs):
+            R_all[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = Rm
+        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), R_all)
+    return state, outcomes
+
+
+def update_pose_fix(
+    state: EkfState, R_BtoG_meas: np.ndarray, p_BinG_meas: np.ndarray, cov: np.ndarray, gate_probability: float | None
+) -> tuple[EkfState, UpdateOutcome]:
+    """Full pose update (paper eq. 16-17): r = [Log(R_meas R_hat^T); p_meas - p_hat], with
+    ``cov`` over [rotation error in G, position] (6x6)."""
+    r = np.concatenate([log_so3(R_BtoG_meas @ state.R_BtoG.T), p_BinG_meas - state.p_BinG])
+    H = np.zeros((6, DIM))
+    H[0:3, TH] = np.eye(3)
+    H[3:6, P] = np.eye(3)
+    d2 = nis(state, r, H, cov)
+    ok = d2 <= gate(gate_probability, 6)
+    return (kalman_update(state, r, H, cov) if ok else state), UpdateOutcome(d2, 6, ok)
+
+
+def vo_model(state: EkfState, vo: VoMeasurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Relative pose between the clone (at vo.t0) and the current pose (at vo.t1).
+
+    Prediction: R_rel = R_c^T R, p_rel = R_c^T (p - p_c). With T_meas = T_rel Exp([n_th, n_p]),
+    r_th = Log(R_rel_hat^T R_meas) = R_hat^T (dth - dth_c) + n_th and
+    r_p = p_meas - p_rel_hat = R_c^T (dp - dp_c) + R_c^T [p - p_c]x dth_c + R_rel n_p.
+    """
+    Rc, R = state.R_clone_BtoG, state.R_BtoG
+    R_rel = Rc.T @ R
+    d = state.p_BinG - state.p_clone_BinG
+    R_meas = quat_to_matrix(vo.q_B1toB0)
+    r = np.concatenate([log_so3(R_rel.T @ R_meas), vo.p_B1inB0_m - Rc.T @ d])
+    H = np.zeros((6, DIM))
+    H[0:3, TH] = R.T
+    H[0:3, CTH] = -R.T
+    H[3:6, P] = Rc.T
+    H[3:6, CP] = -Rc.T
+    H[3:6, CTH] = Rc.T @ skew(d)
+    M = np.eye(6)
+    M[3:6, 3:6] = R_rel
+    return r, H, M @ vo.cov @ M.T
+
+
+def update_vo(state: EkfState, vo: VoMeasurement, gate_probability: float | None) -> tuple[EkfState, UpdateOutcome]:
+    r, H, Rm = vo_model(state, vo)
+    d2 = nis(state, r, H, Rm)
+    ok = d2 <= gate(gate_probability, 6)
+    return (kalman_update(state, r, H, Rm) if ok else state), UpdateOutcome(d2, 6, ok)

@@ -1,0 +1,1 @@
+"""Evaluation: error metrics, Monte Carlo drivers, result files."""

@@ -1,0 +1,77 @@
+"""Error metrics of an estimate against ground truth (no alignment: the start is known)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from mlla_graph import MllaError
+from mlla_graph.estimators.base import EstimatorResult
+from mlla_graph.types import Trajectory
+
+
+def truth_at(gt: Trajectory, t: np.ndarray) -> tuple[np.ndarray, Rotation]:
+    """Ground-truth positions (linear) and attitudes (slerp) at times ``t``."""
+    if t.min() < gt.t_s[0] - 1e-6 or t.max() > gt.t_s[-1] + 1e-6:
+        raise MllaError("estimate times fall outside the ground truth")
+    tc = np.clip(t, gt.t_s[0], gt.t_s[-1])
+    p = np.column_stack([np.interp(tc, gt.t_s, gt.p_BinG_m[:, k]) for k in range(3)])
+    return p, Slerp(gt.t_s, Rotation.from_quat(gt.q_BtoG))(tc)
+
+
+@dataclass(frozen=True)
+class ErrorMetrics:
+    rmse_pos_m: float
+    rmse_ori_deg: float
+    max_pos_err_m: float
+    final_pos_err_m: float
+    path_length_m: float
+    nees_pos_mean: float
+    nees_ori_mean: float
+    final_bias_gyro_err_dph: float | None = None
+    final_bias_accel_err_mg: float | None = None
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def position_errors(result: EstimatorResult, gt: Trajectory) -> np.ndarray:
+    p_true, _ = truth_at(gt, result.trajectory.t_s)
+    return result.trajectory.p_BinG_m - p_true
+
+
+def nees(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared per sample: e^T P^-1 e."""
+    return np.einsum("ni,ni->n", err, np.linalg.solve(cov, err[:, :, None])[:, :, 0])
+
+
+def attitude_errors(result: EstimatorResult, gt: Trajectory) -> np.ndarray:
+    """Rotation vectors in G of R_est R_true^T (the filters' attitude error convention)."""
+    _, R_true = truth_at(gt, result.trajectory.t_s)
+    return (Rotation.from_quat(result.trajectory.q_BtoG) * R_true.inv()).as_rotvec()
+
+
+def compute_metrics(result: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray | None = None) -> ErrorMetrics:
+    e_p = position_errors(result, gt)
+    e_th = attitude_errors(result, gt)
+    d_p = np.linalg.norm(e_p, axis=1)
+    path = float(np.linalg.norm(np.diff(gt.p_BinG_m, axis=0), axis=1).sum())
+    bg = ba = None
+    if gt_nav is not None:
+        t_last = result.trajectory.t_s[-1]
+        k = int(np.argmin(np.abs(gt_nav[:, 0] - t_last)))
+        bg = float(np.degrees(np.linalg.norm(result.bias_gyro[-1] - gt_nav[k, 4:7])) * 3600.0)
+        ba = float(np.linalg.norm(result.bias_accel[-1] - gt_nav[k, 7:10]) / 9.80665e-3)
+    return ErrorMetrics(
+        rmse_pos_m=float(np.sqrt(np.mean(d_p**2))),
+        rmse_ori_deg=float(np.degrees(np.sqrt(np.mean(np.sum(e_th**2, axis=1))))),
+        max_pos_err_m=float(d_p.max()),
+        final_pos_err_m=float(d_p[-1]),
+        path_length_m=path,
+        nees_pos_mean=float(np.mean(nees(e_p, result.cov_pos))),
+        nees_ori_mean=float(np.mean(nees(e_th, result.cov_att))),
+        final_bias_gyro_err_dph=bg,
+        final_bias_accel_err_mg=ba,
+    )
