@@ -93,6 +93,9 @@ class TrajectoryConfig(_Section):
     )
     body_height_m: float = Field(0.8, gt=0, description="IMU height above the terrain [m]")
     terrain_filter_m: float = Field(1.5, gt=0, description="wheelbase: terrain smoothing under the rover [m]")
+    terrain_filter_samples: int = Field(
+        5, ge=1, description="terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m spacing resolves the 0.5 m DEM)"
+    )
     sample_rate_hz: float = Field(20.0, gt=0, description="knot rate of the time splines [Hz]")
 
     @model_validator(mode="after")
@@ -169,11 +172,23 @@ class VoConfig(_Section):
     rot_sigma_floor_deg: float = Field(0.005, ge=0, description="rotation sigma per keyframe pair at rest [deg]")
     trans_sigma_floor_m: float = Field(0.002, ge=0, description="translation sigma per keyframe pair at rest [m]")
 
+    @property
+    def rot_sigma_rad_per_m(self) -> float:
+        return math.radians(self.rot_sigma_deg_per_m)
+
+    @property
+    def rot_sigma_floor_rad(self) -> float:
+        return math.radians(self.rot_sigma_floor_deg)
+
 
 class InitialConfig(_Section):
     sigma_pos_m: Vec3 = Field((0.05, 0.05, 0.05), description="initial position sigma [m]")
     sigma_att_deg: Vec3 = Field((0.05, 0.05, 0.2), description="initial attitude sigma about G x, y, z [deg]")
     sigma_vel_mps: Vec3 = Field((0.01, 0.01, 0.01), description="initial velocity sigma [m/s]")
+
+    @property
+    def sigma_att_rad(self) -> tuple[float, float, float]:
+        return tuple(math.radians(a) for a in self.sigma_att_deg)
 
 
 class MllaConfig(_Section):
@@ -191,6 +206,15 @@ class MllaConfig(_Section):
     min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
 
 
+class EkfConfig(_Section):
+    fix_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)")
+    pose_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of PnP pose fixes, 6 dof [-]")
+    vo_gate_probability: float = Field(0.9999, gt=0, lt=1, description="chi-square gate of visual-odometry updates, 6 dof [-]")
+    use_vo: bool = Field(True, description="fuse visual odometry between keyframes (the VINS baseline)")
+    use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16)")
+    imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
+
+
 class Config(_Section):
     gravity_mps2: Vec3 = Field((0.0, 0.0, -1.62), description="gravity in G [m/s^2] (lunar)")
     scene: SceneConfig = SceneConfig()
@@ -205,6 +229,7 @@ class Config(_Section):
     vo: VoConfig = VoConfig()
     initial: InitialConfig = InitialConfig()
     mlla: MllaConfig = MllaConfig()
+    ekf: EkfConfig = EkfConfig()
 
 
 def _format_validation_error(source: str, err: ValidationError) -> str:

@@ -7,55 +7,68 @@ import math
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from mlla_graph import data_error
 from mlla_graph.types import Trajectory
 
-TUM_FIELDS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+_TUM_FIELDS = ("t", "x", "y", "z", "qx", "qy", "qz", "qw")
+_TUM_QUAT_NORM_TOL = 1e-3
 
 
 def read_tum(path: str | Path) -> Trajectory:
-    """Read and validate a TUM file: 8 finite numbers a line, time strictly increasing,
-    unit quaternions (within 1e-3; they are renormalised)."""
+    """Read and validate a TUM trajectory (``t x y z qx qy qz qw``; '#' starts a comment).
+
+    Raises ``DataError`` naming the file, line and field for a wrong column count, a
+    non-numeric or non-finite value, a time that does not increase, or a quaternion whose
+    norm is not 1 within 1e-3. Quaternions are normalised.
+    """
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as err:
-        raise data_error(path, f"cannot read: {err.strerror}") from None
-    rows, linenos = [], []
-    for lineno, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
+        raise data_error(path, f"cannot read TUM file: {err.strerror}") from None
+    rows, line_numbers = [], []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
             continue
-        parts = line.split()
-        if len(parts) != len(TUM_FIELDS):
-            raise data_error(path, f"expected 8 values (t x y z qx qy qz qw), found {len(parts)}", line=lineno)
-        row = []
-        for name, s in zip(TUM_FIELDS, parts):
+        cols = line.split()
+        if len(cols) != len(_TUM_FIELDS):
+            raise data_error(path, f"expected 8 columns (t x y z qx qy qz qw), got {len(cols)}", line=number)
+        values = []
+        for name, col in zip(_TUM_FIELDS, cols):
             try:
-                x = float(s)
+                value = float(col)
             except ValueError:
-                raise data_error(path, f"'{s}' is not a number", line=lineno, field=name) from None
-            if not math.isfinite(x):
-                raise data_error(path, f"value {s} is not finite", line=lineno, field=name)
-            row.append(x)
-        rows.append(row)
-        linenos.append(lineno)
+                raise data_error(path, f"expected a number, got '{col}'", line=number, field=name) from None
+            if not math.isfinite(value):
+                raise data_error(path, f"expected a finite number, got '{col}'", line=number, field=name)
+            values.append(value)
+        if rows and values[0] <= rows[-1][0]:
+            raise data_error(
+                path, f"time {values[0]!r} s does not increase (previous {rows[-1][0]!r} s)", line=number, field="t"
+            )
+        norm = math.sqrt(sum(v * v for v in values[4:]))
+        if abs(norm - 1.0) > _TUM_QUAT_NORM_TOL:
+            raise data_error(path, f"quaternion norm {norm:.6g}, expected 1", line=number, field="qx qy qz qw")
+        rows.append(values)
+        line_numbers.append(number)
     if not rows:
-        raise data_error(path, "no poses in file")
-    a = np.array(rows)
-    dt = np.diff(a[:, 0])
-    bad = np.nonzero(dt <= 0)[0]
-    if len(bad):
-        raise data_error(path, "time goes backwards or repeats", line=linenos[int(bad[0]) + 1], field="t")
-    norms = np.linalg.norm(a[:, 4:8], axis=1)
-    bad = np.nonzero(np.abs(norms - 1.0) > 1e-3)[0]
-    if len(bad):
-        raise data_error(path, f"quaternion norm {norms[bad[0]]:.6g} is not 1", line=linenos[int(bad[0])], field="qw")
-    return Trajectory(t_s=a[:, 0], p_BinG_m=a[:, 1:4], q_BtoG=a[:, 4:8] / norms[:, None])
+        raise data_error(path, "no poses in TUM file")
+    data = np.array(rows)
+    return Trajectory(t_s=data[:, 0], p_BinG_m=data[:, 1:4], q_BtoG=data[:, 4:8] / np.linalg.norm(data[:, 4:8], axis=1, keepdims=True))
 
 
 def write_tum(path: str | Path, traj: Trajectory) -> None:
-    """Fixed formatting, so the same trajectory gives the same bytes."""
-    rows = np.column_stack([traj.t_s, traj.p_BinG_m, traj.q_BtoG])
-    np.savetxt(Path(path), rows, fmt=["%.6f"] + ["%.9f"] * 3 + ["%.12f"] * 4, delimiter=" ")
+    """Write a TUM file with fixed formatting (same trajectory, same bytes).
+
+    Time with 9 decimals (ns), positions with 6 (um), quaternions with 9, canonical sign.
+    """
+    q = Rotation.from_quat(traj.q_BtoG).as_quat(canonical=True)
+    lines = ["# t x y z qx qy qz qw"]
+    for t, p, qk in zip(traj.t_s, traj.p_BinG_m, q):
+        lines.append(
+            f"{t:.9f} {p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {qk[0]:.9f} {qk[1]:.9f} {qk[2]:.9f} {qk[3]:.9f}"
+        )
+    Path(path).write_text("\n".join(lines) + "\n")

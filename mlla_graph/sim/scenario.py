@@ -7,20 +7,18 @@ toggling one error source leaves the other streams' draws unchanged.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset, calibration_from_config
-from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.random_streams import spawn_streams
 from mlla_graph.sim.imu import simulate_imu
 from mlla_graph.sim.initial import perturb_initial
 from mlla_graph.sim.semantic import simulate_frames
-from mlla_graph.sim.trajectory import TruthMotion, commanded_motion, tum_motion
+from mlla_graph.sim.trajectory import TruthMotion, build_motion
 from mlla_graph.sim.vo import keyframe_times, simulate_vo
-from mlla_graph.types import NavState
 from mlla_graph.world.orbital_map import build_orbital_map
 from mlla_graph.world.scene import Scene, generate_scene
 
@@ -46,8 +44,7 @@ def simulate(cfg: Config, seed: int) -> Simulation:
     rngs = spawn_streams(seed)
     scene = generate_scene(cfg, rngs)
     map_landmarks = build_orbital_map(scene.landmarks, cfg.orbital_map, rngs["map_error"])
-    tcfg = cfg.trajectory
-    motion = tum_motion(tcfg.tum_file) if tcfg.source == "tum" else commanded_motion(tcfg, scene.terrain)
+    motion = build_motion(cfg.trajectory, scene.terrain)
     gravity_G = np.asarray(cfg.gravity_mps2, dtype=float)
     imu, imu_truth = simulate_imu(motion, cfg.imu, gravity_G, rngs["imu"])
 
@@ -60,19 +57,12 @@ def simulate(cfg: Config, seed: int) -> Simulation:
     )
     vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, cfg.vo), cfg.vo, rngs["vo"])
 
-    t0 = motion.t_start
-    true_x0 = NavState(
-        t_s=t0,
-        q_BtoG=matrix_to_quat(motion.rotation(np.array([t0])).as_matrix()[0]),
-        p_BinG_m=motion.position(np.array([t0]))[0],
-        v_BinG_mps=motion.velocity(np.array([t0]))[0],
-        bias_gyro_radps=imu_truth.bias_gyro[0],
-        bias_accel_mps2=imu_truth.bias_accel[0],
-    )
+    x0 = motion.nav_state(motion.t_start)
+    true_x0 = replace(x0, bias_gyro_radps=imu_truth.bias_gyro_radps[0], bias_accel_mps2=imu_truth.bias_accel_mps2[0])
     initial = perturb_initial(true_x0, cfg.initial, cfg.imu, rngs["initial"])
 
     idx = np.searchsorted(imu.t_s, t_frames - 1e-9)
-    nav = np.column_stack([t_frames, truth.v_BinG_mps, imu_truth.bias_gyro[idx], imu_truth.bias_accel[idx]])
+    nav = np.column_stack([t_frames, truth.v_BinG_mps, imu_truth.bias_gyro_radps[idx], imu_truth.bias_accel_mps2[idx]])
     ds = Dataset(
         seed=seed,
         config=cfg,

@@ -1,8 +1,7 @@
 """IMU propagation of the EKF: nominal state and error covariance over a segment of samples.
 
-The nominal state uses the midpoint of consecutive samples (second order): the attitude
-by the exact SO(3) exponential, the velocity and position by the specific force rotated at
-the midpoint attitude. The error-state transition over the whole segment is the exact
+The nominal state is integrated by ``strapdown.integrate`` (the same scheme as dead
+reckoning). The error-state transition over the whole segment is the exact
 solution of the linear time-varying error dynamics with the attitude error in G,
 
     dtheta' = -R db_g,   dp' = dv,   dv' = -[s]x dtheta - R db_a,   db' = 0,
@@ -18,10 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from mlla_graph.estimators.ekf.state import BA, BG, CORE, DIM, P, TH, V, EkfState
 from mlla_graph.geometry import skew, skew_batch
+from mlla_graph.strapdown import integrate
 from mlla_graph.types import ImuSeries
 
 
@@ -54,33 +53,19 @@ def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: I
     dt = np.diff(t)
     if len(dt) == 0 or dt.sum() <= 0:
         return replace(s, t_s=float(t[-1]))
-    f_mid = 0.5 * (f[:-1] + f[1:]) - s.bias_accel
-    w_mid = 0.5 * (w[:-1] + w[1:]) - s.bias_gyro
-    dR = Rotation.from_rotvec(w_mid * dt[:, None]).as_matrix()
-    half = Rotation.from_rotvec(0.5 * w_mid * dt[:, None]).as_matrix()
-    m = len(dt)
-    R = np.empty((m + 1, 3, 3))
-    R[0] = s.R_BtoG
-    for k in range(m):
-        R[k + 1] = R[k] @ dR[k]
-    R_mid = R[:-1] @ half
-    s_G = np.einsum("kij,kj->ki", R_mid, f_mid)  # specific force in G
-    a_G = s_G + gravity_G
-    dv = a_G * dt[:, None]
-    v_steps = s.v_BinG + np.vstack([np.zeros(3), np.cumsum(dv, axis=0)])
-    dp = v_steps[:-1] * dt[:, None] + 0.5 * a_G * dt[:, None] ** 2
+    nom = integrate(t, w, f, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, gravity_G)
     T = float(dt.sum())
 
-    # Transition of the 15 core error states over the segment.
-    Rdt = R_mid * dt[:, None, None]
+    # Transition of the 15 core error states, trapezoidal sums over the segment's steps.
+    dt3 = dt[:, None, None]
+    Rdt = 0.5 * (nom.R_BtoG[:-1] + nom.R_BtoG[1:]) * dt3
+    s_G = 0.5 * (nom.f_G_mps2[:-1] + nom.f_G_mps2[1:])
     S_R = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(Rdt, axis=0)])  # int R dt up to each sample
     S_R_mid = S_R[:-1] + 0.5 * Rdt
-    K_s = skew_batch(s_G)
     sdt = s_G * dt[:, None]
     C_s = np.vstack([np.zeros(3), np.cumsum(sdt, axis=0)])[:-1]
-    vbg_step = np.einsum("kij,kjl->kil", K_s, S_R_mid) * dt[:, None, None]
+    vbg_step = np.einsum("kij,kjl->kil", skew_batch(s_G), S_R_mid) * dt3
     V_bg = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(vbg_step, axis=0)])[:-1]
-    dt3 = dt[:, None, None]
     Phi = np.eye(15)
     Phi[TH, BG] = -S_R[-1]
     Phi[V, TH] = -skew(sdt.sum(axis=0))
@@ -105,10 +90,6 @@ def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: I
     Pm[CORE, 15:DIM] = Phi @ s.P[CORE, 15:DIM]
     Pm[15:DIM, CORE] = Pm[CORE, 15:DIM].T
     return replace(
-        s,
-        t_s=float(t[-1]),
-        R_BtoG=R[-1],
-        v_BinG=v_steps[-1],
-        p_BinG=s.p_BinG + dp.sum(axis=0),
+        s, t_s=float(t[-1]), R_BtoG=nom.R_BtoG[-1], v_BinG=nom.v_BinG_mps[-1], p_BinG=nom.p_BinG_m[-1],
         P=0.5 * (Pm + Pm.T),
     )

@@ -1,0 +1,1 @@
+"""Sensor simulation: truth motion, IMU, stereo camera, detections, visual odometry."""
