@@ -215,6 +215,12 @@ class EkfConfig(_Section):
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
 
 
+class GraphConfig(_Section):
+    keyframe_interval_s: float = Field(1.0, gt=0, description="time between keyframes [s]")
+    fix_batch_size: int = Field(5, ge=1, description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]")
+    huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15)")
+
+
 class Config(_Section):
     gravity_mps2: Vec3 = Field((0.0, 0.0, -1.62), description="gravity in G [m/s^2] (lunar)")
     scene: SceneConfig = SceneConfig()
@@ -230,6 +236,7 @@ class Config(_Section):
     initial: InitialConfig = InitialConfig()
     mlla: MllaConfig = MllaConfig()
     ekf: EkfConfig = EkfConfig()
+    graph: GraphConfig = GraphConfig()
 
 
 def _format_validation_error(source: str, err: ValidationError) -> str:
