@@ -171,6 +171,8 @@ class VoConfig(_Section):
     rot_sigma_deg_per_m: float = Field(0.02, ge=0, description="rotation sigma per axis per metre travelled [deg/m]")
     rot_sigma_floor_deg: float = Field(0.005, ge=0, description="rotation sigma per keyframe pair at rest [deg]")
     trans_sigma_floor_m: float = Field(0.002, ge=0, description="translation sigma per keyframe pair at rest [m]")
+    scale_error: float = Field(0.07, gt=-1, description="systematic relative scale error of VO translations [-] (chosen: with heading_error_deg, the paper's ~12 m VINS drift)")
+    heading_error_deg: float = Field(4.3, description="systematic bias of the VO translation direction about body z [deg] (chosen, see scale_error)")
 
     @property
     def rot_sigma_rad_per_m(self) -> float:
@@ -199,7 +201,24 @@ class MllaConfig(_Section):
     polygon_vertices: int = Field(32, ge=8, description="vertices of the polygonised ellipse and sector arc [-]")
     size_gate_rel: float = Field(0.5, ge=0, description="size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m")
     size_gate_abs_m: float = Field(0.3, ge=0, description="absolute part of the size gate [m]")
-    gate_probability: float = Field(0.99, gt=0, lt=1, description="Mahalanobis gate, chi-square probability, 3 dof [-]")
+    size_sigma_rel_crater: float = Field(
+        0.08, ge=0,
+        description="relative sigma of a crater's detected size besides stereo range and box-edge noise, for the size term "
+        "of the likelihood [-] (chosen: a crater's box width is its diameter; 5% detector size noise + perspective margin)",
+    )
+    size_sigma_rel_rock: float = Field(
+        0.2, ge=0,
+        description="the same for a rock [-] (chosen: a box spans a rock's projected width, between its smaller extent "
+        "and sqrt(2) times its larger one, depending on its orientation to the line of sight)",
+    )
+    box_edge_sigma_px: float = Field(
+        0.5, ge=0, description="sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)"
+    )
+    gate_probability: float = Field(
+        0.999, gt=0, lt=1,
+        description="Mahalanobis gate, chi-square probability, 3 dof [-] (chosen: the gate alone loses 1 - p of the "
+        "true matches; the ambiguity and reprojection tests keep the false ones out)",
+    )
     ambiguity_ratio: float = Field(3.0, ge=1, description="reject when best / second-best likelihood is below this [-]")
     joint_assignment: bool = Field(True, description="assign a frame's detections jointly (no landmark used twice)")
     reprojection_gate_px: float = Field(20.0, gt=0, description="stage-1 geometric consistency gate [px]")
@@ -216,9 +235,38 @@ class EkfConfig(_Section):
 
 
 class GraphConfig(_Section):
-    keyframe_interval_s: float = Field(1.0, gt=0, description="time between keyframes [s]")
+    keyframe_interval_s: float = Field(
+        1.0, gt=0,
+        description="time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer "
+        "than this are filled at this interval (VO spans them)",
+    )
+    keyframe_distance_m: float | None = Field(
+        None, gt=0,
+        description="also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; "
+        "at the paper's 1 m/s and 1 s VO keyframes time alone suffices)",
+    )
     fix_batch_size: int = Field(5, ge=1, description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]")
-    huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15)")
+    huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)")
+    use_vo: bool = Field(True, description="visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)")
+    imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
+    integration_sigma: float = Field(
+        1e-4, gt=0,
+        description="position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: keeps the 9x9 block "
+        "positive definite, far below the accelerometer's contribution)",
+    )
+    isam2_relinearize_threshold: float = Field(
+        0.01, gt=0,
+        description="iSAM2 relinearises a variable whose delta exceeds this [rad or m] (chosen: a fix moves poses by "
+        "decimetres; 1 cm keeps online and batch within a fraction of sigma)",
+    )
+    isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
+    lm_max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iteration limit of the batch smoother [-]")
+    lm_relative_error_tol: float = Field(1e-8, gt=0, description="batch smoother stops when the error falls by less than this fraction [-]")
+    max_imu_gap_s: float = Field(
+        0.1, gt=0,
+        description="largest gap between IMU samples inside the traverse [s]; longer gaps make velocity unobservable, "
+        "so the run is refused (20 samples at 200 Hz)",
+    )
 
 
 class Config(_Section):
@@ -284,5 +332,36 @@ def config_to_dict(cfg: Config) -> dict:
     return cfg.model_dump(mode="json")
 
 
-def dump_config(cfg: Config) -> str:
-    return yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None)
+def _yaml_scalar(value) -> str:
+    return yaml.safe_dump(value, default_flow_style=True, width=10**6).strip().removesuffix("\n...").strip()
+
+
+def dump_config(cfg: Config, comments: bool = True) -> str:
+    """YAML of the full config; with ``comments`` every key carries its description
+    (unit and source) as a trailing comment, the form of ``configs/paper.yaml``."""
+    if not comments:
+        return yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None)
+    lines: list[str] = []
+
+    def emit(model: BaseModel, indent: str) -> None:
+        for name, info in type(model).model_fields.items():
+            value = getattr(model, name)
+            if isinstance(value, BaseModel):
+                doc = (type(value).__doc__ or "").strip().splitlines()
+                lines.append(f"{indent}{name}:" + (f"  # {doc[0]}" if doc else ""))
+                emit(value, indent + "  ")
+                continue
+            text = _yaml_scalar(_jsonable(value))
+            desc = f"  # {info.description}" if info.description else ""
+            lines.append(f"{indent}{name}: {text}{desc}")
+
+    emit(cfg, "")
+    return "\n".join(lines) + "\n"
+
+
+def _jsonable(value):
+    if isinstance(value, tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, list):
+        return [_jsonable(v) for v in value]
+    return value

@@ -36,6 +36,40 @@ def _cmd_info(args: argparse.Namespace) -> None:
     print(summarize(load_dataset(args.dataset)).format())
 
 
+def _run_estimator(args: argparse.Namespace, run) -> None:
+    from mlla_graph.config import load_config
+    from mlla_graph.data.dataset import load_dataset
+    from mlla_graph.eval.export import write_result
+    from mlla_graph.eval.metrics import result_metrics
+
+    cfg = load_config(args.config)
+    ds = load_dataset(args.dataset)
+    result = run(ds, cfg)
+    duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
+    metrics = result_metrics(result, ds.groundtruth, ds.groundtruth_nav, duration)
+    write_result(args.out, result, metrics, force=args.force)
+    keys = ("rmse_pos_m", "rmse_ori_deg", "final_pos_err_m", "nees_pos_mean", "n_fixes_accepted",
+            "n_false_fixes_accepted", "realtime_factor")
+    print(f"results written to {args.out}")
+    print("  ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k}={metrics.get(k)}" for k in keys if k in metrics))
+
+
+def _cmd_ekf(args: argparse.Namespace) -> None:
+    from mlla_graph.estimators.ekf import run_ekf
+
+    _run_estimator(args, lambda ds, cfg: run_ekf(ds, cfg, use_mlla=args.mlla == "on"))
+
+
+def _estimator_parser(sub, name: str, help_text: str, mlla_choices: list[str], default: str):
+    p = sub.add_parser(name, help=help_text)
+    p.add_argument("dataset", help="run directory (see docs/dataset.md)")
+    p.add_argument("--out", required=True, help="output directory: trajectory.tum, covariance.csv, metrics.json")
+    p.add_argument("--mlla", choices=mlla_choices, default=default, help=f"MLLA fixes (default {default})")
+    p.add_argument("--config", help="YAML config file (default: the paper values)")
+    p.add_argument("--force", action="store_true", help="replace an existing output directory")
+    return p
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlla", description="MLLA lunar rover navigation: simulate, match, fuse, evaluate.")
     p.add_argument("--version", action="version", version=f"mlla_graph {__version__}")
@@ -54,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--out", required=True, help="run directory to write")
     sim.add_argument("--force", action="store_true", help="replace an existing run directory")
     sim.set_defaults(func=_cmd_simulate)
+
+    ekf = _estimator_parser(sub, "ekf", "error-state EKF (OpenVINS style) with MLLA position updates", ["on", "off"], "on")
+    ekf.set_defaults(func=_cmd_ekf)
 
     info = sub.add_parser("info", help="validate a run directory and print its summary")
     info.add_argument("dataset", help="run directory")

@@ -75,3 +75,30 @@ def compute_metrics(result: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray 
         final_bias_gyro_err_dph=bg,
         final_bias_accel_err_mg=ba,
     )
+
+
+def fix_counts(result: EstimatorResult) -> dict[str, int]:
+    accepted = [f for f in result.fixes if f.accepted]
+    return {
+        "n_fixes_accepted": len(accepted),
+        "n_fixes_rejected": len(result.fixes) - len(accepted),
+        "n_false_fixes_accepted": sum(f.is_false for f in accepted),
+        "n_false_fixes_offered": sum(f.is_false for f in result.fixes),
+    }
+
+
+def result_metrics(result: EstimatorResult, gt: Trajectory | None, gt_nav: np.ndarray | None, duration_s: float) -> dict:
+    """Everything ``metrics.json`` holds: error metrics (with ground truth), fix counts,
+    matcher outcome counts, runtime and real-time factor (traverse duration / runtime)."""
+    out: dict = {}
+    if gt is not None:
+        out.update(compute_metrics(result, gt, gt_nav).as_dict())
+    out.update(fix_counts(result))
+    out["matcher"] = dict(sorted(result.matches.items()))
+    out["runtime_s"] = result.runtime_s
+    out["realtime_factor"] = duration_s / result.runtime_s if result.runtime_s > 0 else None
+    if result.latency_ms is not None and len(result.latency_ms):
+        out["latency_p50_ms"] = float(np.percentile(result.latency_ms, 50))
+        out["latency_p99_ms"] = float(np.percentile(result.latency_ms, 99))
+        out["latency_max_ms"] = float(np.max(result.latency_ms))
+    return out

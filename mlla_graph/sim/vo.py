@@ -6,6 +6,12 @@ The measurement is ``T_meas = T_true * Exp(xi)`` with ``xi = [dtheta, dp]`` in B
 Pose3 tangent, rotation first) and per-axis sigmas that grow with the distance d travelled
 between the keyframes: ``rot_sigma_floor + rot_sigma_per_m * d`` and
 ``trans_sigma_floor + trans_sigma_per_m * d``; ``cov`` is the diagonal of their squares.
+
+Real visual odometry drifts mostly through systematic errors, which no amount of averaging
+removes: a relative scale error and a bias of the translation direction about body z
+(``scale_error``, ``heading_error_deg``) are applied to the true translation before the
+noise. They are not in ``cov`` (a front end does not know its own bias), so they are what
+makes the VINS/SLAM baselines drift linearly with distance, as in the paper's Table 3.
 """
 
 from __future__ import annotations
@@ -62,6 +68,8 @@ def simulate_vo(
     p = motion.position(times)
     R_B1toB0 = np.einsum("nji,njk->nik", R[:-1], R[1:])
     p_B1inB0 = np.einsum("nji,nj->ni", R[:-1], p[1:] - p[:-1])
+    bias = (1.0 + cfg.scale_error) * Rotation.from_euler("z", cfg.heading_error_deg, degrees=True).as_matrix()
+    p_B1inB0 = p_B1inB0 @ bias.T
     sig_rot, sig_trans = vo_sigmas(distance_travelled(motion, times[:-1], times[1:]), cfg)
     sigmas = np.column_stack([np.repeat(sig_rot[:, None], 3, axis=1), np.repeat(sig_trans[:, None], 3, axis=1)])
     xi = sigmas * rng.standard_normal(sigmas.shape) if noise else np.zeros_like(sigmas)

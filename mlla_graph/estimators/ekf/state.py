@@ -61,7 +61,7 @@ def clone_pose(s: EkfState) -> EkfState:
     return replace(s, t_clone_s=s.t_s, R_clone_BtoG=s.R_BtoG, p_clone_BinG=s.p_BinG.copy(), P=P)
 
 
-def inject(s: EkfState, dx: np.ndarray, P: np.ndarray) -> EkfState:
+def inject(s: EkfState, dx: np.ndarray, P_new: np.ndarray) -> EkfState:
     """Apply an error-state correction to the nominal state."""
     return replace(
         s,
@@ -72,5 +72,5 @@ def inject(s: EkfState, dx: np.ndarray, P: np.ndarray) -> EkfState:
         bias_accel=s.bias_accel + dx[BA],
         R_clone_BtoG=exp_so3(dx[CTH]) @ s.R_clone_BtoG,
         p_clone_BinG=s.p_clone_BinG + dx[CP],
-        P=0.5 * (P + P.T),
+        P=0.5 * (P_new + P_new.T),
     )

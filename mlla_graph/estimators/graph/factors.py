@@ -1,0 +1,244 @@
+"""Factors and noise models of the graph, and the frame conversions they need (pure functions).
+
+Pose convention: a ``Pose3`` holds ``(R_BtoG, p_BinG)``; its tangent is ``(omega, v)`` with
+perturbation on the right, ``T Exp(xi) = (R Exp(omega), p + R v)``, so both halves of a
+pose covariance are in the body frame. Estimators report in G:
+``dtheta_G = R dtheta_B`` (``R Exp(dtheta_B) = Exp(R dtheta_B) R``) and ``dp_G = R v``.
+
+MLLA fixes (paper §3.5-3.6.1). A fix attached to keyframe k says that the matched map
+landmark ``m`` sits at ``lever_B`` from the body in keyframe k's frame: the residual of one
+fix is ``e = p_k + R_k lever_B - m`` with the fix covariance (measurement + map error;
+the attitude dependence is in the model, not in the covariance).
+
+* ``absolute`` form: one ``GPSFactorArm`` per fix (GTSAM's C++ factor whose error is
+  exactly ``p + R l - m``), under a Huber kernel.
+* ``relative`` form (eq. 14-15): the fixes of one keyframe are fused into one residual
+  ``e_bar = S sum_a W_a e_a`` (``W_a`` = inverse covariance, ``S = (sum W_a)^-1``), and
+  consecutive fixed keyframes i, j get ``r_ij = e_bar_j - e_bar_i`` =
+  ``(c_j - c_i) - (p_j - p_i)`` with c the graph's positions (plus lever arms) and p the
+  fixes, under a Huber kernel. Its covariance comes from the two fixes; map errors of the
+  same landmark seen on both sides (or twice on one side) are correlated and handled
+  exactly: they cancel in the difference. One ``CustomFactor`` per fixed keyframe (not
+  per fix) keeps the Python callbacks few.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from mlla_graph.geometry import skew, skew_batch
+
+# ---------------------------------------------------------------- noise models
+
+
+def symmetric(cov: np.ndarray) -> np.ndarray:
+    cov = np.asarray(cov, dtype=float)
+    return 0.5 * (cov + cov.T)
+
+
+def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
+    """Full-covariance Gaussian noise model."""
+    return gtsam.noiseModel.Gaussian.Covariance(symmetric(cov))
+
+
+def robust(cov: np.ndarray, huber_k: float) -> gtsam.noiseModel.Base:
+    """Gaussian under a Huber kernel with threshold ``huber_k`` on the whitened residual (eq. 15)."""
+    return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), gaussian(cov))
+
+
+# ---------------------------------------------------------------- frames
+
+
+def pose_cov_body(R_BtoG: np.ndarray, cov_att_G: np.ndarray, cov_pos_G: np.ndarray) -> np.ndarray:
+    """6x6 Pose3 tangent covariance (body frame, rotation first) from G-frame attitude
+    (rotation vector about G axes) and position covariances."""
+    R = np.asarray(R_BtoG, dtype=float)
+    out = np.zeros((6, 6))
+    out[:3, :3] = R.T @ cov_att_G @ R
+    out[3:, 3:] = R.T @ cov_pos_G @ R
+    return out
+
+
+def pose_cov_to_G(R_BtoG: np.ndarray, cov6: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(P_att, P_pos, P_att_pos = E[dtheta_G dp_G^T]) in G from a Pose3 tangent covariance."""
+    R = np.asarray(R_BtoG, dtype=float)
+    c = np.asarray(cov6, dtype=float)
+    return R @ c[:3, :3] @ R.T, R @ c[3:, 3:] @ R.T, R @ c[:3, 3:] @ R.T
+
+
+# ---------------------------------------------------------------- IMU
+
+
+def imu_params(
+    gravity_G: np.ndarray,
+    accel_noise_density: float,
+    gyro_noise_density: float,
+    accel_bias_random_walk: float,
+    gyro_bias_random_walk: float,
+    integration_sigma: float,
+) -> gtsam.PreintegrationCombinedParams:
+    """Preintegration parameters: continuous-time densities squared (GTSAM's convention)."""
+    p = gtsam.PreintegrationCombinedParams(np.asarray(gravity_G, dtype=float))
+    i3 = np.eye(3)
+    p.setAccelerometerCovariance(accel_noise_density**2 * i3)
+    p.setGyroscopeCovariance(gyro_noise_density**2 * i3)
+    p.setBiasAccCovariance(accel_bias_random_walk**2 * i3)
+    p.setBiasOmegaCovariance(gyro_bias_random_walk**2 * i3)
+    p.setIntegrationCovariance(integration_sigma**2 * i3)
+    return p
+
+
+def second_order_inputs(
+    t_s: np.ndarray, accel: np.ndarray, gyro: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constant inputs per step for GTSAM's preintegration that make it second order.
+
+    GTSAM holds (a, w) constant over a step and applies ``a`` in the body frame at the
+    step's start. Feeding the midpoint rate ``w = (w_k + w_k+1) / 2`` and the midpoint
+    specific force turned into the start frame, ``a = Exp(w dt / 2) (a_k + a_k+1) / 2``,
+    applies the force at the mid-step attitude (measured on the noise-free traverse:
+    1.5e-4 m after 244 s, against 5 cm for the plain midpoint).
+    Returns (a (n-1, 3), w (n-1, 3), dt (n-1,)).
+    """
+    dt = np.diff(t_s)
+    w = 0.5 * (gyro[:-1] + gyro[1:])
+    a = 0.5 * (accel[:-1] + accel[1:])
+    phi = 0.5 * w * dt[:, None]
+    # Rodrigues, vectorised: Exp(phi) a
+    th = np.linalg.norm(phi, axis=1)
+    small = th < 1e-8
+    th_s = np.where(small, 1.0, th)
+    s1 = np.where(small, 1.0 - th**2 / 6.0, np.sin(th_s) / th_s)
+    s2 = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(th_s)) / th_s**2)
+    pxa = np.cross(phi, a)
+    a_rot = a + s1[:, None] * pxa + s2[:, None] * np.cross(phi, pxa)
+    return a_rot, w, dt
+
+
+# ---------------------------------------------------------------- MLLA fixes
+
+
+def absolute_position_factor(
+    key: int, p_map_G: np.ndarray, lever_B: np.ndarray, cov: np.ndarray, huber_k: float
+) -> gtsam.NonlinearFactor:
+    """``e = p + R lever_B - p_map`` on one pose (GTSAM's GPSFactorArm) under a Huber kernel."""
+    return gtsam.GPSFactorArm(
+        key, np.asarray(p_map_G, dtype=float), np.asarray(lever_B, dtype=float), robust(cov, huber_k)
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class FusedFixes:
+    """The fixes attached to one keyframe, fused into one residual (see module doc).
+
+    ``SW`` (m, 3, 3) are the fusion weights ``S W_a``; ``lever_B`` (m, 3) the lever arms in
+    the keyframe's body frame; ``m_bar`` (3,) the fused map point ``S sum W_a m_a``;
+    ``cov`` (3, 3) the covariance of the fused residual; ``landmark_ids`` (m,) (-1:
+    external fix, never correlated).
+    """
+
+    k: int
+    SW: np.ndarray
+    lever_B: np.ndarray
+    m_bar: np.ndarray
+    cov: np.ndarray
+    landmark_ids: np.ndarray
+
+    def residual(self, R_BtoG: np.ndarray, p_BinG: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``e_bar`` and its Jacobians w.r.t. the Pose3 tangent (rotation 3x3, translation 3x3)."""
+        RL = self.lever_B @ R_BtoG.T  # (m, 3): R l_a
+        e = p_BinG + np.einsum("aij,aj->i", self.SW, RL) - self.m_bar
+        J_rot = -np.einsum("aij,ajk->ik", self.SW, skew_batch(RL)) @ R_BtoG
+        return e, J_rot, R_BtoG
+
+
+def _shared_map_cov(
+    SW_a: np.ndarray, ids_a: np.ndarray, SW_b: np.ndarray, ids_b: np.ndarray, cov_map: np.ndarray, same_side: bool
+) -> np.ndarray:
+    """sum over pairs (a, b) of one landmark (a != b on one side) of (S W_a) Sigma_map (S W_b)^T."""
+    out = np.zeros((3, 3))
+    for a, ia in enumerate(ids_a):
+        if ia < 0:
+            continue
+        for b in np.flatnonzero(ids_b == ia):
+            if same_side and a == b:
+                continue
+            out += SW_a[a] @ cov_map @ SW_b[b].T
+    return out
+
+
+def fuse_fixes(
+    k: int,
+    p_map_G: np.ndarray,
+    lever_B: np.ndarray,
+    cov: np.ndarray,
+    landmark_ids: np.ndarray,
+    cov_map: np.ndarray | None,
+) -> FusedFixes:
+    """Fuse m fixes of keyframe k (arrays (m, 3), (m, 3), (m, 3, 3), (m,)).
+
+    ``cov_map`` is the map error part of each MLLA fix's covariance; fixes of the same
+    landmark share it (None: treat every fix as independent).
+    """
+    p_map_G = np.asarray(p_map_G, dtype=float).reshape(-1, 3)
+    lever_B = np.asarray(lever_B, dtype=float).reshape(-1, 3)
+    cov = np.asarray(cov, dtype=float).reshape(-1, 3, 3)
+    ids = np.asarray(landmark_ids, dtype=np.int64).reshape(-1)
+    W = np.linalg.inv(cov)
+    S = np.linalg.inv(W.sum(axis=0))
+    SW = S @ W
+    m_bar = np.einsum("aij,aj->i", SW, p_map_G)
+    fused_cov = S.copy()
+    if cov_map is not None and len(ids) > 1:
+        fused_cov += _shared_map_cov(SW, ids, SW, ids, cov_map, same_side=True)
+    return FusedFixes(k=k, SW=SW, lever_B=lever_B, m_bar=m_bar, cov=symmetric(fused_cov), landmark_ids=ids)
+
+
+def relative_pair_covariance(i: FusedFixes, j: FusedFixes, cov_map: np.ndarray | None) -> np.ndarray:
+    """Covariance of ``r_ij = e_bar_j - e_bar_i``: the two fixes' covariances less the map
+    error the two sides share (the same landmark seen from both keyframes)."""
+    cov = i.cov + j.cov
+    if cov_map is not None:
+        C = _shared_map_cov(j.SW, j.landmark_ids, i.SW, i.landmark_ids, cov_map, same_side=False)
+        cov = cov - C - C.T
+    return symmetric(cov)
+
+
+def relative_residual(
+    i: FusedFixes, j: FusedFixes, pose_i: gtsam.Pose3, pose_j: gtsam.Pose3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``r_ij`` (eq. 14) and its 3x6 Jacobians w.r.t. the tangents of pose i and pose j."""
+    e_i, Jr_i, Jt_i = i.residual(pose_i.rotation().matrix(), pose_i.translation())
+    e_j, Jr_j, Jt_j = j.residual(pose_j.rotation().matrix(), pose_j.translation())
+    return e_j - e_i, -np.hstack([Jr_i, Jt_i]), np.hstack([Jr_j, Jt_j])
+
+
+def relative_translation_factor(
+    key_i: int, key_j: int, i: FusedFixes, j: FusedFixes, cov_map: np.ndarray | None, huber_k: float
+) -> gtsam.CustomFactor:
+    """The relative-translation factor between two fixed keyframes under a Huber kernel (eq. 14-15)."""
+    if key_i == key_j:
+        raise ValueError("a relative-translation factor needs two different keyframes")
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        keys = this.keys()
+        r, Hi, Hj = relative_residual(i, j, values.atPose3(keys[0]), values.atPose3(keys[1]))
+        if H is not None:
+            H[0] = Hi
+            H[1] = Hj
+        return r
+
+    return gtsam.CustomFactor(robust(relative_pair_covariance(i, j, cov_map), huber_k), [key_i, key_j], error)
+
+
+def fix_innovation_cov(
+    cov_fix: np.ndarray, w_G: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray, P_att_pos: np.ndarray
+) -> np.ndarray:
+    """Covariance of ``p_fix - p_hat`` for a fix with lever ``w_G`` (G): the fix's own
+    covariance plus the state's at the landmark, ``dp - [w]x dtheta``."""
+    Wx = skew(w_G)
+    cross = -Wx @ P_att_pos
+    return symmetric(cov_fix + P_pos + Wx @ P_att @ Wx.T + cross + cross.T)
