@@ -70,8 +70,9 @@ def test_covariance_grows_with_distance(motion):
 
 
 def test_noisy_vo_has_the_configured_spread(motion):
-    """Tangent residual Log(T_true^-1 T_meas) / sigma: unit std per axis within 5 %, zero mean."""
-    cfg = VoConfig(keyframe_interval_s=0.1)
+    """Tangent residual Log(T_true^-1 T_meas) / sigma: unit std per axis within 5 %, zero mean
+    (systematic errors off)."""
+    cfg = VoConfig(keyframe_interval_s=0.1, scale_error=0.0, heading_error_deg=0.0)
     times = keyframe_times(motion.t_start, motion.t_end, cfg)  # 2440 pairs
     truth = simulate_vo(motion, times, cfg, np.random.default_rng(0), noise=False)
     noisy = simulate_vo(motion, times, cfg, np.random.default_rng(17))
@@ -85,6 +86,18 @@ def test_noisy_vo_has_the_configured_spread(motion):
     sig_rot, sig_trans = vo_sigmas(distance_travelled(motion, times[:-1], times[1:]), cfg)
     np.testing.assert_allclose(np.sqrt(np.array([m.cov[0, 0] for m in noisy])), sig_rot)
     np.testing.assert_allclose(np.sqrt(np.array([m.cov[5, 5] for m in noisy])), sig_trans)
+
+
+def test_systematic_errors_scale_and_turn_the_translation(motion):
+    cfg = VoConfig(trans_sigma_per_m=0.0, trans_sigma_floor_m=0.0, rot_sigma_deg_per_m=0.0, rot_sigma_floor_deg=0.0,
+                   scale_error=0.07, heading_error_deg=4.3)
+    times = keyframe_times(motion.t_start, motion.t_end, cfg)
+    truth = simulate_vo(motion, times, cfg, np.random.default_rng(0), noise=False)
+    biased = simulate_vo(motion, times, cfg, np.random.default_rng(0))
+    a, b = truth[120].p_B1inB0_m, biased[120].p_B1inB0_m
+    assert np.linalg.norm(b) / np.linalg.norm(a) == pytest.approx(1.07, rel=1e-9)
+    turn = np.degrees(np.arctan2(b[1], b[0]) - np.arctan2(a[1], a[0]))
+    assert turn == pytest.approx(4.3, abs=0.05)
 
 
 def test_vo_is_seeded(motion):

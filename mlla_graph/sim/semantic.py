@@ -3,19 +3,22 @@
 For each frame, the landmarks in front of the camera within stereo range and about inside
 the field of view are the *candidates*. A candidate is *visible* when
 
-* the sight line from the camera centre to its visible point clears the terrain (DEM)
-  and passes through no nearer rock (ray-ellipsoid test; a rock never hides itself). The
-  visible point of a crater is its centre on the rim plane, so a rimmed crater's own rim
-  hides it unless the camera looks down into it (paper §3.2: "the rover must see it over
-  a hill"); that of a rock is the middle of its exposed (unburied) height;
+* the sight line from the camera centre to its visible point clears the terrain (the
+  DEM as ``Terrain.line_of_sight_clear`` sees it) and passes through no nearer rock
+  (ray-ellipsoid test; a rock never hides itself). The visible point of a crater is its
+  centre on the rim plane, so a rimmed crater's own near rim crest (tested explicitly,
+  as the DEM sampling could step over it) hides it unless the camera looks down into it
+  (paper §3.2: "the rover must see it over a hill"); that of a rock is the middle of its
+  exposed (unburied) height;
 * for a crater, the sight line rises at least ``min_crater_view_elevation_deg`` over
   the rim plane (a crater seen at grazing angle is invisible);
-* its bounding box, the projection of its 3D extent (the rim circle of a crater, the
-  exposed surface of a rock's ellipsoid) clipped to the image, is at least
-  ``min_box_px`` wide.
+* its noiseless bounding box, the projection of its 3D extent clipped to the image, is
+  at least ``min_box_px`` wide. A crater's box is the exact box of its rim circle (from
+  32 rim points where the circle reaches behind the camera); a rock's comes from points
+  on the exposed part of its ellipsoid (24 azimuths x 7 elevations, so up to ~1 % small).
 
-A box is *partial* when it touches the image border, or when part of the extent lies
-outside the image or behind the camera.
+A box is *partial* when the reported (noisy) box touches the image border, or when part
+of the extent lies outside the image or behind the camera.
 
 Measurements: the raw stereo range (``StereoModel.measure_depth`` of the centre's depth,
 scaled to the Euclidean range along the bearing, not bias-corrected; NaN disparities
@@ -38,19 +41,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import DetectorConfig
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 from mlla_graph.world.scene import Scene
+from mlla_graph.world.terrain import Terrain
 
-# Samples of the projected extent: the rim circle of a crater; azimuths x elevations
-# (from the ground line to the top) of a rock's exposed ellipsoid surface.
-_RIM_SAMPLES = 32
+# Samples of the projected extent where no exact box is computed: the unit rim circle of
+# a crater reaching behind the camera; azimuths x elevations (from the ground line to the
+# top) of a rock's exposed ellipsoid surface.
+_RIM_PHI = np.linspace(0.0, 2.0 * np.pi, 32, endpoint=False)
+_RIM_RING = np.stack([np.cos(_RIM_PHI), np.sin(_RIM_PHI), np.zeros_like(_RIM_PHI)], axis=1)
 _ROCK_AZIMUTHS = 24
-_ROCK_ELEVATIONS = 9
+_ROCK_ELEVATIONS = 7
 # The sight-line test stops this far (horizontally) short of the visible point [m], plus
 # a rock's largest horizontal semi-axis (the ground under the rock).
 LOS_END_SKIP_M = 0.3
@@ -62,7 +67,10 @@ _FP_CONF_RANGE = (0.3, 0.9)
 # False-positive boxes: width U(min_box_px, _FP_MAX_WIDTH_PX), height = width * U(range).
 _FP_MAX_WIDTH_PX = 40.0
 _FP_HEIGHT_RATIO = (0.2, 1.0)
-_N_CLASSES = len(LandmarkClass)
+_CLASSES = tuple(LandmarkClass)
+_N_CLASSES = len(_CLASSES)
+# Cell size of the grid prefilter [m].
+_CELL_M = 10.0
 
 
 class _SceneGeometry:
@@ -79,18 +87,22 @@ class _SceneGeometry:
         self.semi_axes = 0.5 * lm.size_m
         # Radius of a sphere about the centre that holds the landmark's extent.
         self.extent_radius = np.where(self.is_rock, self.semi_axes.max(axis=1), 0.5 * lm.size_m[:, 0])
-        self.tree = cKDTree(self.centre)
+        # Coarse grid prefilter: landmarks binned in _CELL_M cells, each cell with a bounding
+        # sphere that holds the extents of its landmarks.
+        cell_xy = np.floor((self.centre[:, :2] - self.centre[:, :2].min(axis=0)) / _CELL_M).astype(np.int64)
+        _, self.cell_index = np.unique(cell_xy[:, 0] * (cell_xy[:, 1].max() + 1) + cell_xy[:, 1], return_inverse=True)
+        n_cells = int(self.cell_index.max()) + 1
+        lo = np.full((n_cells, 3), np.inf)
+        hi = np.full((n_cells, 3), -np.inf)
+        np.minimum.at(lo, self.cell_index, self.centre)
+        np.maximum.at(hi, self.cell_index, self.centre)
+        self.cell_centre = 0.5 * (lo + hi)
+        self.cell_radius = np.zeros(n_cells)
+        reach = np.linalg.norm(self.centre - self.cell_centre[self.cell_index], axis=1) + self.extent_radius
+        np.maximum.at(self.cell_radius, self.cell_index, reach)
 
-        n_crater = int(np.count_nonzero(~self.is_rock))
-        self.sub_index = np.zeros(len(lm), dtype=np.int64)  # index within its crater or rock block
-        self.sub_index[~self.is_rock] = np.arange(n_crater)
-        self.sub_index[self.is_rock] = np.arange(len(lm) - n_crater)
-
-        crater_c = self.centre[~self.is_rock]
-        crater_r = self.semi_axes[~self.is_rock, 0]
-        phi = np.linspace(0.0, 2.0 * np.pi, _RIM_SAMPLES, endpoint=False)
-        ring = np.stack([np.cos(phi), np.sin(phi), np.zeros_like(phi)], axis=1)
-        self.crater_extent = crater_c[:, None, :] + crater_r[:, None, None] * ring[None, :, :]
+        self.rock_index = np.zeros(len(lm), dtype=np.int64)  # row in rock_extent of a rock
+        self.rock_index[self.is_rock] = np.arange(np.count_nonzero(self.is_rock))
 
         rock_c = self.centre[self.is_rock]
         rock_a = self.semi_axes[self.is_rock]
@@ -105,7 +117,7 @@ class _SceneGeometry:
         shape = (len(rock_c), _ROCK_ELEVATIONS, _ROCK_AZIMUTHS)
         unit = np.stack(
             [cos_el * np.cos(az), cos_el * np.sin(az), np.broadcast_to(sin_el, shape)], axis=-1
-        ).reshape(len(rock_c), -1, 3)
+        ).reshape(len(rock_c), _ROCK_ELEVATIONS * _ROCK_AZIMUTHS, 3)
         self.rock_extent = rock_c[:, None, :] + rock_a[:, None, :] * unit
 
         # Visible point: crater centre on the rim plane; middle of a rock's exposed height.
@@ -131,40 +143,102 @@ def _check_inputs(times_s, R_BtoG, p_BinG) -> tuple[np.ndarray, np.ndarray, np.n
     return t, R, p
 
 
-def _query_sphere(camera: PinholeCamera, max_range_m: float) -> tuple[float, float]:
-    """(distance along the optical axis, radius) of a sphere holding the camera's view cone
-    cut at max_range_m: the cone of half-angle theta to the farthest image corner."""
+def _view_half_angle(camera: PinholeCamera) -> float:
+    """Half-angle [rad] of the cone about the optical axis through the farthest image corner."""
     du = max(camera.cx_px, camera.width_px - camera.cx_px)
     dv = max(camera.cy_px, camera.height_px - camera.cy_px)
-    cos_theta = math.cos(math.atan(math.hypot(du, dv) / camera.focal_px))
-    offset = max_range_m / (2.0 * cos_theta)
-    if offset >= max_range_m:
-        return 0.0, max_range_m
-    return offset, offset
+    return math.atan(math.hypot(du, dv) / camera.focal_px)
+
+
+def _near_landmarks(geo: _SceneGeometry, p_CinG: np.ndarray, axis_G: np.ndarray, half_angle: float, max_range_m: float):
+    """Indices (sorted) of the landmarks in grid cells whose bounding sphere meets the view
+    cone (apex p_CinG, unit axis axis_G, half_angle) cut at max_range_m. The cone is
+    widened by twice a sphere's angular radius, more than the candidate test's pixel
+    margin (extent / depth, at most 1 / cos(half_angle) times the angular radius) needs."""
+    v = geo.cell_centre - p_CinG
+    dist = np.linalg.norm(v, axis=1)
+    r = geo.cell_radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        angle = np.arccos(np.clip(v @ axis_G / dist, -1.0, 1.0))
+        widen = np.arcsin(np.clip(2.0 * r / dist, 0.0, 1.0))
+    ok = (dist <= max_range_m + r) & ((dist <= r) | (angle <= half_angle + widen))
+    return np.flatnonzero(ok[geo.cell_index])
 
 
 def _boxes(extent_G: np.ndarray, R_CtoG: np.ndarray, p_CinG: np.ndarray, camera: PinholeCamera):
-    """Raw boxes (M, 4) of extent samples (M, S, 3) in G, and whether part of each extent
-    is behind the camera or outside the image (M,)."""
+    """Raw boxes (M, 4) of extent samples (M, S, 3) in G (NaN where no sample is in front
+    of the camera), and whether part of each extent is behind the camera or outside the
+    image (M,)."""
     pts_C = (extent_G - p_CinG) @ R_CtoG
     z = pts_C[..., 2]
     front = z > _MIN_DEPTH_M
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.where(front, camera.focal_px * pts_C[..., 0] / z + camera.cx_px, np.nan)
-        v = np.where(front, camera.focal_px * pts_C[..., 1] / z + camera.cy_px, np.nan)
-    any_front = front.any(axis=1)
-    box = np.full((len(extent_G), 4), np.nan)
-    if np.any(any_front):
-        f = any_front
-        box[f] = np.stack([np.nanmin(u[f], 1), np.nanmin(v[f], 1), np.nanmax(u[f], 1), np.nanmax(v[f], 1)], axis=1)
-    cut = (
-        ~front.all(axis=1)
-        | (box[:, 0] < 0.0)
-        | (box[:, 1] < 0.0)
-        | (box[:, 2] > camera.width_px)
-        | (box[:, 3] > camera.height_px)
+    inv_z = camera.focal_px / np.where(front, z, 1.0)
+    u = pts_C[..., 0] * inv_z + camera.cx_px
+    v = pts_C[..., 1] * inv_z + camera.cy_px
+    box = np.stack(
+        [
+            np.where(front, u, np.inf).min(axis=1),
+            np.where(front, v, np.inf).min(axis=1),
+            np.where(front, u, -np.inf).max(axis=1),
+            np.where(front, v, -np.inf).max(axis=1),
+        ],
+        axis=1,
     )
-    return box, cut
+    box[~front.any(axis=1)] = np.nan
+    return box, ~front.all(axis=1) | _beyond_image(box, camera)
+
+
+def _beyond_image(box: np.ndarray, camera: PinholeCamera) -> np.ndarray:
+    """(M,) True where a raw box (M, 4) reaches outside the image."""
+    return (box[:, 0] < 0.0) | (box[:, 1] < 0.0) | (box[:, 2] > camera.width_px) | (box[:, 3] > camera.height_px)
+
+
+def _circle_boxes(centre_C: np.ndarray, radius: np.ndarray, R_CtoG: np.ndarray, camera: PinholeCamera):
+    """Exact raw boxes (M, 4) of horizontal circles (centres (M, 3) in C, radii (M,)), and
+    (M,) True where the whole circle is in front of the camera (elsewhere the box is NaN).
+
+    On the circle c + r (cos phi e1 + sin phi e2), with e1, e2 the G x and y axes in C,
+    a ratio X / Z = (a0 + a1 cos + a2 sin) / (b0 + b1 cos + b2 sin) is stationary where
+    A cos phi + B sin phi + C = 0, A = a2 b0 - a0 b2, B = a0 b1 - a1 b0, C = a2 b1 - a1 b2.
+    """
+    e1, e2 = R_CtoG[0, :], R_CtoG[1, :]
+    r = radius[:, None]
+    b0, b1, b2 = centre_C[:, 2:3], r * e1[2], r * e2[2]
+    whole = (b0[:, 0] - np.hypot(b1[:, 0], b2[:, 0])) > _MIN_DEPTH_M
+    lo_hi = []
+    for axis, c_px in ((0, camera.cx_px), (1, camera.cy_px)):
+        a0, a1, a2 = centre_C[:, axis : axis + 1], r * e1[axis], r * e2[axis]
+        A, B, C = a2 * b0 - a0 * b2, a0 * b1 - a1 * b0, a2 * b1 - a1 * b2
+        rho = np.hypot(A, B)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            half = np.arccos(np.clip(np.where(rho > 0, -C / rho, 1.0), -1.0, 1.0))
+        phi = np.arctan2(B, A) + np.concatenate([half, -half], axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = (a0 + a1 * np.cos(phi) + a2 * np.sin(phi)) / (b0 + b1 * np.cos(phi) + b2 * np.sin(phi))
+        lo_hi.append((camera.focal_px * ratio.min(axis=1) + c_px, camera.focal_px * ratio.max(axis=1) + c_px))
+    box = np.column_stack([lo_hi[0][0], lo_hi[1][0], lo_hi[0][1], lo_hi[1][1]])
+    box[~whole] = np.nan
+    return box, whole
+
+
+def _possible_occluders(geo: _SceneGeometry, near: np.ndarray, xyz_near: np.ndarray, targets_C: np.ndarray) -> np.ndarray:
+    """Rocks among ``near`` (centres at camera coordinates ``xyz_near``) whose bounding
+    sphere can meet a sight line from the camera to a target point (``targets_C``, camera
+    coordinates): nearer than the farthest target and, for a sphere wholly in front of the
+    camera, with a footprint in normalised image coordinates that overlaps the targets'
+    (a sight line keeps one normalised coordinate along its length)."""
+    r = geo.extent_radius[near]
+    x, y, z = xyz_near[:, 0], xyz_near[:, 1], xyz_near[:, 2]
+    ok = geo.is_rock[near] & (z + r > 0.0) & (np.linalg.norm(xyz_near, axis=1) - r < np.linalg.norm(targets_C, axis=1).max())
+    if np.all(targets_C[:, 2] > 0.0):
+        ahead = z > r
+        for c, t in ((x, targets_C[:, 0] / targets_C[:, 2]), (y, targets_C[:, 1] / targets_C[:, 2])):
+            # Over the sphere's bounding box, c'/z' lies in [(c - r)/(z -/+ r), (c + r)/(z -/+ r)].
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lo = np.minimum((c - r) / (z - r), (c - r) / (z + r))
+                hi = np.maximum((c + r) / (z - r), (c + r) / (z + r))
+            ok &= ~ahead | ((hi >= t.min()) & (lo <= t.max()))
+    return near[ok]
 
 
 def _rock_occluded(
@@ -229,24 +303,25 @@ def simulate_frames(
     """
     if not isinstance(scene, Scene):
         raise ValueError(f"simulate_frames needs a Scene, got {type(scene).__name__}")
+    if not isinstance(camera, PinholeCamera) or not isinstance(stereo, StereoModel):
+        raise ValueError("simulate_frames needs a PinholeCamera and a StereoModel")
+    if not isinstance(det_cfg, DetectorConfig):
+        raise ValueError(f"simulate_frames needs a DetectorConfig, got {type(det_cfg).__name__}")
+    if not los_step_m > 0:
+        raise ValueError(f"los_step_m must be positive, got {los_step_m}")
     t_all, R_all, p_all = _check_inputs(times_s, R_BtoG, p_BinG)
     geo = _SceneGeometry(scene)
-    offset, radius = _query_sphere(camera, stereo.max_range_m)
-    radius += float(geo.extent_radius.max()) + 1.0
+    half_angle = _view_half_angle(camera)
     sin_min_elev = math.sin(math.radians(det_cfg.min_crater_view_elevation_deg))
     w_px, h_px, f_px = float(camera.width_px), float(camera.height_px), camera.focal_px
 
     frames = []
     for t_s, R_BG, p_BG in zip(t_all, R_all, p_all):
         R_CtoG, p_CinG = camera.pose_in_G(R_BG, p_BG)
-        near = np.asarray(geo.tree.query_ball_point(p_CinG + offset * R_CtoG[:, 2], radius, return_sorted=True), dtype=np.int64)
-        if len(near) == 0:
-            frames.append(Frame(t_s=float(t_s), detections=()))
-            continue
-        d_G = geo.centre[near] - p_CinG
-        d_C = d_G @ R_CtoG
-        dist = np.linalg.norm(d_G, axis=1)
+        near = _near_landmarks(geo, p_CinG, R_CtoG[:, 2], half_angle, stereo.max_range_m)
+        d_C = (geo.centre[near] - p_CinG) @ R_CtoG
         z = d_C[:, 2]
+        dist = np.linalg.norm(d_C, axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             u_c = f_px * d_C[:, 0] / z + camera.cx_px
             v_c = f_px * d_C[:, 1] / z + camera.cy_px
@@ -261,62 +336,110 @@ def simulate_frames(
             & (v_c <= h_px + margin)
         )
         cand = near[is_cand]
-        # Stereo noise for every candidate (independent of the detector settings).
+        # Stereo noise for every candidate, before any detector-dependent test.
         depth_raw = stereo.measure_depth(z[is_cand], rng_stereo)
-        range_raw = depth_raw * np.sqrt(1.0 + (d_C[is_cand, 0] / z[is_cand]) ** 2 + (d_C[is_cand, 1] / z[is_cand]) ** 2)
-
-        keep = np.isfinite(range_raw)
-        crater = ~geo.is_rock[cand]
-        sin_elev = (p_CinG[2] - geo.centre[cand, 2]) / dist[is_cand]
-        keep &= ~crater | (sin_elev >= sin_min_elev)
-
-        # Upper bound of the box width (bounding sphere, off-axis stretch < 2): skip the
-        # exact box of landmarks that cannot reach min_box_px.
-        ext = geo.extent_radius[cand]
-        z_cand = z[is_cand]
-        with np.errstate(divide="ignore"):
-            width_bound = np.where(z_cand > ext, 4.0 * f_px * ext / (z_cand - ext), np.inf)
-        keep &= width_bound >= det_cfg.min_box_px
-
-        box = np.full((len(cand), 4), np.nan)
-        cut = np.zeros(len(cand), dtype=bool)
-        for mask, extent in ((crater & keep, geo.crater_extent), (~crater & keep, geo.rock_extent)):
-            if np.any(mask):
-                box[mask], cut[mask] = _boxes(extent[geo.sub_index[cand[mask]]], R_CtoG, p_CinG, camera)
-        with np.errstate(invalid="ignore"):
-            box = np.column_stack(
-                [np.clip(box[:, 0], 0, w_px), np.clip(box[:, 1], 0, h_px), np.clip(box[:, 2], 0, w_px), np.clip(box[:, 3], 0, h_px)]
-            )
-            keep &= (box[:, 2] - box[:, 0] >= det_cfg.min_box_px) & (box[:, 3] > box[:, 1])
-
-        sel = np.flatnonzero(keep)
-        if len(sel):
-            clear = scene.terrain.line_of_sight_clear(
-                p_CinG, geo.visible_point[cand[sel]], step_m=los_step_m, end_skip_m=geo.end_skip[cand[sel]]
-            )
-            sel = sel[clear]
-        if len(sel):
-            occ = near[geo.is_rock[near] & (z + geo.extent_radius[near] > 0.0)]
-            hidden = _rock_occluded(
-                geo.visible_point[cand[sel]],
-                geo.id[cand[sel]],
-                p_CinG,
-                geo.centre[occ],
-                geo.semi_axes[occ],
-                geo.extent_radius[occ],
-                geo.id[occ],
-            )
-            sel = sel[~hidden]
-
-        frames.append(
-            Frame(
-                t_s=float(t_s),
-                detections=_detect(
-                    geo.cls[cand[sel]], geo.id[cand[sel]], box[sel], cut[sel], range_raw[sel], camera, stereo, det_cfg, rng_detector
-                ),
-            )
+        range_raw = depth_raw * dist[is_cand] / z[is_cand]
+        sel, box, cut = _visible(
+            geo, scene.terrain, cand, np.isfinite(range_raw), d_C[is_cand], dist[is_cand], near, d_C,
+            R_CtoG, p_CinG, camera, det_cfg, sin_min_elev, los_step_m,
         )
+        detections = _detect(
+            geo.cls[cand[sel]], geo.id[cand[sel]], box, cut, range_raw[sel], camera, stereo, det_cfg, rng_detector
+        )
+        frames.append(Frame(t_s=float(t_s), detections=detections))
     return frames
+
+
+def _visible(
+    geo: _SceneGeometry,
+    terrain: Terrain,
+    cand: np.ndarray,
+    keep: np.ndarray,
+    xyz_cand: np.ndarray,
+    dist_cand: np.ndarray,
+    near: np.ndarray,
+    xyz_near: np.ndarray,
+    R_CtoG: np.ndarray,
+    p_CinG: np.ndarray,
+    camera: PinholeCamera,
+    det_cfg: DetectorConfig,
+    sin_min_elev: float,
+    los_step_m: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which candidates (landmark indices ``cand``, pre-selected by ``keep``) are visible:
+    indices into ``cand``, their clipped boxes (M, 4) and extent-cut flags (M,).
+    Cheap per-landmark tests first, then sight lines, and boxes only for what is seen."""
+    w_px, h_px, f_px = float(camera.width_px), float(camera.height_px), camera.focal_px
+    crater = ~geo.is_rock[cand]
+    keep = keep & (~crater | ((p_CinG[2] - geo.centre[cand, 2]) / dist_cand >= sin_min_elev))
+    # Drop landmarks that cannot reach min_box_px: the image width of the bounding sphere
+    # (radius r, centre at camera x, z; rho = |(x, z)|) is 2 f r sqrt(rho^2 - r^2) /
+    # (z^2 - r^2) while z > r, and the landmark lies inside it.
+    r = geo.extent_radius[cand]
+    x_c, z_c = xyz_cand[:, 0], xyz_cand[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        width_bound = np.where(
+            z_c > r, 2.0 * f_px * r * np.sqrt(x_c * x_c + z_c * z_c - r * r) / (z_c * z_c - r * r), np.inf
+        )
+    keep &= width_bound >= det_cfg.min_box_px
+
+    # A rimmed crater's own near rim crest hides its centre unless the sight line passes
+    # above the crest (the camera looks down into the crater).
+    rimmed = np.flatnonzero(keep & (geo.cls[cand] == LandmarkClass.CRATER_RIMMED))
+    if len(rimmed):
+        c = geo.centre[cand[rimmed]]
+        rim_r = geo.semi_axes[cand[rimmed], 0]
+        off = p_CinG[:2] - c[:, :2]
+        horiz = np.hypot(off[:, 0], off[:, 1])
+        outside = horiz > rim_r
+        frac = np.where(outside, rim_r / np.maximum(horiz, 1e-12), 0.0)
+        crest_h = terrain.grid_height(c[:, 0] + off[:, 0] * frac, c[:, 1] + off[:, 1] * frac)
+        ray_z = c[:, 2] + (p_CinG[2] - c[:, 2]) * frac
+        keep[rimmed[outside & (ray_z < crest_h)]] = False
+
+    sel = np.flatnonzero(keep)
+    if len(sel):
+        clear = terrain.line_of_sight_clear(
+            p_CinG, geo.visible_point[cand[sel]], step_m=los_step_m, end_skip_m=geo.end_skip[cand[sel]]
+        )
+        sel = sel[clear]
+    if len(sel):
+        targets = geo.visible_point[cand[sel]]
+        occ = _possible_occluders(geo, near, xyz_near, (targets - p_CinG) @ R_CtoG)
+        hidden = _rock_occluded(
+            targets,
+            geo.id[cand[sel]],
+            p_CinG,
+            geo.centre[occ],
+            geo.semi_axes[occ],
+            geo.extent_radius[occ],
+            geo.id[occ],
+        )
+        sel = sel[~hidden]
+    # Boxes of the visible ones: exact for a crater rim wholly in front of the camera,
+    # else from extent samples; then clipped to the image and the min_box_px test.
+    box = np.full((len(sel), 4), np.nan)
+    cut = np.zeros(len(sel), dtype=bool)
+    is_crater = crater[sel]
+    craters = np.flatnonzero(is_crater)
+    if len(craters):
+        ci = cand[sel[craters]]
+        box[craters], whole = _circle_boxes(xyz_cand[sel[craters]], geo.semi_axes[ci, 0], R_CtoG, camera)
+        cut[craters] = _beyond_image(box[craters], camera)
+        sampled = craters[~whole]
+        if len(sampled):
+            si = cand[sel[sampled]]
+            rim = geo.centre[si, None, :] + geo.semi_axes[si, 0, None, None] * _RIM_RING[None]
+            box[sampled], cut[sampled] = _boxes(rim, R_CtoG, p_CinG, camera)
+    rocks = np.flatnonzero(~is_crater)
+    if len(rocks):
+        box[rocks], cut[rocks] = _boxes(geo.rock_extent[geo.rock_index[cand[sel[rocks]]]], R_CtoG, p_CinG, camera)
+    with np.errstate(invalid="ignore"):
+        box = np.column_stack(
+            [np.clip(box[:, 0], 0, w_px), np.clip(box[:, 1], 0, h_px), np.clip(box[:, 2], 0, w_px), np.clip(box[:, 3], 0, h_px)]
+        )
+        big = (box[:, 2] - box[:, 0] >= det_cfg.min_box_px) & (box[:, 3] > box[:, 1])
+    return sel[big], box[big], cut[big]
 
 
 def _detect(
@@ -376,24 +499,19 @@ def _detect(
     all_partial = np.concatenate([partial[kept], fp_partial])
     all_id = np.concatenate([ids[kept], np.full(n_fp, -1, dtype=np.int64)])
     order = np.lexsort((all_box[:, 1] + all_box[:, 3], all_box[:, 0] + all_box[:, 2]))
-    classes = list(LandmarkClass)
+    classes = [_CLASSES[c] for c in all_cls[order].tolist()]
+    boxes = list(map(tuple, all_box[order].tolist()))
     return tuple(
-        Detection(
-            cls=classes[c],
-            bbox_px=tuple(b),
-            confidence=cf,
-            range_m=r,
-            size_m=s,
-            partial=pa,
-            true_id=i,
-        )
-        for c, b, cf, r, s, pa, i in zip(
-            all_cls[order].tolist(),
-            all_box[order].tolist(),
-            all_conf[order].tolist(),
-            all_range[order].tolist(),
-            all_size[order].tolist(),
-            all_partial[order].tolist(),
-            all_id[order].tolist(),
-        )
+        [
+            Detection(cls=c, bbox_px=b, confidence=cf, range_m=r, size_m=sz, partial=pa, true_id=i)
+            for c, b, cf, r, sz, pa, i in zip(
+                classes,
+                boxes,
+                all_conf[order].tolist(),
+                all_range[order].tolist(),
+                all_size[order].tolist(),
+                all_partial[order].tolist(),
+                all_id[order].tolist(),
+            )
+        ]
     )

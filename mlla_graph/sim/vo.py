@@ -58,8 +58,8 @@ def simulate_vo(
     """One relative-pose measurement per consecutive pair of keyframe ``times``.
 
     Draws one (N-1, 6) standard-normal array (rows: dtheta_x, _y, _z, dp_x, _y, _z) when
-    ``noise``; ``noise=False`` returns the true relative poses (with the same ``cov``) and
-    draws nothing.
+    ``noise``; ``noise=False`` returns the true relative poses (no systematic errors either,
+    with the same ``cov``) and draws nothing.
     """
     times = np.asarray(times, dtype=float)
     if times.ndim != 1 or len(times) < 2 or np.any(np.diff(times) <= 0):
@@ -68,8 +68,9 @@ def simulate_vo(
     p = motion.position(times)
     R_B1toB0 = np.einsum("nji,njk->nik", R[:-1], R[1:])
     p_B1inB0 = np.einsum("nji,nj->ni", R[:-1], p[1:] - p[:-1])
-    bias = (1.0 + cfg.scale_error) * Rotation.from_euler("z", cfg.heading_error_deg, degrees=True).as_matrix()
-    p_B1inB0 = p_B1inB0 @ bias.T
+    if noise:
+        bias = (1.0 + cfg.scale_error) * Rotation.from_euler("z", cfg.heading_error_deg, degrees=True).as_matrix()
+        p_B1inB0 = p_B1inB0 @ bias.T
     sig_rot, sig_trans = vo_sigmas(distance_travelled(motion, times[:-1], times[1:]), cfg)
     sigmas = np.column_stack([np.repeat(sig_rot[:, None], 3, axis=1), np.repeat(sig_trans[:, None], 3, axis=1)])
     xi = sigmas * rng.standard_normal(sigmas.shape) if noise else np.zeros_like(sigmas)

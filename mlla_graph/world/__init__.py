@@ -1,0 +1,1 @@
+"""The simulated scene: terrain (DEM), true landmarks (craters, rocks) and the orbital map."""
