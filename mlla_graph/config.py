@@ -25,6 +25,7 @@ class _Section(BaseModel):
 
 
 class SceneConfig(_Section):
+    """The synthetic 250 m x 250 m lunar scene (paper §3.1)."""
     size_m: Vec2 = Field((250.0, 250.0), description="scene extent east x north, centred on the origin [m]")
     dem_spacing_m: float = Field(0.5, gt=0, description="DEM grid spacing [m]")
     relief_rms_m: float = Field(1.2, ge=0, description="RMS height of the gentle relief [m]")
@@ -34,14 +35,15 @@ class SceneConfig(_Section):
 
 
 class CraterConfig(_Section):
+    """Craters: power-law size-frequency near the lunar equilibrium density."""
     equilibrium_coeff_per_m2: float = Field(
         0.0794, ge=0,
-        description="cumulative density N(>=D) = coeff * D^-slope per m^2, D in m (lunar equilibrium 10^-1.1 km^-2 at D in km)",
+        description="cumulative density N(>=D) = coeff * D^-slope [1/m^2], D in m (lunar equilibrium: 10^-1.1 per km^2 with D in km)",
     )
     density_fraction: float = Field(1.0, ge=0, description="fraction of the equilibrium density [-]")
     slope_index: float = Field(2.0, gt=0, description="cumulative size-frequency slope [-]")
-    min_diameter_m: float = Field(1.0, gt=0)
-    max_diameter_m: float = Field(30.0, gt=0)
+    min_diameter_m: float = Field(1.0, gt=0, description="smallest crater in the scene [m] (issue: sizes ~1-30 m)")
+    max_diameter_m: float = Field(30.0, gt=0, description="largest crater in the scene [m]")
     rimmed_fraction: float = Field(0.5, ge=0, le=1, description="fraction of craters with a raised rim [-]")
     depth_to_diameter: float = Field(0.1, ge=0, description="bowl depth over diameter [-]")
     rim_height_to_diameter: float = Field(0.03, ge=0, description="rim height over diameter, rimmed craters [-]")
@@ -54,11 +56,12 @@ class CraterConfig(_Section):
 
 
 class RockConfig(_Section):
-    density_per_m2: float = Field(0.02, ge=0, description="rocks with size >= min_size_m per m^2")
+    """Rocks: ellipsoids with power-law sizes, clustered in fields."""
+    density_per_m2: float = Field(0.02, ge=0, description="rocks with size >= min_size_m [1/m^2] (chosen: sparse, paper §3.1)")
     slope_index: float = Field(2.5, gt=0, description="cumulative size-frequency slope [-]")
-    min_size_m: float = Field(0.2, gt=0)
-    max_size_m: float = Field(3.0, gt=0)
-    n_fields: int = Field(6, ge=0, description="number of rock fields (clusters)")
+    min_size_m: float = Field(0.2, gt=0, description="smallest rock (horizontal extent) [m] (issue: ~0.2-3 m)")
+    max_size_m: float = Field(3.0, gt=0, description="largest rock [m]")
+    n_fields: int = Field(6, ge=0, description="number of rock fields (clusters) [-]")
     field_radius_m: float = Field(15.0, gt=0, description="1-sigma radius of a rock field [m]")
     fraction_in_fields: float = Field(0.7, ge=0, le=1, description="fraction of rocks placed in fields [-]")
     aspect_y_range: Vec2 = Field((0.6, 1.0), description="size_y / size_x range [-]")
@@ -73,6 +76,7 @@ class RockConfig(_Section):
 
 
 class OrbitalMapConfig(_Section):
+    """The prior orbital landmark map (1 m GSD) and its correlated error (paper eq. 9)."""
     min_crater_diameter_m: float = Field(2.0, gt=0, description="smallest crater resolved at 1 m GSD [m]")
     min_rock_size_m: float = Field(1.0, gt=0, description="smallest rock resolved at 1 m GSD, helped by its shadow [m]")
     sigma_m: Vec3 = Field((0.5, 0.5, 0.5), description="per-axis map position error sigma [m] (paper eq. 9, footnote 1)")
@@ -82,8 +86,9 @@ class OrbitalMapConfig(_Section):
 
 
 class TrajectoryConfig(_Section):
-    source: Literal["spline", "tum"] = "spline"
-    tum_file: str | None = Field(None, description="TUM trajectory (t x y z qx qy qz qw) when source = tum")
+    """The commanded 241 m traverse at ~1 m/s (paper §4)."""
+    source: Literal["spline", "tum"] = Field("spline", description="commanded spline over the terrain, or a TUM file")
+    tum_file: str | None = Field(None, description="TUM trajectory file (t x y z qx qy qz qw, SI units) when source = tum")
     length_m: float = Field(241.0, gt=0, description="horizontal path length [m]")
     speed_mps: float = Field(1.0, gt=0, description="cruise speed [m/s]")
     ramp_s: float = Field(3.0, ge=0, description="smooth start/stop duration [s]")
@@ -108,6 +113,7 @@ class TrajectoryConfig(_Section):
 
 
 class ImuConfig(_Section):
+    """IMU model, paper eq. 1 (Table 1 was lost: noise densities chosen, tactical grade)."""
     rate_hz: float = Field(200.0, gt=0, description="sample rate [Hz] (paper §3.1.1)")
     accel_noise_density: float = Field(4.9e-4, ge=0, description="white noise [m/s^2/sqrt(Hz)] (chosen: 50 ug/sqrt(Hz), tactical grade)")
     gyro_noise_density: float = Field(1.45e-5, ge=0, description="white noise [rad/s/sqrt(Hz)] (chosen: ARW 0.05 deg/sqrt(h))")
@@ -126,9 +132,10 @@ class ImuConfig(_Section):
 
 
 class CameraConfig(_Section):
-    width_px: int = Field(640, gt=0)
-    height_px: int = Field(480, gt=0)
-    hfov_deg: float = Field(60.0, gt=0, lt=180)
+    """Left camera of the stereo pair (paper §3.1)."""
+    width_px: int = Field(640, gt=0, description="image width [px] (paper §3.1)")
+    height_px: int = Field(480, gt=0, description="image height [px] (paper §3.1)")
+    hfov_deg: float = Field(60.0, gt=0, lt=180, description="horizontal field of view [deg] (paper §3.1)")
     pixel_pitch_m: float = Field(24e-6, gt=0, description="pixel pitch [m] (paper §3.1)")
     p_CinB_m: Vec3 = Field((0.5, 1.25, 0.075), description="left camera lever arm in B [m] (paper t^B_BC)")
     tilt_down_deg: float = Field(0.0, description="camera pitch below the body x axis [deg]")
@@ -140,6 +147,7 @@ class CameraConfig(_Section):
 
 
 class StereoConfig(_Section):
+    """Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py)."""
     baseline_m: float = Field(1.0, gt=0, description="stereo baseline B [m] (chosen: with disparity_sigma_px 0.5 gives the paper's sigma_z = Z^2 P / (2 f))")
     disparity_sigma_px: float = Field(0.5, gt=0, description="disparity noise sigma_d [px]")
     min_range_m: float = Field(1.6, gt=0, description="nearest usable stereo range [m] (paper §3.1.1)")
@@ -154,6 +162,7 @@ class StereoConfig(_Section):
 
 
 class DetectorConfig(_Section):
+    """Detector error injection on the semantic camera (omission, commission, confusion)."""
     omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
     commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")
     class_confusion: float = Field(0.0, ge=0, le=1, description="probability a detection gets a wrong class [-]")
@@ -166,6 +175,7 @@ class DetectorConfig(_Section):
 
 
 class VoConfig(_Section):
+    """Simulated visual odometry standing in for the VINS/SLAM front end."""
     keyframe_interval_s: float = Field(1.0, gt=0, description="time between visual-odometry keyframes [s]")
     trans_sigma_per_m: float = Field(0.02, ge=0, description="translation sigma per axis per metre travelled [-] (calibrated later)")
     rot_sigma_deg_per_m: float = Field(0.02, ge=0, description="rotation sigma per axis per metre travelled [deg/m]")
@@ -184,6 +194,7 @@ class VoConfig(_Section):
 
 
 class InitialConfig(_Section):
+    """Sigmas of the estimators' initial state (truth perturbed by them)."""
     sigma_pos_m: Vec3 = Field((0.05, 0.05, 0.05), description="initial position sigma [m]")
     sigma_att_deg: Vec3 = Field((0.05, 0.05, 0.2), description="initial attitude sigma about G x, y, z [deg]")
     sigma_vel_mps: Vec3 = Field((0.01, 0.01, 0.01), description="initial velocity sigma [m/s]")
@@ -194,6 +205,7 @@ class InitialConfig(_Section):
 
 
 class MllaConfig(_Section):
+    """The MLLA matcher (paper §3.2-3.5, Alg. 1-3)."""
     detectable_area: Literal["sector", "circle"] = Field("sector", description="sector ahead of the camera, or a full circle (paper §1)")
     sector_fov_deg: float = Field(60.0, gt=0, le=360, description="opening angle of the detectable sector [deg]")
     sector_range_m: float = Field(150.0, gt=0, description="radius of the detectable area [m]")
@@ -221,11 +233,17 @@ class MllaConfig(_Section):
     )
     ambiguity_ratio: float = Field(3.0, ge=1, description="reject when best / second-best likelihood is below this [-]")
     joint_assignment: bool = Field(True, description="assign a frame's detections jointly (no landmark used twice)")
+    unmapped_test: bool = Field(
+        True,
+        description="reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark "
+        "too small for the map (the crater/rock size-frequency laws below the orbital map's limits)",
+    )
     reprojection_gate_px: float = Field(20.0, gt=0, description="stage-1 geometric consistency gate [px]")
     min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
 
 
 class EkfConfig(_Section):
+    """Error-state EKF (paper §3.6.2)."""
     fix_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)")
     pose_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of PnP pose fixes, 6 dof [-]")
     vo_gate_probability: float = Field(0.9999, gt=0, lt=1, description="chi-square gate of visual-odometry updates, 6 dof [-]")
@@ -235,6 +253,7 @@ class EkfConfig(_Section):
 
 
 class GraphConfig(_Section):
+    """GTSAM factor graph (paper §3.6.1)."""
     keyframe_interval_s: float = Field(
         1.0, gt=0,
         description="time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer "
@@ -247,7 +266,17 @@ class GraphConfig(_Section):
     )
     fix_batch_size: int = Field(5, ge=1, description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]")
     huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)")
+    absolute_form: Literal["landmarks", "fixes"] = Field(
+        "landmarks",
+        description="absolute mode: map landmarks as variables with the map position as prior (a landmark's map error "
+        "shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed "
+        "map point (map error counted once per sighting: overconfident when a landmark is seen often)",
+    )
     use_vo: bool = Field(True, description="visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)")
+    vo_sigma_scale: float = Field(
+        1.0, gt=0,
+        description="inflation of the visual odometry's stated sigmas in its factors [-] (1: trust the front end's covariance)",
+    )
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(
         1e-4, gt=0,
@@ -255,7 +284,7 @@ class GraphConfig(_Section):
         "positive definite, far below the accelerometer's contribution)",
     )
     isam2_relinearize_threshold: float = Field(
-        0.01, gt=0,
+        0.1, gt=0,
         description="iSAM2 relinearises a variable whose delta exceeds this [rad or m] (chosen: a fix moves poses by "
         "decimetres; 1 cm keeps online and batch within a fraction of sigma)",
     )
@@ -341,7 +370,11 @@ def dump_config(cfg: Config, comments: bool = True) -> str:
     (unit and source) as a trailing comment, the form of ``configs/paper.yaml``."""
     if not comments:
         return yaml.safe_dump(config_to_dict(cfg), sort_keys=False, default_flow_style=None)
-    lines: list[str] = []
+    lines: list[str] = [
+        "# mlla_graph configuration. Units are in the key names or the comments; angles in degrees.",
+        "# Sources: 'paper ...' values come from the paper; 'chosen' ones replace tables lost in",
+        "# the paper's text, with the reason. Regenerate with: mlla config show > configs/paper.yaml",
+    ]
 
     def emit(model: BaseModel, indent: str) -> None:
         for name, info in type(model).model_fields.items():

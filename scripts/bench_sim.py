@@ -8,6 +8,7 @@ Prints a markdown table and replaces the "## Simulator" section of BENCHMARKS.md
 from __future__ import annotations
 
 import argparse
+import resource
 import sys
 import tempfile
 import time
@@ -55,6 +56,7 @@ def main() -> None:
             f"| simulate, best of {args.repeat} | {min(times):.2f} s (median {sorted(times)[len(times) // 2]:.2f} s) |",
             f"| write run directory | {t_write:.2f} s, {size_mb:.1f} MB |",
             f"| peak traced memory (tracemalloc) | {peak_mb:.0f} MB |",
+            f"| max resident set size of the process | {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB |",
             f"| traverse | {s.path_length_m:.1f} m in {s.duration_s:.1f} s, {s.imu_samples} IMU samples |",
             f"| landmarks | {s.true_craters} craters, {s.true_rocks} rocks; map {s.map_craters} + {s.map_rocks} |",
             f"| frames | {s.frames}, {s.detections_per_frame:.1f} detections/frame ({s.full_view_detections_per_frame:.1f} full view) |",

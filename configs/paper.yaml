@@ -1,0 +1,130 @@
+# mlla_graph configuration. Units are in the key names or the comments; angles in degrees.
+# Sources: 'paper ...' values come from the paper; 'chosen' ones replace tables lost in
+# the paper's text, with the reason. Regenerate with: mlla config show > configs/paper.yaml
+gravity_mps2: [0.0, 0.0, -1.62]  # gravity in G [m/s^2] (lunar)
+scene:  # The synthetic 250 m x 250 m lunar scene (paper §3.1).
+  size_m: [250.0, 250.0]  # scene extent east x north, centred on the origin [m]
+  dem_spacing_m: 0.5  # DEM grid spacing [m]
+  relief_rms_m: 1.2  # RMS height of the gentle relief [m]
+  relief_corr_length_m: 40.0  # correlation length of the relief [m]
+  roughness_rms_m: 0.03  # RMS height of small-scale roughness [m]
+  roughness_corr_length_m: 2.0  # correlation length of roughness [m]
+craters:  # Craters: power-law size-frequency near the lunar equilibrium density.
+  equilibrium_coeff_per_m2: 0.0794  # cumulative density N(>=D) = coeff * D^-slope [1/m^2], D in m (lunar equilibrium: 10^-1.1 per km^2 with D in km)
+  density_fraction: 1.0  # fraction of the equilibrium density [-]
+  slope_index: 2.0  # cumulative size-frequency slope [-]
+  min_diameter_m: 1.0  # smallest crater in the scene [m] (issue: sizes ~1-30 m)
+  max_diameter_m: 30.0  # largest crater in the scene [m]
+  rimmed_fraction: 0.5  # fraction of craters with a raised rim [-]
+  depth_to_diameter: 0.1  # bowl depth over diameter [-]
+  rim_height_to_diameter: 0.03  # rim height over diameter, rimmed craters [-]
+rocks:  # Rocks: ellipsoids with power-law sizes, clustered in fields.
+  density_per_m2: 0.02  # rocks with size >= min_size_m [1/m^2] (chosen: sparse, paper §3.1)
+  slope_index: 2.5  # cumulative size-frequency slope [-]
+  min_size_m: 0.2  # smallest rock (horizontal extent) [m] (issue: ~0.2-3 m)
+  max_size_m: 3.0  # largest rock [m]
+  n_fields: 6  # number of rock fields (clusters) [-]
+  field_radius_m: 15.0  # 1-sigma radius of a rock field [m]
+  fraction_in_fields: 0.7  # fraction of rocks placed in fields [-]
+  aspect_y_range: [0.6, 1.0]  # size_y / size_x range [-]
+  aspect_z_range: [0.4, 0.8]  # size_z / size_x range [-]
+  burial_fraction: 0.3  # fraction of a rock's height below the surface [-]
+orbital_map:  # The prior orbital landmark map (1 m GSD) and its correlated error (paper eq. 9).
+  min_crater_diameter_m: 2.0  # smallest crater resolved at 1 m GSD [m]
+  min_rock_size_m: 1.0  # smallest rock resolved at 1 m GSD, helped by its shadow [m]
+  sigma_m: [0.5, 0.5, 0.5]  # per-axis map position error sigma [m] (paper eq. 9, footnote 1)
+  rho_xy: 0.7  # horizontal error correlation [-] (paper footnote 1)
+  registration_bias_m: [0.0, 0.0, 0.0]  # common map offset [m]
+  size_sigma_rel: 0.05  # relative sigma of catalogued sizes [-]
+trajectory:  # The commanded 241 m traverse at ~1 m/s (paper §4).
+  source: spline  # commanded spline over the terrain, or a TUM file
+  tum_file: null  # TUM trajectory file (t x y z qx qy qz qw, SI units) when source = tum
+  length_m: 241.0  # horizontal path length [m]
+  speed_mps: 1.0  # cruise speed [m/s]
+  ramp_s: 3.0  # smooth start/stop duration [s]
+  waypoints_m: [[-90.0, -70.0], [-50.0, -30.0], [-30.0, 20.0], [10.0, 40.0], [50.0, 20.0], [80.0, 50.0]]  # commanded path shape in G (x, y) [m]; scaled about its start to length_m
+  body_height_m: 0.8  # IMU height above the terrain [m]
+  terrain_filter_m: 1.5  # wheelbase: terrain smoothing under the rover [m]
+  terrain_filter_samples: 5  # terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m spacing resolves the 0.5 m DEM)
+  sample_rate_hz: 20.0  # knot rate of the time splines [Hz]
+imu:  # IMU model, paper eq. 1 (Table 1 was lost: noise densities chosen, tactical grade).
+  rate_hz: 200.0  # sample rate [Hz] (paper §3.1.1)
+  accel_noise_density: 0.00049  # white noise [m/s^2/sqrt(Hz)] (chosen: 50 ug/sqrt(Hz), tactical grade)
+  gyro_noise_density: 1.45e-05  # white noise [rad/s/sqrt(Hz)] (chosen: ARW 0.05 deg/sqrt(h))
+  accel_bias_random_walk: 1.0e-05  # bias random walk [m/s^3/sqrt(Hz)] (chosen)
+  gyro_bias_random_walk: 1.0e-07  # bias random walk [rad/s^2/sqrt(Hz)] (chosen)
+  accel_bias_repeatability_mg: 1.0  # initial bias sigma [mg, 1 mg = 9.80665e-3 m/s^2] (paper footnote 2)
+  gyro_bias_repeatability_dph: 1.0  # initial bias sigma [deg/h] (paper footnote 2)
+camera:  # Left camera of the stereo pair (paper §3.1).
+  width_px: 640  # image width [px] (paper §3.1)
+  height_px: 480  # image height [px] (paper §3.1)
+  hfov_deg: 60.0  # horizontal field of view [deg] (paper §3.1)
+  pixel_pitch_m: 2.4e-05  # pixel pitch [m] (paper §3.1)
+  p_CinB_m: [0.5, 1.25, 0.075]  # left camera lever arm in B [m] (paper t^B_BC)
+  tilt_down_deg: 0.0  # camera pitch below the body x axis [deg]
+  frame_rate_hz: 5.0  # processed (detection) frame rate [Hz]
+stereo:  # Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py).
+  baseline_m: 1.0  # stereo baseline B [m] (chosen: with disparity_sigma_px 0.5 gives the paper's sigma_z = Z^2 P / (2 f))
+  disparity_sigma_px: 0.5  # disparity noise sigma_d [px]
+  min_range_m: 1.6  # nearest usable stereo range [m] (paper §3.1.1)
+  max_range_m: 150.0  # farthest usable stereo range [m] (paper §3.1.1)
+  bearing_cone_deg: 1.0  # full angle of the bearing uncertainty cone, 3-sigma [deg] (paper eq. 8)
+detector:  # Detector error injection on the semantic camera (omission, commission, confusion).
+  omission_rate: 0.0  # probability a visible landmark is missed [-]
+  commission_rate: 0.0  # false positives per frame, Poisson mean [-]
+  class_confusion: 0.0  # probability a detection gets a wrong class [-]
+  size_noise_rel: 0.05  # relative sigma of the box size [-]
+  bbox_noise_px: 0.5  # sigma of each box edge [px]
+  min_box_px: 3.0  # boxes narrower than this are not detected [px]
+  min_crater_view_elevation_deg: 0.5  # a crater is seen only above this elevation of the line of sight over its rim plane [deg]
+vo:  # Simulated visual odometry standing in for the VINS/SLAM front end.
+  keyframe_interval_s: 1.0  # time between visual-odometry keyframes [s]
+  trans_sigma_per_m: 0.02  # translation sigma per axis per metre travelled [-] (calibrated later)
+  rot_sigma_deg_per_m: 0.02  # rotation sigma per axis per metre travelled [deg/m]
+  rot_sigma_floor_deg: 0.005  # rotation sigma per keyframe pair at rest [deg]
+  trans_sigma_floor_m: 0.002  # translation sigma per keyframe pair at rest [m]
+  scale_error: 0.07  # systematic relative scale error of VO translations [-] (chosen: with heading_error_deg, the paper's ~12 m VINS drift)
+  heading_error_deg: 4.3  # systematic bias of the VO translation direction about body z [deg] (chosen, see scale_error)
+initial:  # Sigmas of the estimators' initial state (truth perturbed by them).
+  sigma_pos_m: [0.05, 0.05, 0.05]  # initial position sigma [m]
+  sigma_att_deg: [0.05, 0.05, 0.2]  # initial attitude sigma about G x, y, z [deg]
+  sigma_vel_mps: [0.01, 0.01, 0.01]  # initial velocity sigma [m/s]
+mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
+  detectable_area: sector  # sector ahead of the camera, or a full circle (paper §1)
+  sector_fov_deg: 60.0  # opening angle of the detectable sector [deg]
+  sector_range_m: 150.0  # radius of the detectable area [m]
+  ellipse_sigma: 3.0  # confidence ellipse scale [sigma] (paper Alg. 1)
+  polygon_vertices: 32  # vertices of the polygonised ellipse and sector arc [-]
+  size_gate_rel: 0.5  # size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m
+  size_gate_abs_m: 0.3  # absolute part of the size gate [m]
+  size_sigma_rel_crater: 0.08  # relative sigma of a crater's detected size besides stereo range and box-edge noise, for the size term of the likelihood [-] (chosen: a crater's box width is its diameter; 5% detector size noise + perspective margin)
+  size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: a box spans a rock's projected width, between its smaller extent and sqrt(2) times its larger one, depending on its orientation to the line of sight)
+  box_edge_sigma_px: 0.5  # sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)
+  gate_probability: 0.999  # Mahalanobis gate, chi-square probability, 3 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity and reprojection tests keep the false ones out)
+  ambiguity_ratio: 3.0  # reject when best / second-best likelihood is below this [-]
+  joint_assignment: true  # assign a frame's detections jointly (no landmark used twice)
+  unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)
+  reprojection_gate_px: 20.0  # stage-1 geometric consistency gate [px]
+  min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
+ekf:  # Error-state EKF (paper §3.6.2).
+  fix_gate_probability: 0.99  # chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)
+  pose_gate_probability: 0.99  # chi-square gate of PnP pose fixes, 6 dof [-]
+  vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
+  use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)
+  use_pose_fixes: true  # fuse PnP pose fixes when the matcher returns one (eq. 16)
+  imu_noise_scale: 1.0  # inflation of the IMU noise densities in the filter model [-]
+graph:  # GTSAM factor graph (paper §3.6.1).
+  keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
+  keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
+  fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]
+  huber_k: 1.345  # Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)
+  absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)
+  use_vo: true  # visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)
+  vo_sigma_scale: 1.0  # inflation of the visual odometry's stated sigmas in its factors [-] (1: trust the front end's covariance)
+  imu_noise_scale: 1.0  # inflation of the IMU noise densities in the preintegration model [-]
+  integration_sigma: 0.0001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: keeps the 9x9 block positive definite, far below the accelerometer's contribution)
+  isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad or m] (chosen: a fix moves poses by decimetres; 1 cm keeps online and batch within a fraction of sigma)
+  isam2_relinearize_skip: 1  # iSAM2 checks relinearisation every this many updates [-]
+  lm_max_iterations: 100  # Levenberg-Marquardt iteration limit of the batch smoother [-]
+  lm_relative_error_tol: 1.0e-08  # batch smoother stops when the error falls by less than this fraction [-]
+  max_imu_gap_s: 0.1  # largest gap between IMU samples inside the traverse [s]; longer gaps make velocity unobservable, so the run is refused (20 samples at 200 Hz)
