@@ -95,16 +95,17 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   sector_range_m: 150.0  # radius of the detectable area [m]
   ellipse_sigma: 3.0  # confidence ellipse scale [sigma] (paper Alg. 1)
   polygon_vertices: 32  # vertices of the polygonised ellipse and sector arc [-]
-  size_gate_rel: 0.5  # size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m
+  size_gate_rel: 0.5  # size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m + ellipse_sigma * s_det * sigma_r / r (the last term: the stereo range error the size inherits) [-]
   size_gate_abs_m: 0.3  # absolute part of the size gate [m]
   size_sigma_rel_crater: 0.08  # relative sigma of a crater's detected size besides stereo range and box-edge noise, for the size term of the likelihood [-] (chosen: a crater's box width is its diameter; 5% detector size noise + perspective margin)
-  size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: a box spans a rock's projected width, between its smaller extent and sqrt(2) times its larger one, depending on its orientation to the line of sight)
+  size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: the matcher predicts the width across the line of sight from size_x, size_y; irregular outlines and the exposed part spread it by ~20%, p10-p90 0.75-1.25 in the simulator)
   box_edge_sigma_px: 0.5  # sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)
-  gate_probability: 0.999  # Mahalanobis gate, chi-square probability, 3 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity and reprojection tests keep the false ones out)
-  ambiguity_ratio: 3.0  # reject when best / second-best likelihood is below this [-]
+  gate_probability: 0.999  # chi-square probability of the gates: position 3 dof (eq. 5), position + size 4 dof, reprojection 2 dof, PnP residual 2n-6 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity, unmapped and stage-1 tests keep the false ones out)
+  ambiguity_ratio: 3.0  # reject when best / second-best likelihood (or best / unmapped look-alike) is below this [-]
   joint_assignment: true  # assign a frame's detections jointly (no landmark used twice)
+  refine_pass: true  # when a frame's fixes shrink the horizontal position covariance plus the map's at least twofold, match the frame again from the position fused with them (beyond the paper: recovers matches a loose prior made ambiguous)
   unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)
-  reprojection_gate_px: 20.0  # stage-1 geometric consistency gate [px]
+  reprojection_gate_px: 20.0  # stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty projected to the image widen it (mlla/consistency.py)
   min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
 ekf:  # Error-state EKF (paper §3.6.2).
   fix_gate_probability: 0.99  # chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)
@@ -116,14 +117,15 @@ ekf:  # Error-state EKF (paper §3.6.2).
 graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
-  fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]
+  fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
   huber_k: 1.345  # Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)
   absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)
   use_vo: true  # visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)
-  vo_sigma_scale: 1.0  # inflation of the visual odometry's stated sigmas in its factors [-] (1: trust the front end's covariance)
+  vo_sigma_scale: 4.0  # inflation of the visual odometry's stated sigmas in its factors [-] (chosen: the paper scenario's VO states 2 cm/m per axis but errs ~10 cm/m horizontally through its scale and heading biases, the paper's 12 m drift; x4 makes one keyframe step consistent, long-term drift stays a bias; 1 trusts the front end)
   imu_noise_scale: 1.0  # inflation of the IMU noise densities in the preintegration model [-]
-  integration_sigma: 0.0001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: keeps the 9x9 block positive definite, far below the accelerometer's contribution)
-  isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad or m] (chosen: a fix moves poses by decimetres; 1 cm keeps online and batch within a fraction of sigma)
+  integration_sigma: 0.001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe interval, above the second-order scheme's error; with 1e-4 the inertial position block is so tight that Cholesky finds the stationary end of the paper traverse indeterminate)
+  isam2_factorization: CHOLESKY  # iSAM2 factorisation (CHOLESKY ~8x faster with landmark variables; on an indeterminate system the online solver rebuilds itself once with QR, which works on the square-root information)
+  isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad or m] (GTSAM's default; with the partial check, only cliques whose variables moved that much)
   isam2_relinearize_skip: 1  # iSAM2 checks relinearisation every this many updates [-]
   lm_max_iterations: 100  # Levenberg-Marquardt iteration limit of the batch smoother [-]
   lm_relative_error_tol: 1.0e-08  # batch smoother stops when the error falls by less than this fraction [-]

@@ -211,7 +211,11 @@ class MllaConfig(_Section):
     sector_range_m: float = Field(150.0, gt=0, description="radius of the detectable area [m]")
     ellipse_sigma: float = Field(3.0, gt=0, description="confidence ellipse scale [sigma] (paper Alg. 1)")
     polygon_vertices: int = Field(32, ge=8, description="vertices of the polygonised ellipse and sector arc [-]")
-    size_gate_rel: float = Field(0.5, ge=0, description="size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m")
+    size_gate_rel: float = Field(
+        0.5, ge=0,
+        description="size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m + ellipse_sigma * s_det * "
+        "sigma_r / r (the last term: the stereo range error the size inherits) [-]",
+    )
     size_gate_abs_m: float = Field(0.3, ge=0, description="absolute part of the size gate [m]")
     size_sigma_rel_crater: float = Field(
         0.08, ge=0,
@@ -220,25 +224,38 @@ class MllaConfig(_Section):
     )
     size_sigma_rel_rock: float = Field(
         0.2, ge=0,
-        description="the same for a rock [-] (chosen: a box spans a rock's projected width, between its smaller extent "
-        "and sqrt(2) times its larger one, depending on its orientation to the line of sight)",
+        description="the same for a rock [-] (chosen: the matcher predicts the width across the line of sight from "
+        "size_x, size_y; irregular outlines and the exposed part spread it by ~20%, p10-p90 0.75-1.25 in the simulator)",
     )
     box_edge_sigma_px: float = Field(
         0.5, ge=0, description="sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)"
     )
     gate_probability: float = Field(
         0.999, gt=0, lt=1,
-        description="Mahalanobis gate, chi-square probability, 3 dof [-] (chosen: the gate alone loses 1 - p of the "
-        "true matches; the ambiguity and reprojection tests keep the false ones out)",
+        description="chi-square probability of the gates: position 3 dof (eq. 5), position + size 4 dof, reprojection "
+        "2 dof, PnP residual 2n-6 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity, "
+        "unmapped and stage-1 tests keep the false ones out)",
     )
-    ambiguity_ratio: float = Field(3.0, ge=1, description="reject when best / second-best likelihood is below this [-]")
+    ambiguity_ratio: float = Field(
+        3.0, ge=1, description="reject when best / second-best likelihood (or best / unmapped look-alike) is below this [-]"
+    )
     joint_assignment: bool = Field(True, description="assign a frame's detections jointly (no landmark used twice)")
+    refine_pass: bool = Field(
+        True,
+        description="when a frame's fixes shrink the horizontal position covariance plus the map's at least twofold, "
+        "match the frame again from the position fused with them (beyond the paper: recovers matches a loose prior "
+        "made ambiguous)",
+    )
     unmapped_test: bool = Field(
         True,
         description="reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark "
         "too small for the map (the crater/rock size-frequency laws below the orbital map's limits)",
     )
-    reprojection_gate_px: float = Field(20.0, gt=0, description="stage-1 geometric consistency gate [px]")
+    reprojection_gate_px: float = Field(
+        20.0, gt=0,
+        description="stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty "
+        "projected to the image widen it (mlla/consistency.py)",
+    )
     min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
 
 
@@ -264,7 +281,11 @@ class GraphConfig(_Section):
         description="also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; "
         "at the paper's 1 m/s and 1 s VO keyframes time alone suffices)",
     )
-    fix_batch_size: int = Field(5, ge=1, description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]")
+    fix_batch_size: int = Field(
+        5, ge=1,
+        description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the "
+        "first keyframe update at which at least this many are pending, so a keyframe's fixes enter together",
+    )
     huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)")
     absolute_form: Literal["landmarks", "fixes"] = Field(
         "landmarks",
@@ -274,19 +295,27 @@ class GraphConfig(_Section):
     )
     use_vo: bool = Field(True, description="visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)")
     vo_sigma_scale: float = Field(
-        1.0, gt=0,
-        description="inflation of the visual odometry's stated sigmas in its factors [-] (1: trust the front end's covariance)",
+        4.0, gt=0,
+        description="inflation of the visual odometry's stated sigmas in its factors [-] (chosen: the paper scenario's "
+        "VO states 2 cm/m per axis but errs ~10 cm/m horizontally through its scale and heading biases, the paper's "
+        "12 m drift; x4 makes one keyframe step consistent, long-term drift stays a bias; 1 trusts the front end)",
     )
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(
-        1e-4, gt=0,
-        description="position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: keeps the 9x9 block "
-        "positive definite, far below the accelerometer's contribution)",
+        1e-3, gt=0,
+        description="position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe "
+        "interval, above the second-order scheme's error; with 1e-4 the inertial position block is so tight that "
+        "Cholesky finds the stationary end of the paper traverse indeterminate)",
+    )
+    isam2_factorization: Literal["CHOLESKY", "QR"] = Field(
+        "CHOLESKY",
+        description="iSAM2 factorisation (CHOLESKY ~8x faster with landmark variables; on an indeterminate system the "
+        "online solver rebuilds itself once with QR, which works on the square-root information)",
     )
     isam2_relinearize_threshold: float = Field(
         0.1, gt=0,
-        description="iSAM2 relinearises a variable whose delta exceeds this [rad or m] (chosen: a fix moves poses by "
-        "decimetres; 1 cm keeps online and batch within a fraction of sigma)",
+        description="iSAM2 relinearises a variable whose delta exceeds this [rad or m] (GTSAM's default; with the "
+        "partial check, only cliques whose variables moved that much)",
     )
     isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
     lm_max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iteration limit of the batch smoother [-]")

@@ -123,17 +123,19 @@ def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState
     res = matcher.match_frame(
         frame, state.R_BtoG, state.p_BinG, state.P[IP, IP], P_att=state.P[TH, TH], P_att_pos=state.P[TH, IP]
     )
-    for reason, n in res.counts().items():
-        match_counts[reason] = match_counts.get(reason, 0) + n
+    for o in res.outcomes:
+        key = "matched" if o.matched else o.reason.value
+        match_counts[key] = match_counts.get(key, 0) + 1
+    matched = res.matched
     if ecfg.use_pose_fixes and res.pose_fix is not None:
         pf = res.pose_fix
         state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, ecfg.pose_gate_probability)
-        for fix, true_id in zip(res.fixes, res.fix_true_ids):
-            fix_log.append(FixRecord(frame.t_s, "mlla", fix.landmark_id, true_id, out.accepted, out.nis))
+        for o in matched:
+            fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
         return state
-    if not res.fixes:
+    if not matched:
         return state
-    state, outs = update_position_fixes(state, res.fixes, ecfg.fix_gate_probability)
-    for fix, true_id, out in zip(res.fixes, res.fix_true_ids, outs):
-        fix_log.append(FixRecord(frame.t_s, "mlla", fix.landmark_id, true_id, out.accepted, out.nis))
+    state, outs = update_position_fixes(state, [o.fix for o in matched], ecfg.fix_gate_probability)
+    for o, out in zip(matched, outs):
+        fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
     return state

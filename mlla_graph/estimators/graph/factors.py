@@ -10,8 +10,13 @@ landmark ``m`` sits at ``lever_B`` from the body in keyframe k's frame: the resi
 fix is ``e = p_k + R_k lever_B - m`` with the fix covariance (measurement + map error;
 the attitude dependence is in the model, not in the covariance).
 
-* ``absolute`` form: one ``GPSFactorArm`` per fix (GTSAM's C++ factor whose error is
-  exactly ``p + R l - m``), under a Huber kernel.
+* ``absolute`` mode: the sightings of one landmark from one keyframe fused (``fuse_levers``;
+  their map error is one and the same), then either (``absolute_form = "landmarks"``,
+  default) a ``BearingRangeFactor3D`` from the pose to the landmark as a variable ``L(id)``
+  whose prior is its map position with Sigma_map, so that a landmark's map error is
+  shared by all its sightings as it is in the data; or (``"fixes"``) one ``GPSFactorArm``
+  (GTSAM's C++ factor whose error is exactly ``p + R l - m``) on the fixed map point with
+  covariance measurement + Sigma_map. Both under a Huber kernel, both C++ factors.
 * ``relative`` form (eq. 14-15): the fixes of one keyframe are fused into one residual
   ``e_bar = S sum_a W_a e_a`` (``W_a`` = inverse covariance, ``S = (sum W_a)^-1``), and
   consecutive fixed keyframes i, j get ``r_ij = e_bar_j - e_bar_i`` =
@@ -91,31 +96,38 @@ def imu_params(
     return p
 
 
-def second_order_inputs(
-    t_s: np.ndarray, accel: np.ndarray, gyro: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Constant inputs per step for GTSAM's preintegration that make it second order.
-
-    GTSAM holds (a, w) constant over a step and applies ``a`` in the body frame at the
-    step's start. Feeding the midpoint rate ``w = (w_k + w_k+1) / 2`` and the midpoint
-    specific force turned into the start frame, ``a = Exp(w dt / 2) (a_k + a_k+1) / 2``,
-    applies the force at the mid-step attitude (measured on the noise-free traverse:
-    1.5e-4 m after 244 s, against 5 cm for the plain midpoint).
-    Returns (a (n-1, 3), w (n-1, 3), dt (n-1,)).
-    """
-    dt = np.diff(t_s)
-    w = 0.5 * (gyro[:-1] + gyro[1:])
-    a = 0.5 * (accel[:-1] + accel[1:])
-    phi = 0.5 * w * dt[:, None]
-    # Rodrigues, vectorised: Exp(phi) a
+def _rotate(phi: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Exp(phi) v row by row (Rodrigues), phi and v (n, 3)."""
     th = np.linalg.norm(phi, axis=1)
-    small = th < 1e-8
+    small = th < 1e-6
     th_s = np.where(small, 1.0, th)
     s1 = np.where(small, 1.0 - th**2 / 6.0, np.sin(th_s) / th_s)
     s2 = np.where(small, 0.5 - th**2 / 24.0, (1.0 - np.cos(th_s)) / th_s**2)
-    pxa = np.cross(phi, a)
-    a_rot = a + s1[:, None] * pxa + s2[:, None] * np.cross(phi, pxa)
-    return a_rot, w, dt
+    pxv = np.cross(phi, v)
+    return v + s1[:, None] * pxv + s2[:, None] * np.cross(phi, pxv)
+
+
+def second_order_inputs(
+    t_s: np.ndarray, accel: np.ndarray, gyro: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Constant inputs per step that make GTSAM's preintegration match the strapdown scheme.
+
+    GTSAM holds (a, w) constant over a step and applies ``a`` in the body frame at the
+    step's start. Fed instead: the rate whose exponential is the two-sample attitude
+    increment, ``w = phi / dt`` with ``phi = (w_k + w_k+1) dt / 2 + (w_k x w_k+1) dt^2 / 12``
+    (midpoint + coning, ``strapdown.attitude_increment``), and the trapezoid of the
+    specific force in the start frame, ``a = (a_k + Exp(phi) a_k+1) / 2``, which applies
+    each sample at its own attitude. The velocity increment is then the strapdown's
+    trapezoid, second order (measured on the noise-free paper traverse: 5 mm after
+    244 s of pure dead reckoning, as ``strapdown.dead_reckon``; the plain midpoint
+    gives ~5 cm, GTSAM's one-sample Euler more). The bias estimate GTSAM subtracts
+    from ``a`` is then off by ``(Exp(phi) - I) b / 2``, ~1e-6 of ``b``.
+    Returns (a (n-1, 3), w (n-1, 3), dt (n-1,)).
+    """
+    dt = np.diff(t_s)
+    phi = 0.5 * (gyro[:-1] + gyro[1:]) * dt[:, None] + np.cross(gyro[:-1], gyro[1:]) * (dt * dt / 12.0)[:, None]
+    a = 0.5 * (accel[:-1] + _rotate(phi, accel[1:]))
+    return a, phi / dt[:, None], dt
 
 
 # ---------------------------------------------------------------- MLLA fixes
@@ -128,6 +140,43 @@ def absolute_position_factor(
     return gtsam.GPSFactorArm(
         key, np.asarray(p_map_G, dtype=float), np.asarray(lever_B, dtype=float), robust(cov, huber_k)
     )
+
+
+def fuse_levers(lever_B: np.ndarray, cov_B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sightings of one landmark from one keyframe fused: the information-weighted mean of
+    the lever arms (m, 3) and its covariance, from their measurement covariances (m, 3, 3),
+    all in the keyframe's body frame."""
+    if len(lever_B) == 1:
+        return lever_B[0], cov_B[0]
+    W = np.linalg.inv(cov_B)
+    S = np.linalg.inv(W.sum(axis=0))
+    return S @ np.einsum("aij,aj->i", W, lever_B), symmetric(S)
+
+
+def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray) -> np.ndarray:
+    """Covariance of a landmark's (bearing tangent, range) seen at ``lever_B`` with cov_B:
+    ``J cov_B J^T``, ``J = [basis^T / r; u^T]`` (GTSAM's ``Unit3`` basis at the bearing u;
+    the Jacobian of BearingRangeFactor3D w.r.t. the point at the identity pose)."""
+    u = gtsam.Unit3(np.asarray(lever_B, dtype=float))
+    r = float(np.linalg.norm(lever_B))
+    J = np.vstack([u.basis().T / r, np.asarray(lever_B, dtype=float) / r])
+    return symmetric(J @ cov_B @ J.T)
+
+
+def landmark_factor(
+    pose_key: int, landmark_key: int, lever_B: np.ndarray, cov_B: np.ndarray, huber_k: float
+) -> gtsam.NonlinearFactor:
+    """Landmark ``L`` measured at ``lever_B`` from the body (``p + R lever_B = L``), as GTSAM's
+    BearingRangeFactor3D with the measurement covariance cov_B (body frame) mapped to
+    (bearing, range), under a Huber kernel."""
+    lever_B = np.asarray(lever_B, dtype=float)
+    return gtsam.BearingRangeFactor3D(
+        pose_key, landmark_key, gtsam.Unit3(lever_B), float(np.linalg.norm(lever_B)),
+        robust(bearing_range_cov(lever_B, cov_B), huber_k),
+    )
+
+
+_GENERATORS = np.array([skew(e) for e in np.eye(3)])  # [e_m]x, m = 0, 1, 2
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,12 +195,16 @@ class FusedFixes:
     m_bar: np.ndarray
     cov: np.ndarray
     landmark_ids: np.ndarray
+    M: np.ndarray = None  # (3, 9): sum_a S W_a R l_a = M vec(R), precomputed by fuse_fixes
 
     def residual(self, R_BtoG: np.ndarray, p_BinG: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``e_bar`` and its Jacobians w.r.t. the Pose3 tangent (rotation 3x3, translation 3x3)."""
-        RL = self.lever_B @ R_BtoG.T  # (m, 3): R l_a
-        e = p_BinG + np.einsum("aij,aj->i", self.SW, RL) - self.m_bar
-        J_rot = -np.einsum("aij,ajk->ik", self.SW, skew_batch(RL)) @ R_BtoG
+        """``e_bar`` and its Jacobians w.r.t. the Pose3 tangent (rotation 3x3, translation 3x3).
+
+        The lever-arm term is linear in the entries of R, ``M vec(R)``, so the cost does not
+        grow with the number of fixes; ``d R / d omega_m = R [e_m]x`` gives the rotation block.
+        """
+        e = p_BinG + self.M @ R_BtoG.ravel() - self.m_bar
+        J_rot = self.M @ (R_BtoG @ _GENERATORS).transpose(1, 2, 0).reshape(9, 3)
         return e, J_rot, R_BtoG
 
 
@@ -194,7 +247,8 @@ def fuse_fixes(
     fused_cov = S.copy()
     if cov_map is not None and len(ids) > 1:
         fused_cov += _shared_map_cov(SW, ids, SW, ids, cov_map, same_side=True)
-    return FusedFixes(k=k, SW=SW, lever_B=lever_B, m_bar=m_bar, cov=symmetric(fused_cov), landmark_ids=ids)
+    M = np.einsum("api,aj->pij", SW, lever_B).reshape(3, 9)
+    return FusedFixes(k=k, SW=SW, lever_B=lever_B, m_bar=m_bar, cov=symmetric(fused_cov), landmark_ids=ids, M=M)
 
 
 def relative_pair_covariance(i: FusedFixes, j: FusedFixes, cov_map: np.ndarray | None) -> np.ndarray:
@@ -204,7 +258,16 @@ def relative_pair_covariance(i: FusedFixes, j: FusedFixes, cov_map: np.ndarray |
     if cov_map is not None:
         C = _shared_map_cov(j.SW, j.landmark_ids, i.SW, i.landmark_ids, cov_map, same_side=False)
         cov = cov - C - C.T
-    return symmetric(cov)
+    return _floor_eigenvalues(symmetric(cov))
+
+
+def _floor_eigenvalues(cov: np.ndarray, floor_m2: float = 1e-6) -> np.ndarray:
+    """Keep a covariance positive definite (fix covariances that do not hold the whole map
+    error would otherwise make the difference indefinite): eigenvalues floored at 1 mm^2."""
+    w, V = np.linalg.eigh(cov)
+    if w.min() >= floor_m2:
+        return cov
+    return symmetric((V * np.maximum(w, floor_m2)) @ V.T)
 
 
 def relative_residual(
@@ -234,11 +297,12 @@ def relative_translation_factor(
     return gtsam.CustomFactor(robust(relative_pair_covariance(i, j, cov_map), huber_k), [key_i, key_j], error)
 
 
-def fix_innovation_cov(
+def fix_innovation_covs(
     cov_fix: np.ndarray, w_G: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray, P_att_pos: np.ndarray
 ) -> np.ndarray:
-    """Covariance of ``p_fix - p_hat`` for a fix with lever ``w_G`` (G): the fix's own
-    covariance plus the state's at the landmark, ``dp - [w]x dtheta``."""
-    Wx = skew(w_G)
+    """Covariances (m, 3, 3) of ``p_fix - p_hat`` for fixes with levers ``w_G`` (m, 3) in G:
+    each fix's own covariance plus the state's at its landmark, ``dp - [w]x dtheta``."""
+    Wx = skew_batch(w_G)
     cross = -Wx @ P_att_pos
-    return symmetric(cov_fix + P_pos + Wx @ P_att @ Wx.T + cross + cross.T)
+    S = cov_fix + P_pos + Wx @ P_att @ Wx.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
+    return 0.5 * (S + S.transpose(0, 2, 1))

@@ -1,9 +1,10 @@
 """Variable keys of the graph (DESIGN.md §3: from ``gtsam.symbol_shorthand``, no key arithmetic).
 
 Keyframe k has a pose ``X(k)`` (``Pose3``: R_BtoG, p_BinG), a velocity ``V(k)`` (v_BinG, in
-G) and an IMU bias ``B(k)`` (``imuBias.ConstantBias``: accelerometer, gyroscope).
+G) and an IMU bias ``B(k)`` (``imuBias.ConstantBias``: accelerometer, gyroscope). In the
+absolute mode's landmark form, map landmark ``id`` is a ``Point3`` ``L(id)`` (in G).
 """
 
-from gtsam.symbol_shorthand import B, V, X
+from gtsam.symbol_shorthand import B, L, V, X
 
-__all__ = ["B", "V", "X"]
+__all__ = ["B", "L", "V", "X"]

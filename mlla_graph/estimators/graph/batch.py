@@ -1,0 +1,75 @@
+"""Batch mode: the whole traverse's graph solved once with Levenberg-Marquardt, then marginals.
+
+Data association needs an estimate, and a smoother has none until it has solved. The
+choice here: the batch runs the same forward pass as the online mode (``builder``) — the
+matcher sees the iSAM2 estimate of the newest keyframe and its marginal covariance, as
+online — and so collects exactly the online factors; it then re-solves that whole graph
+with Levenberg-Marquardt from the forward pass's estimate and takes the marginals of
+every keyframe (``gtsam.Marginals``). The matching is thus that of the online mode, the
+estimate a full smoother's. ``BatchOutput`` splits the time into the pass, the solve and
+the marginals.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from mlla_graph import MllaError
+from mlla_graph.config import Config
+from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.base import EstimatorResult
+from mlla_graph.estimators.graph.builder import ForwardPass, result_from_states
+from mlla_graph.estimators.graph.keys import B, V, X
+from mlla_graph.estimators.graph.online import online_pass
+
+
+@dataclass(frozen=True, eq=False)
+class BatchOutput:
+    result: EstimatorResult
+    forward: ForwardPass
+    forward_s: float
+    solve_s: float
+    marginals_s: float
+    iterations: int
+    error_initial: float
+    error_final: float
+
+
+def smooth(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> BatchOutput:
+    t0 = time.perf_counter()
+    fp, solver = online_pass(ds, cfg, mlla_mode)
+    initial = solver.isam.calculateEstimate()
+    t1 = time.perf_counter()
+    g = cfg.graph
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(g.lm_max_iterations)
+    params.setRelativeErrorTol(g.lm_relative_error_tol)
+    params.setAbsoluteErrorTol(0.0)
+    try:
+        opt = gtsam.LevenbergMarquardtOptimizer(fp.graph, initial, params)
+        err0 = fp.graph.error(initial)
+        values = opt.optimize()
+        t2 = time.perf_counter()
+        marginals = gtsam.Marginals(fp.graph, values)
+        n = len(fp.keyframe_t)
+        covs = [marginals.marginalCovariance(X(k)) for k in range(n)]
+    except RuntimeError as err:
+        raise MllaError(f"graph (batch): the solver failed: {err}") from None
+    t3 = time.perf_counter()
+    result = result_from_states(
+        list(fp.keyframe_t),
+        [values.atPose3(X(k)) for k in range(n)],
+        [np.asarray(values.atVector(V(k)), dtype=float) for k in range(n)],
+        [values.atConstantBias(B(k)) for k in range(n)],
+        covs, fp, t3 - t0, None,
+    )
+    return BatchOutput(result, fp, t1 - t0, t2 - t1, t3 - t2, opt.iterations(), err0, fp.graph.error(values))
+
+
+def run_batch(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> EstimatorResult:
+    """Smoother over the whole run (see module doc); ``mlla_mode`` as ``run_online``."""
+    return smooth(ds, cfg, mlla_mode).result

@@ -1,0 +1,108 @@
+"""Online mode: one iSAM2 update per keyframe (GTSAM's incremental smoother).
+
+The result is causal: each keyframe's estimate and marginal covariance as they were right
+after its own update (what a rover would have had then). ``latency_ms`` holds, per
+keyframe, the wall time from the keyframe's arrival to its estimate: its inertial and VO
+factors, the pending fix batch, the iSAM2 update, the estimate and the joint marginal of
+X, V. Frames are matched as they arrive between keyframes; the matcher's own time per
+frame is ``ForwardPass.match_ms`` and is in ``runtime_s`` (hence in the real-time factor).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import gtsam
+import numpy as np
+
+from mlla_graph.config import Config, GraphConfig
+from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.base import EstimatorResult
+from mlla_graph.estimators.graph.builder import ForwardPass, forward_pass, result_from_states
+from mlla_graph.estimators.graph.keys import B, V, X
+
+log = logging.getLogger(__name__)
+
+
+class Isam2Solver:
+    """The builder's solver protocol over ``gtsam.ISAM2``.
+
+    Cholesky by default (fast); should an update meet a numerically indeterminate system,
+    the solver rebuilds itself once from all factors so far with QR factorisation, starting
+    from the last estimate, and goes on with QR (``fallbacks`` counts this).
+    """
+
+    def __init__(self, g: GraphConfig):
+        self.g = g
+        self.factorization = g.isam2_factorization
+        self.isam = self._make(self.factorization)
+        self.graph = gtsam.NonlinearFactorGraph()
+        self.fallbacks = 0
+
+    def _make(self, factorization: str) -> gtsam.ISAM2:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.g.isam2_relinearize_threshold)
+        params.relinearizeSkip = self.g.isam2_relinearize_skip
+        params.enablePartialRelinearizationCheck = True
+        params.setFactorization(factorization)
+        return gtsam.ISAM2(params)
+
+    def update(self, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+        try:
+            self.isam.update(graph, values)
+        except RuntimeError:
+            if self.factorization == "QR":
+                raise
+            log.info("graph: iSAM2 (Cholesky) met an indeterminate system; rebuilding with QR")
+            estimate = gtsam.Values(self.isam.calculateEstimate())  # usually holds the new values already
+            missing = gtsam.Values(values)
+            for key in values.keys():
+                if estimate.exists(key):
+                    missing.erase(key)
+            estimate.insert(missing)
+            self.graph.push_back(graph)
+            self.factorization = "QR"
+            self.fallbacks += 1
+            self.isam = self._make("QR")
+            self.isam.update(self.graph, estimate)
+            return
+        self.graph.push_back(graph)
+
+    def state(self, k: int):
+        isam = self.isam
+        return (
+            isam.calculateEstimatePose3(X(k)),
+            np.asarray(isam.calculateEstimateVector(V(k)), dtype=float),
+            isam.calculateEstimateConstantBias(B(k)),
+        )
+
+    def cov_xv(self, k: int) -> np.ndarray:
+        keys = gtsam.KeyVector([X(k), V(k)])
+        jm = self.isam.jointMarginalCovariance(keys)
+        out = np.zeros((9, 9))
+        out[:6, :6] = jm.at(X(k), X(k))
+        out[:6, 6:] = jm.at(X(k), V(k))
+        out[6:, :6] = out[:6, 6:].T
+        out[6:, 6:] = jm.at(V(k), V(k))
+        return out
+
+
+def online_pass(ds: Dataset, cfg: Config, mlla_mode: str) -> tuple[ForwardPass, Isam2Solver]:
+    solver = Isam2Solver(cfg.graph)
+    return forward_pass(ds, cfg, mlla_mode, solver), solver
+
+
+def online_result(fp: ForwardPass) -> EstimatorResult:
+    """The causal estimates of a forward pass as an EstimatorResult."""
+    r = fp.records
+    return result_from_states(
+        [x.t_s for x in r], [x.pose for x in r], [x.v for x in r], [x.bias for x in r],
+        [x.cov_xv[:6, :6] for x in r], fp, fp.runtime_s, np.asarray(fp.latency_ms, dtype=float),
+    )
+
+
+def run_online(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> EstimatorResult:
+    """iSAM2 over the run; ``mlla_mode`` is "off" (graph alone: IMU + VO + external fixes),
+    "relative" (paper eq. 14-15) or "absolute" (lever-arm position factors)."""
+    fp, _ = online_pass(ds, cfg, mlla_mode)
+    return online_result(fp)

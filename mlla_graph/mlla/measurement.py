@@ -1,0 +1,158 @@
+"""Optical measurement of a detected landmark and the position fix it gives (paper §3.5,
+eq. 6-12).
+
+A detection's box centre gives the unit bearing ``v`` in C (eq. 10-11); the raw stereo
+range along it is converted to depth (``Z_bar = range * v_z``), bias-corrected (eq. 2)
+and scaled back to a range ``r_hat = Z_hat / v_z``. The landmark then sits at
+``p_LinC = r_hat * v`` in C.
+
+Measurement covariance (eq. 7-8). The paper writes ``diag(sigma_x^2, sigma_y^2,
+sigma_z^2)`` in C. Disparity noise moves the triangulated point along its ray, and the
+bearing cone is perpendicular to the ray, so the covariance here is the same diagonal
+taken in the ray-aligned frame: ``sigma_r^2 v v^T + sigma_lat^2 (I - v v^T)`` with
+``sigma_r = sigma_Z(Z_hat) / v_z`` (eq. 4) and ``sigma_lat = r_hat tan(theta/2) / 3``
+(eq. 8). On the optical axis (``v = e_z``) it is exactly the paper's matrix; off axis it
+stays honest, which the paper's axis-aligned form is not at the image corners.
+
+Position fix (eq. 6, 12). The paper's ``h`` points landmark -> vehicle; here the lever
+vector points body -> landmark: ``w_B = p_CinB + R_CtoB p_LinC`` and
+``p_BinG = x_p - R_BtoG w_B``, the same relation with the sign carried by ``w``. Its
+covariance is the measurement covariance rotated by ``R_BtoG R_CtoB`` plus the map
+covariance (eq. 7, 9); the attitude uncertainty of the estimate is left to the
+estimator, which gets ``w_B`` as ``PositionFix.p_LinB_m`` for the Jacobian
+``d p_BinG / d theta_G = [R_BtoG w_B]_x``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mlla_graph.camera import PinholeCamera
+from mlla_graph.stereo import StereoModel
+from mlla_graph.types import Detection, PositionFix
+
+
+@dataclass(frozen=True, eq=False)
+class StereoObservations:
+    """The detections of one frame as 3D observations in C (vectorised, n rows).
+
+    ``valid`` is False where the stereo range is missing (NaN), not positive, not positive
+    after the bias correction, or nearer than the stereo minimum range; the other fields of
+    such a row are NaN. Beyond the maximum range there is no hard cut: sigma_Z grows as
+    Z^2 and the gates reject far detections (paper §3.1.1).
+    """
+
+    center_px: np.ndarray  # (n, 2) box centres
+    bearing_C: np.ndarray  # (n, 3) unit bearings v (eq. 10-11)
+    range_m: np.ndarray  # (n,) bias-corrected range r_hat along v
+    sigma_range_m: np.ndarray  # (n,) sigma of r_hat, sigma_Z / v_z (eq. 4)
+    p_LinC_m: np.ndarray  # (n, 3) landmark position in C
+    cov_C_m2: np.ndarray  # (n, 3, 3) measurement covariance in C (eq. 7-8, ray aligned)
+    valid: np.ndarray  # (n,) bool
+
+    def __len__(self) -> int:
+        return len(self.range_m)
+
+
+def stereo_observations(
+    detections: Sequence[Detection], camera: PinholeCamera, stereo: StereoModel
+) -> StereoObservations:
+    """Bearings, corrected ranges and covariances of a frame's detections (eq. 2, 4, 7-11)."""
+    n = len(detections)
+    center_px = np.array([d.center_px for d in detections], dtype=float).reshape(n, 2)
+    raw_range = np.array([d.range_m for d in detections], dtype=float)
+    v = camera.bearing_C(center_px) if n else np.zeros((0, 3))
+    vz = v[:, 2]
+    depth_raw = raw_range * vz
+    ok = np.isfinite(depth_raw) & (depth_raw > 0)
+    depth = stereo.correct_depth(np.where(ok, depth_raw, 1.0))
+    ok &= depth > 0
+    rng = np.where(ok, depth / vz, np.nan)
+    ok &= rng >= stereo.min_range_m
+    rng[~ok] = np.nan
+    sigma_r = stereo.sigma_depth(rng * vz) / vz
+    sigma_lat = stereo.sigma_lateral(rng)
+    vvT = v[:, :, None] * v[:, None, :]
+    cov = sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (np.eye(3) - vvT)
+    return StereoObservations(
+        center_px=center_px,
+        bearing_C=v,
+        range_m=rng,
+        sigma_range_m=sigma_r,
+        p_LinC_m=rng[:, None] * v,
+        cov_C_m2=cov,
+        valid=ok,
+    )
+
+
+def landmark_in_B(camera: PinholeCamera, p_LinC_m: np.ndarray) -> np.ndarray:
+    """Body -> landmark vectors in B, ``w_B = p_CinB + R_CtoB p_LinC`` (n, 3) (eq. 6, 12);
+    in G they are ``w_G = w_B @ R_BtoG.T``."""
+    return camera.p_CinB_m + np.asarray(p_LinC_m) @ camera.R_CtoB.T
+
+
+def measurement_cov_G(camera: PinholeCamera, R_BtoG: np.ndarray, cov_C_m2: np.ndarray) -> np.ndarray:
+    """Measurement covariance rotated from C to G by ``R_BtoG R_CtoB`` (n, 3, 3) (eq. 6)."""
+    R_CtoG = R_BtoG @ camera.R_CtoB
+    return R_CtoG @ cov_C_m2 @ R_CtoG.T
+
+
+def position_fixes(
+    t_s: float,
+    x_map_G: np.ndarray,
+    w_B: np.ndarray,
+    R_BtoG: np.ndarray,
+    cov_meas_G: np.ndarray,
+    cov_map: np.ndarray,
+    landmark_ids: np.ndarray,
+) -> list[PositionFix]:
+    """Rover positions from matched landmarks, ``p_BinG = x_p - R_BtoG w_B`` (eq. 6), with
+    covariance ``R Sigma_C R^T + Sigma_map`` (eq. 6-9; no attitude term), one PositionFix
+    per match; ``p_LinB_m = w_B`` lets an estimator model the attitude dependence."""
+    w_B = np.atleast_2d(w_B)
+    p = np.atleast_2d(x_map_G) - w_B @ R_BtoG.T
+    cov = cov_meas_G + cov_map
+    return [
+        PositionFix(
+            t_s=float(t_s),
+            p_BinG_m=p[i],
+            cov_m2=cov[i],
+            source="mlla",
+            landmark_id=int(landmark_ids[i]),
+            p_LinB_m=w_B[i],
+        )
+        for i in range(len(p))
+    ]
+
+
+def state_cov_at_landmark(
+    w_G: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray | None = None, P_att_pos: np.ndarray | None = None
+) -> np.ndarray:
+    """Covariance of the landmark position predicted from the state (n, 3, 3).
+
+    ``p_L = p_BinG + R_BtoG w_B``; with the attitude error a rotation vector about the axes
+    of G (``R = Exp(dtheta) R_hat``), ``dp_L = dp - [w_G]_x dtheta``. ``P_att`` (3x3, rad^2)
+    and the cross-covariance ``P_att_pos = E[dtheta dp^T]`` (3x3) are optional.
+    """
+    n = len(w_G)
+    out = np.broadcast_to(P_pos, (n, 3, 3)).copy()
+    if P_att is None:
+        return out
+    Wx = skew_rows(w_G)
+    out += Wx @ P_att @ Wx.transpose(0, 2, 1)
+    if P_att_pos is not None:
+        cross = -Wx @ P_att_pos  # E[(-[w] dtheta) dp^T]
+        out += cross + cross.transpose(0, 2, 1)
+    return out
+
+
+def skew_rows(w: np.ndarray) -> np.ndarray:
+    """Cross-product matrices of the rows of w (n, 3) -> (n, 3, 3)."""
+    S = np.zeros((len(w), 3, 3))
+    S[:, 0, 1], S[:, 0, 2] = -w[:, 2], w[:, 1]
+    S[:, 1, 0], S[:, 1, 2] = w[:, 2], -w[:, 0]
+    S[:, 2, 0], S[:, 2, 1] = -w[:, 1], w[:, 0]
+    return S

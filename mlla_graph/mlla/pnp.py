@@ -1,0 +1,172 @@
+"""Pose fix from the matched landmarks of one frame by perspective-n-point (paper §3.5:
+six or more matches; maximum-likelihood PnP after Urban et al. 2016).
+
+Initialisation: OpenCV's SQPnP (global, also for near-planar ground points) and the
+prior pose. Refinement: Gauss-Newton on the pixel residuals of the box centres, each
+weighted by ``W_i = (sigma_px^2 I + A_i Sigma_i A_i^T)^-1`` where ``A_i`` is the pixel
+Jacobian w.r.t. the landmark position in G and ``Sigma_i`` the map covariance (eq. 9):
+the map error is propagated to the image to first order, as an independent error per
+landmark (a common registration bias is not modelled). ``sigma_px`` is the pixel sigma
+of the bearing cone (eq. 8), ``f tan(theta / 2) / 3``.
+
+Covariance: the inverse of the Gauss-Newton information ``sum J_i^T W_i J_i`` at the
+solution. Pose parameters, also of the 6x6 covariance: ``[dtheta_G, dp_BinG]`` with
+``R_BtoG = Exp(dtheta_G) R_hat`` (rotation vector about the axes of G, rad) and
+``p_BinG = p_hat + dp_BinG`` (m). (GTSAM's Pose3 tangent is ``[R^T dtheta_G, R^T dp]``.)
+
+The fix is dropped when the weighted residual fails the chi-square test with ``2n - 6``
+dof, so a set of matches that no single pose explains gives no pose fix.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from mlla_graph.camera import PinholeCamera
+from mlla_graph.mlla.consistency import chi_square_threshold, pixel_jacobian_G
+from mlla_graph.mlla.measurement import skew_rows
+
+_MAX_ITERATIONS = 20
+_STEP_TOL = 1e-9  # converged when the step norm (rad, m) is below this,
+_COST_TOL = 1e-8  # or the predicted cost decrease below this times (1 + cost)
+
+
+@dataclass(frozen=True, eq=False)
+class PoseFix:
+    """A full body pose in G from PnP, usable as the pose update of eq. 16."""
+
+    t_s: float
+    R_BtoG: np.ndarray  # (3, 3)
+    p_BinG_m: np.ndarray  # (3,)
+    cov: np.ndarray  # (6, 6) over [dtheta_G (rad), dp_BinG (m)]
+    landmark_ids: np.ndarray  # (n,) int64
+    chi2: float  # weighted squared residual at the solution, 2n - 6 dof
+    rms_px: float
+
+
+@dataclass(frozen=True)
+class _Solution:
+    R_BtoG: np.ndarray
+    p_BinG: np.ndarray
+    info: np.ndarray
+    chi2: float
+    rms_px: float
+
+
+def _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px):
+    """Pixel residuals (n, 2), Jacobians (n, 2, 6), weights (n, 2, 2); None if a point is behind C."""
+    p_LinC = camera.world_to_camera(points_G, R, p)
+    if np.any(p_LinC[:, 2] <= 1e-6):
+        return None
+    r = camera.project(p_LinC) - uv_px
+    A = pixel_jacobian_G(camera, R, p_LinC)
+    J = np.concatenate([A @ skew_rows(points_G - p), -A], axis=2)
+    W = np.linalg.inv(sigma_px**2 * np.eye(2) + A @ cov_points @ A.transpose(0, 2, 1))
+    return r, J, W
+
+
+def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | None:
+    """Gauss-Newton with step halving from (R, p), the weights held at the linearisation
+    point within an iteration (iteratively reweighted); stops when the model decrease of
+    the weighted cost falls below ``_COST_TOL`` (relative) or the step below ``_STEP_TOL``."""
+    out = _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px)
+    if out is None:
+        return None
+    for _ in range(_MAX_ITERATIONS):
+        r, J, W = out
+        cost = float(np.einsum("ni,nij,nj->", r, W, r))
+        JtW = J.transpose(0, 2, 1) @ W
+        H = np.sum(JtW @ J, axis=0)
+        g = np.einsum("nij,nj->i", JtW, r)
+        try:
+            step = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            return None
+        if -g @ step < _COST_TOL * (1.0 + cost) or np.linalg.norm(step) < _STEP_TOL:
+            break
+        for _ in range(8):
+            R_new, p_new = cv2.Rodrigues(step[:3])[0] @ R, p + step[3:]
+            out_new = _residuals(camera, R_new, p_new, points_G, uv_px, cov_points, sigma_px)
+            if out_new is not None:
+                r_new = out_new[0]
+                if float(np.einsum("ni,nij,nj->", r_new, W, r_new)) <= cost:
+                    break
+            step *= 0.5
+        else:
+            break  # no descent: (R, p) is the minimum to numerical precision
+        R, p, out = R_new, p_new, out_new
+    r, J, W = out
+    JtW = J.transpose(0, 2, 1) @ W
+    return _Solution(
+        R_BtoG=R,
+        p_BinG=p,
+        info=np.sum(JtW @ J, axis=0),
+        chi2=float(np.einsum("ni,nij,nj->", r, W, r)),
+        rms_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+    )
+
+
+def _sqpnp_body_pose(camera: PinholeCamera, points_G, uv_px) -> tuple[np.ndarray, np.ndarray] | None:
+    """OpenCV SQPnP camera pose as a body pose (R_BtoG, p_BinG); None when it fails."""
+    try:
+        ok, rvec, tvec = cv2.solvePnP(points_G, uv_px, camera.K, None, flags=cv2.SOLVEPNP_SQPNP)
+    except cv2.error:  # degenerate point sets (e.g. all collinear)
+        return None
+    if not ok:
+        return None
+    R_GtoC = cv2.Rodrigues(rvec)[0]
+    R_CtoG = R_GtoC.T
+    p_CinG = -R_CtoG @ tvec.ravel()
+    R_BtoG = R_CtoG @ camera.R_CtoB.T
+    return R_BtoG, p_CinG - R_BtoG @ camera.p_CinB_m
+
+
+def solve_pose_pnp(
+    t_s: float,
+    camera: PinholeCamera,
+    points_G: np.ndarray,
+    uv_px: np.ndarray,
+    landmark_ids: np.ndarray,
+    cov_points: np.ndarray,
+    sigma_px: float,
+    R_BtoG_prior: np.ndarray,
+    p_BinG_prior: np.ndarray,
+    probability: float,
+) -> PoseFix | None:
+    """Maximum-likelihood PnP body pose from n >= 4 map points (n, 3) and box centres (n, 2).
+
+    ``cov_points`` is the map covariance (3x3) or one per point (n, 3, 3). Returns None when
+    no solution converges in front of the camera, the information is singular, or the
+    chi-square test of the residuals fails at ``probability``.
+    """
+    points_G = np.ascontiguousarray(points_G, dtype=np.float64)
+    uv_px = np.ascontiguousarray(uv_px, dtype=np.float64)
+    n = len(points_G)
+    if points_G.shape != (n, 3) or uv_px.shape != (n, 2) or n < 4:
+        raise ValueError(f"PnP needs n >= 4 points (n, 3) and pixels (n, 2), got {points_G.shape}, {uv_px.shape}")
+    cov_points = np.broadcast_to(cov_points, (n, 3, 3))
+    gate = chi_square_threshold(probability, 2 * n - 6)
+    best = None
+    # SQPnP first; the prior pose only when SQPnP's refined solution fails the test.
+    for init in (lambda: _sqpnp_body_pose(camera, points_G, uv_px), lambda: (R_BtoG_prior, p_BinG_prior)):
+        pose = init()
+        sol = None if pose is None else _refine(camera, *pose, points_G, uv_px, cov_points, sigma_px)
+        if sol is not None and (best is None or sol.chi2 < best.chi2):
+            best = sol
+        if best is not None and best.chi2 <= gate:
+            break
+    if best is None or best.chi2 > gate or np.linalg.cond(best.info) > 1e12:
+        return None
+    cov = np.linalg.inv(best.info)
+    return PoseFix(
+        t_s=float(t_s),
+        R_BtoG=best.R_BtoG,
+        p_BinG_m=best.p_BinG,
+        cov=0.5 * (cov + cov.T),
+        landmark_ids=np.asarray(landmark_ids, dtype=np.int64),
+        chi2=best.chi2,
+        rms_px=best.rms_px,
+    )

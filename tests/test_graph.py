@@ -1,0 +1,268 @@
+"""The factor-graph estimator end to end on the paper scenario (seed 0): noise-free
+recovery, online/batch agreement, the Huber kernel against a 20 m false fix, MLLA in both
+forms against the graph alone, keyframes by distance, and the clear errors.
+
+One simulation serves the whole module (about 8 s); the MLLA runs take about 7 s each.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+import pytest
+
+from mlla_graph import MllaError
+from mlla_graph.config import Config, VoConfig
+from mlla_graph.estimators.graph import run_batch, run_online, smooth
+from mlla_graph.estimators.graph.online import online_pass, online_result
+from mlla_graph.eval.metrics import compute_metrics, position_errors, truth_at
+from mlla_graph.sim.imu import simulate_imu
+from mlla_graph.sim.scenario import simulate
+from mlla_graph.sim.vo import keyframe_times, simulate_vo
+from mlla_graph.types import PositionFix
+
+
+def _cfg(**graph) -> Config:
+    cfg = Config()
+    return cfg.model_copy(update={"graph": cfg.graph.model_copy(update=graph)}) if graph else cfg
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return simulate(Config(), 0)
+
+
+@pytest.fixture(scope="module")
+def noise_free(paper):
+    """The paper traverse with exact IMU and VO (no noise, no VO biases), started from the truth."""
+    ds, motion, cfg = paper.dataset, paper.motion, Config()
+    imu, _ = simulate_imu(motion, cfg.imu, ds.gravity_G, np.random.default_rng(0), noise=False)
+    no_bias = {k: 0.0 for k in ("scale_error", "heading_error_deg") if k in VoConfig.model_fields}
+    vo_cfg = cfg.vo.model_copy(update=no_bias)
+    vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, vo_cfg), vo_cfg, np.random.default_rng(0), noise=False)
+    nav = ds.groundtruth_nav.copy()
+    nav[:, 4:] = 0.0
+    init = replace(ds.initial, state=motion.nav_state(motion.t_start))
+    return replace(ds, imu=imu, vo=vo, initial=init, groundtruth_nav=nav, frames=None)
+
+
+@pytest.fixture(scope="module")
+def with_fixes(paper):
+    """The noisy paper run without camera frames, with GNSS-like external fixes every 2 s
+    (sigma 0.3 m per axis, seeded)."""
+    ds = paper.dataset
+    gt = ds.groundtruth
+    rng = np.random.default_rng(42)
+    sel = np.flatnonzero(np.isclose(np.mod(gt.t_s, 2.0), 0.0))[1:]
+    fixes = [
+        PositionFix(t_s=float(gt.t_s[i]), p_BinG_m=gt.p_BinG_m[i] + 0.3 * rng.standard_normal(3), cov_m2=0.09 * np.eye(3))
+        for i in sel
+    ]
+    return replace(ds, frames=None, fixes=fixes)
+
+
+def _inject(ds, t_s: float, offset_m: np.ndarray):
+    fixes = list(ds.fixes)
+    i = int(np.argmin([abs(f.t_s - t_s) for f in fixes]))
+    fixes[i] = replace(fixes[i], p_BinG_m=fixes[i].p_BinG_m + offset_m)
+    return replace(ds, fixes=fixes)
+
+
+# --- noise-free recovery ------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("runner", [run_online, run_batch])
+def test_noise_free_data_recover_the_truth(noise_free, runner):
+    """Acceptance: exact IMU + VO from the true start: every keyframe within 1 cm of the truth
+    (measured: 1.0 mm online, 1.9 mm batch over the 244 s)."""
+    r = runner(noise_free, _cfg(), "off")
+    err = np.linalg.norm(position_errors(r, noise_free.groundtruth), axis=1)
+    assert len(r.trajectory) == 245
+    assert err.max() < 0.01
+    assert err.max() < 2e-3  # the real margin
+    m = compute_metrics(r, noise_free.groundtruth, noise_free.groundtruth_nav)
+    assert m.rmse_ori_deg < 1e-3
+
+
+def test_imu_only_noise_free_dead_reckoning(noise_free):
+    """Without VO the graph dead-reckons the exact IMU: 2.4 cm after 244 s (GTSAM's 1 s
+    preintegration windows; per-sample chaining would give the strapdown's 5 mm)."""
+    r = run_online(replace(noise_free, vo=None), _cfg(), "off")
+    err = np.linalg.norm(position_errors(r, noise_free.groundtruth), axis=1)
+    assert err.max() < 0.05
+
+
+def test_initial_priors_hold_the_initial_sigmas_in_G(noise_free):
+    """The attitude sigma about G axes goes into Pose3's body tangent and comes back out:
+    at keyframe 0 (priors only) the reported covariances are the initial ones."""
+    fp, _ = online_pass(replace(noise_free, vo=None, imu=noise_free.imu), _cfg(), "off")
+    r = online_result(fp)
+    s = noise_free.initial
+    np.testing.assert_allclose(r.cov_att[0], np.diag(s.sigma_att_rad**2), rtol=1e-6, atol=1e-14)
+    np.testing.assert_allclose(r.cov_pos[0], np.diag(s.sigma_pos_m**2), rtol=1e-6, atol=1e-12)
+    np.testing.assert_allclose(fp.records[0].cov_xv[6:, 6:], np.diag(s.sigma_vel_mps**2), rtol=1e-6, atol=1e-14)
+    assert abs(s.sigma_att_rad[2] - s.sigma_att_rad[0]) > 1e-3  # anisotropic: the frame matters
+    assert np.abs(np.diff(r.trajectory.t_s) - 1.0).max() < 1e-9
+
+
+# --- online and batch -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["off", "absolute", "relative"])
+def test_online_and_batch_agree_at_the_last_keyframe(with_fixes, mode):
+    """Acceptance: at the last keyframe both have all the data; their estimates differ by
+    less than either's stated 1 sigma, per axis."""
+    b = smooth(with_fixes, _cfg(), mode)
+    fp = b.forward
+    last = fp.records[-1]
+    on_p = last.pose.translation()
+    R = last.pose.rotation().matrix()
+    on_sig = np.sqrt(np.diag(R @ last.cov_xv[3:6, 3:6] @ R.T))
+    ba = b.result
+    diff = np.abs(on_p - ba.trajectory.p_BinG_m[-1])
+    ba_sig = np.sqrt(np.diag(ba.cov_pos[-1]))
+    assert np.all(diff < on_sig) and np.all(diff < ba_sig)
+    assert b.iterations >= 1 and b.error_final <= b.error_initial
+    # and the smoother is no worse than the causal estimate over the run
+    on = run_online(with_fixes, _cfg(), mode)
+    rmse = lambda r: np.sqrt(np.mean(np.sum(position_errors(r, with_fixes.groundtruth) ** 2, axis=1)))
+    assert rmse(ba) <= rmse(on) * 1.05
+
+
+def test_external_fixes_anchor_the_graph(with_fixes, paper):
+    """Absolute fixes (sigma 0.3 m every 2 s) bound the drift the graph alone has (> 5 m).
+    Measured: 11.5 m alone, 0.62 m with the fixes (NEES 8.7): the VO's 4.3 deg bias of its
+    translation direction, in the body frame, now turns the estimated heading instead."""
+    alone = compute_metrics(run_online(replace(paper.dataset, frames=None), _cfg(), "off"), paper.dataset.groundtruth)
+    fixed = compute_metrics(run_online(with_fixes, _cfg(), "absolute"), with_fixes.groundtruth)
+    assert alone.rmse_pos_m > 5.0
+    assert fixed.rmse_pos_m < 1.0 and fixed.rmse_pos_m < 0.1 * alone.rmse_pos_m
+    assert 0.5 < fixed.nees_pos_mean < 15.0
+
+
+# --- robustness -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", ["absolute", "relative"])
+def test_a_20m_false_fix_barely_moves_the_estimate(with_fixes, mode):
+    """Acceptance: one fix 20 m off (mid traverse) moves no keyframe by 0.5 m with the Huber
+    kernel; without it (k huge, i.e. Gaussian) the same fix drags the estimate metres."""
+    bad = _inject(with_fixes, 120.0, np.array([16.0, -12.0, 0.0]))  # 20 m
+    cfg = _cfg()
+    ref = run_online(with_fixes, cfg, mode).trajectory.p_BinG_m
+    moved = np.linalg.norm(run_online(bad, cfg, mode).trajectory.p_BinG_m - ref, axis=1).max()
+    assert moved < 0.5
+    gauss = _cfg(huber_k=1e4)
+    ref_g = run_online(with_fixes, gauss, mode).trajectory.p_BinG_m
+    moved_g = np.linalg.norm(run_online(bad, gauss, mode).trajectory.p_BinG_m - ref_g, axis=1).max()
+    assert moved_g > 2.0 * moved and moved_g > 0.5
+
+
+def test_fix_batches_and_factor_counts(with_fixes):
+    """Fixes wait for a batch of n; absolute: one factor per external fix; relative: one per
+    consecutive pair of fixed keyframes."""
+    n_fix = len(with_fixes.fixes)
+    fp_abs, _ = online_pass(with_fixes, _cfg(fix_batch_size=5), "absolute")
+    assert fp_abs.n_fix_factors == n_fix
+    fp_rel, _ = online_pass(with_fixes, _cfg(fix_batch_size=5), "relative")
+    assert fp_rel.n_fix_factors == n_fix - 1
+    assert all(f.accepted and f.source == "external" for f in fp_abs.fixes)
+    nis = np.array([f.nis for f in fp_abs.fixes])
+    assert np.all(np.isfinite(nis)) and np.median(nis) < 10.0
+
+
+def test_keyframes_by_distance(with_fixes):
+    cfg = _cfg(keyframe_distance_m=0.4)
+    r = run_online(with_fixes, cfg, "absolute")
+    assert len(r.trajectory) > 400  # 245 VO keyframes + one every 0.4 m between them
+    p, _ = truth_at(with_fixes.groundtruth, r.trajectory.t_s)
+    assert np.linalg.norm(np.diff(p, axis=0), axis=1).max() < 0.42  # at most a 5 ms sample past 0.4 m
+    assert set(np.round(with_fixes.groundtruth.t_s[::5], 6)) <= set(np.round(r.trajectory.t_s, 6))  # VO keyframes kept
+
+
+def test_clear_errors(with_fixes):
+    with pytest.raises(MllaError, match="unknown mlla mode 'loose'"):
+        run_online(with_fixes, _cfg(), "loose")
+    imu = with_fixes.imu
+    keep = (imu.t_s < 50.0) | (imu.t_s > 51.0)
+    gap = replace(with_fixes, imu=replace(imu, t_s=imu.t_s[keep], accel_mps2=imu.accel_mps2[keep], gyro_radps=imu.gyro_radps[keep]))
+    with pytest.raises(MllaError, match="no IMU samples between"):
+        run_batch(gap, _cfg(), "off")
+
+
+# --- the paper scenario with MLLA -----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def paper_results(paper):
+    """Online runs of the three modes: (result, solver fallbacks to QR)."""
+    out = {}
+    for mode in ("off", "relative", "absolute"):
+        fp, solver = online_pass(paper.dataset, Config(), mode)
+        out[mode] = online_result(fp)
+        assert solver.fallbacks == 0, f"{mode}: iSAM2 met an indeterminate system"
+    return out
+
+
+def test_paper_scenario_mlla_beats_the_graph_alone(paper, paper_results):
+    """Acceptance (seed 0): relative MLLA RMSE below the graph alone, absolute below 1 m,
+    position NEES reported. Measured (online): off 11.5 m, relative 9.2 m, absolute 0.17 m
+    (position NEES 108, 94, 6.3; the scenario's VO is biased, so the graph alone is
+    overconfident, and the relative form, unanchored, loses the matches as it drifts)."""
+    ds = paper.dataset
+    m = {k: compute_metrics(r, ds.groundtruth, ds.groundtruth_nav) for k, r in paper_results.items()}
+    assert m["relative"].rmse_pos_m < m["off"].rmse_pos_m
+    assert m["absolute"].rmse_pos_m < 1.0
+    assert m["absolute"].rmse_pos_m < 0.1 * m["off"].rmse_pos_m
+    for k in m:
+        assert np.isfinite(m[k].nees_pos_mean)
+    assert m["absolute"].nees_pos_mean < 30.0
+    # no bias blow-up (initial sigmas 1 deg/h, 1 mg): anchored, the biases are estimated well
+    assert m["absolute"].final_bias_gyro_err_dph < 2.0
+    assert m["absolute"].final_bias_accel_err_mg < 1.0
+    for k in m:
+        assert m[k].final_bias_gyro_err_dph < 10.0 and m[k].final_bias_accel_err_mg < 2.0
+    r = paper_results["absolute"]
+    assert r.matches.get("matched", 0) > 1000 and len(r.fixes) > 1000
+    assert sum(f.is_false for f in r.fixes) < 0.05 * len(r.fixes)
+
+
+def test_paper_scenario_records_latency_and_covariances(paper_results):
+    for mode, r in paper_results.items():
+        n = len(r.trajectory)
+        assert n == 245
+        assert r.latency_ms is not None and len(r.latency_ms) == n - 1
+        assert np.all(r.latency_ms > 0)
+        assert np.all(np.linalg.eigvalsh(r.cov_pos) > 0) and np.all(np.linalg.eigvalsh(r.cov_att) > 0)
+        assert r.runtime_s > 0
+        assert np.all(np.diff(r.trajectory.t_s) > 0)
+
+
+def _head(ds, t_end: float):
+    """The first t_end seconds of a run (IMU, VO, frames)."""
+    imu = ds.imu
+    keep = imu.t_s <= t_end + 1e-9
+    return replace(
+        ds,
+        imu=replace(imu, t_s=imu.t_s[keep], accel_mps2=imu.accel_mps2[keep], gyro_radps=imu.gyro_radps[keep]),
+        vo=[m for m in ds.vo if m.t1_s <= t_end + 1e-9],
+        frames=[f for f in ds.frames if f.t_s <= t_end + 1e-9],
+    )
+
+
+def test_absolute_forms_on_the_first_minute(paper):
+    """Both absolute forms anchor the first 60 s; the landmark form keeps one variable and
+    one map prior per matched landmark, the fix form none."""
+    ds = _head(paper.dataset, 60.0)
+    out = {}
+    for form in ("landmarks", "fixes"):
+        fp, solver = online_pass(ds, _cfg(absolute_form=form), "absolute")
+        r = online_result(fp)
+        n_priors = sum(isinstance(fp.graph.at(i), gtsam.PriorFactorPoint3) for i in range(fp.graph.size()))
+        ids = {f.landmark_id for f in fp.fixes}
+        out[form] = (compute_metrics(r, ds.groundtruth).rmse_pos_m, n_priors, len(ids))
+    assert out["landmarks"][1] == out["landmarks"][2] > 20
+    assert out["fixes"][1] == 0
+    assert out["landmarks"][0] < 0.5 and out["fixes"][0] < 1.0

@@ -1,0 +1,151 @@
+"""Optical measurement and position fix (paper eq. 2-12): geometry, covariance, honesty."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from mlla_graph.camera import PinholeCamera
+from mlla_graph.config import Config
+from mlla_graph.geometry import exp_so3
+from mlla_graph.mlla import Matcher
+from mlla_graph.mlla.measurement import (
+    landmark_in_B,
+    measurement_cov_G,
+    position_fixes,
+    state_cov_at_landmark,
+    stereo_observations,
+)
+from mlla_graph.stereo import StereoModel
+from mlla_graph.types import Detection, LandmarkClass, Landmarks
+from mlla_graph.world.orbital_map import map_covariance
+from tests.test_matcher import synthetic_scenario
+
+CHI2_3SIGMA_3DOF = chi2.ppf(0.9973, 3)
+
+
+def _detection_at(uv, range_m, cls=LandmarkClass.CRATER_FLAT, half_px=5.0, true_id=-1):
+    u, v = uv
+    return Detection(
+        cls=cls, bbox_px=(u - half_px, v - half_px, u + half_px, v + half_px), confidence=1.0,
+        range_m=float(range_m), size_m=1.0, partial=False, true_id=true_id,
+    )
+
+
+def test_matcher_map_covariance_is_eq9():
+    """Sigma_map (eq. 9) with the paper's footnote values: 0.5 m per axis, rho 0.7."""
+    one = Landmarks(id=np.array([1]), cls=np.array([0], np.int8), position_m=np.zeros((1, 3)), size_m=np.ones((1, 3)))
+    S = Matcher(one, Config()).cov_map
+    np.testing.assert_allclose(S, [[0.25, 0.7 * 0.25, 0.0], [0.7 * 0.25, 0.25, 0.0], [0.0, 0.0, 0.25]])
+
+
+def test_on_axis_covariance_is_the_papers_diagonal():
+    cfg = Config()
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    obs = stereo_observations([_detection_at((cam.cx_px, cam.cy_px), 40.0)], cam, st)
+    z_hat = st.correct_depth(40.0)
+    assert obs.range_m[0] == pytest.approx(z_hat)
+    s_lat, s_z = st.sigma_lateral(z_hat), st.sigma_depth(z_hat)
+    np.testing.assert_allclose(obs.cov_C_m2[0], np.diag([s_lat**2, s_lat**2, s_z**2]), atol=1e-15)
+    # eq. 8 with the paper's 1 deg cone: Z tan(0.5 deg) / 3.
+    assert s_lat == pytest.approx(z_hat * np.tan(np.radians(0.5)) / 3)
+
+
+def test_off_axis_range_correction_and_ray_aligned_covariance():
+    cfg = Config()
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    uv = (600.0, 400.0)
+    obs = stereo_observations([_detection_at(uv, 80.0)], cam, st)
+    v = cam.bearing_C(np.array([uv]))[0]
+    z_hat = st.correct_depth(80.0 * v[2])
+    assert obs.range_m[0] == pytest.approx(z_hat / v[2])
+    np.testing.assert_allclose(obs.p_LinC_m[0], obs.range_m[0] * v)
+    # Along the ray: sigma_Z / v_z; across it: the cone.
+    assert v @ obs.cov_C_m2[0] @ v == pytest.approx((st.sigma_depth(z_hat) / v[2]) ** 2)
+    e = np.cross(v, [0.0, 1.0, 0.0])
+    e /= np.linalg.norm(e)
+    assert e @ obs.cov_C_m2[0] @ e == pytest.approx(st.sigma_lateral(obs.range_m[0]) ** 2)
+
+
+def test_unusable_ranges_are_invalid():
+    cfg = Config()
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    dets = [_detection_at((320.0, 300.0), r) for r in (np.nan, -3.0, 0.0, 1.0, 20.0, 5000.0)]
+    obs = stereo_observations(dets, cam, st)
+    np.testing.assert_array_equal(obs.valid, [False, False, False, False, True, False])
+    assert np.isnan(obs.range_m[~obs.valid]).all()
+    assert len(stereo_observations([], cam, st)) == 0
+
+
+def test_fix_recovers_the_rover_position_exactly():
+    """No stereo bias (tiny disparity noise), exact box centre and range: eq. 6 is exact."""
+    cfg = Config(stereo={"disparity_sigma_px": 1e-9})
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    R = exp_so3(np.array([0.02, -0.03, 1.1]))
+    p = np.array([10.0, -4.0, 0.9])
+    x_map = p + R @ np.array([35.0, 6.0, -1.0])
+    p_C = cam.world_to_camera(x_map[None], R, p)
+    obs = stereo_observations([_detection_at(cam.project(p_C)[0], np.linalg.norm(p_C))], cam, st)
+    w_B = landmark_in_B(cam, obs.p_LinC_m)
+    fix = position_fixes(3.0, x_map[None], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2), map_covariance(cfg.orbital_map), np.array([42]))[0]
+    np.testing.assert_allclose(fix.p_BinG_m, p, atol=1e-9)
+    np.testing.assert_allclose(fix.p_BinG_m, x_map - R @ fix.p_LinB_m)
+    assert (fix.source, fix.landmark_id, fix.t_s) == ("mlla", 42, 3.0)
+    np.testing.assert_allclose(fix.cov_m2, fix.cov_m2.T)
+    assert np.all(np.linalg.eigvalsh(fix.cov_m2) > 0)
+
+
+def test_state_cov_at_landmark_matches_monte_carlo():
+    rng = np.random.default_rng(3)
+    R = exp_so3(np.array([0.01, 0.02, 0.7]))
+    w_B = np.array([[30.0, -5.0, -0.8]])
+    A = rng.normal(0.0, 1.0, (6, 6)) * np.r_[[0.01] * 3, [0.5] * 3][:, None]
+    P6 = A @ A.T  # [dtheta_G, dp]
+    pred = state_cov_at_landmark(w_B @ R.T, P6[3:, 3:], P6[:3, :3], P6[:3, 3:])[0]
+    xi = rng.multivariate_normal(np.zeros(6), P6, 20000)
+    pts = np.array([x[3:] + exp_so3(x[:3]) @ R @ w_B[0] for x in xi])
+    np.testing.assert_allclose(np.cov(pts.T), pred, rtol=0.05, atol=1e-3)
+
+
+def _fix_mahalanobis_sq(sc, noise_free: bool, seed: int) -> np.ndarray:
+    """Squared Mahalanobis distances of eq.-6 fixes from the true positions, over every
+    full-view detection of a mapped landmark in the scenario (true association).
+    noise_free: box centre = projection of the true landmark, raw range = true range."""
+    cam, st = PinholeCamera.from_config(sc.cfg.camera), StereoModel.from_config(sc.cfg)
+    cov_map = map_covariance(sc.cfg.orbital_map)
+    row = {int(i): k for k, i in enumerate(sc.landmarks_map.id)}
+    rng = np.random.default_rng(seed)
+    out = []
+    for frame, R, p in zip(sc.frames, sc.R_BtoG, sc.p_BinG):
+        dets = [d for d in frame.detections if d.true_id in row and not d.partial]
+        rows = np.array([row[d.true_id] for d in dets], dtype=int)
+        if noise_free:
+            # The true landmark = map position minus its map error, which the scenario
+            # does not keep; draw the map error afresh around the true points instead.
+            true_pts = sc.landmarks_map.position_m[rows]
+            p_C = cam.world_to_camera(true_pts, R, p)
+            dets = [_detection_at(uv, r) for uv, r in zip(cam.project(p_C), np.linalg.norm(p_C, axis=1))]
+            x_map = true_pts + rng.multivariate_normal(np.zeros(3), cov_map, len(rows))
+        else:
+            x_map = sc.landmarks_map.position_m[rows]
+        obs = stereo_observations(dets, cam, st)
+        ok = obs.valid
+        w_B = landmark_in_B(cam, obs.p_LinC_m[ok])
+        fixes = position_fixes(0.0, x_map[ok], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2[ok]), cov_map, rows[ok])
+        for f in fixes:
+            e = f.p_BinG_m - p
+            out.append(e @ np.linalg.solve(f.cov_m2, e))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("noise_free", [True, False])
+def test_fix_covariance_is_honest(noise_free):
+    m2 = _fix_mahalanobis_sq(synthetic_scenario(), noise_free, seed=5)
+    inside = np.mean(m2 <= CHI2_3SIGMA_3DOF)
+    print(f"\nfix honesty ({'noise-free + map error' if noise_free else 'stereo/box noise + map error'}): "
+          f"{inside:.4f} of {len(m2)} within 3 sigma, mean NEES {m2.mean():.2f}")
+    assert len(m2) > 300
+    assert inside >= 0.99
+    # Not grossly pessimistic either: with map error alone the NEES is still a good part of 3.
+    assert m2.mean() > 0.5
