@@ -60,6 +60,18 @@ def _cmd_ekf(args: argparse.Namespace) -> None:
     _run_estimator(args, lambda ds, cfg: run_ekf(ds, cfg, use_mlla=args.mlla == "on"))
 
 
+def _cmd_online(args: argparse.Namespace) -> None:
+    from mlla_graph.estimators.graph import run_online
+
+    _run_estimator(args, lambda ds, cfg: run_online(ds, cfg, args.mlla))
+
+
+def _cmd_smooth(args: argparse.Namespace) -> None:
+    from mlla_graph.estimators.graph import run_batch
+
+    _run_estimator(args, lambda ds, cfg: run_batch(ds, cfg, args.mlla))
+
+
 def _estimator_parser(sub, name: str, help_text: str, mlla_choices: list[str], default: str):
     p = sub.add_parser(name, help=help_text)
     p.add_argument("dataset", help="run directory (see docs/dataset.md)")
@@ -91,6 +103,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     ekf = _estimator_parser(sub, "ekf", "error-state EKF (OpenVINS style) with MLLA position updates", ["on", "off"], "on")
     ekf.set_defaults(func=_cmd_ekf)
+    graph_modes = ["off", "relative", "absolute"]
+    online = _estimator_parser(sub, "online", "GTSAM factor graph, iSAM2 online (one update per keyframe)", graph_modes, "absolute")
+    online.set_defaults(func=_cmd_online)
+    smooth = _estimator_parser(sub, "smooth", "GTSAM factor graph, batch smoother over the whole traverse", graph_modes, "absolute")
+    smooth.set_defaults(func=_cmd_smooth)
 
     info = sub.add_parser("info", help="validate a run directory and print its summary")
     info.add_argument("dataset", help="run directory")

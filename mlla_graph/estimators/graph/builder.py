@@ -41,7 +41,6 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections import Counter
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -51,7 +50,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
-from mlla_graph.estimators.base import EstimatorResult, FixRecord
+from mlla_graph.estimators.base import EstimatorResult, FixRecord, outcome_counts
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, L, V, X
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
@@ -295,45 +294,24 @@ class FixBatcher:
 # ---------------------------------------------------------------- the matcher
 
 
-def _map_covariance(cfg: Config) -> np.ndarray:
-    """Sigma_map (eq. 9) of the configured orbital map."""
-    try:
-        from mlla_graph.world.orbital_map import map_covariance
-    except ImportError:  # older layout
-        from mlla_graph.mlla.measurement import map_covariance
-    return map_covariance(cfg.orbital_map)
-
-
 class MatcherAdapter:
     """The MLLA matcher the EKF uses, with its result read the same way by the graph."""
 
     def __init__(self, ds: Dataset, cfg: Config):
         from mlla_graph.mlla.matcher import Matcher  # only the MLLA modes need it
 
-        try:
-            self.matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo)
-        except TypeError:
-            self.matcher = Matcher(ds.map_landmarks, cfg)
-        cov_map = getattr(self.matcher, "cov_map", None)
-        if cov_map is None:
-            cov_map = _map_covariance(cfg)
-        self.cov_map = np.asarray(cov_map, dtype=float)
+        self.matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo)
+        self.cov_map = self.matcher.cov_map
         lm = ds.map_landmarks
         self._pos = {int(i): np.asarray(p, dtype=float) for i, p in zip(lm.id, lm.position_m)}
 
     def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos):
         """(fixes with their map points, true ids, outcome counts)."""
         res = self.matcher.match_frame(frame, R_BtoG, p_BinG, P_pos, P_att=P_att, P_att_pos=P_att_pos)
-        fixes = list(res.fixes)
-        true_ids = getattr(res, "fix_true_ids", None)
-        if true_ids is None:
-            true_ids = [o.detection.true_id for o in res.outcomes if o.fix is not None]
-        if hasattr(res, "counts"):
-            counts = dict(res.counts())
-        else:
-            counts = dict(Counter("matched" if o.reason is None else o.reason.value for o in res.outcomes))
+        matched = res.matched
+        fixes = [o.fix for o in matched]
         p_maps = [self.map_point(f, R_BtoG) for f in fixes]
-        return fixes, p_maps, [int(t) for t in true_ids], counts
+        return fixes, p_maps, [o.detection.true_id for o in matched], outcome_counts(res)
 
     def map_point(self, fix: PositionFix, R_BtoG: np.ndarray) -> np.ndarray:
         """The map landmark of a fix: ``p_fix + R p_LinB`` (or the map entry of its id)."""
