@@ -265,8 +265,14 @@ class EkfConfig(_Section):
     pose_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of PnP pose fixes, 6 dof [-]")
     vo_gate_probability: float = Field(0.9999, gt=0, lt=1, description="chi-square gate of visual-odometry updates, 6 dof [-]")
     use_vo: bool = Field(True, description="fuse visual odometry between keyframes (the VINS baseline)")
-    use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16)")
+    use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice")
+    map_error_states: bool = Field(True, description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)")
+    landmark_window_s: float = Field(20.0, gt=0, description="a landmark state unseen this long is marginalised [s]")
+    max_landmarks: int = Field(60, ge=1, description="most landmark states kept; the longest unseen go first [-]")
+    landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, e.g. box centre vs landmark centre, which neither the constant map error nor white noise covers; measured on the paper scenario)")
+    fix_sigma_scale: float = Field(1.5, gt=0, description="inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen, as landmark_random_walk)")
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
+    vo_sigma_scale: float = Field(4.0, gt=0, description="inflation of the VO sigmas in the filter [-] (chosen: the simulated VO's systematic errors are not in its stated covariance; as graph.vo_sigma_scale)")
 
 
 class GraphConfig(_Section):

@@ -18,8 +18,8 @@ from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord, outcome_counts
 from mlla_graph.estimators.ekf.propagation import ImuNoise, imu_segment, propagate
 from mlla_graph.estimators.ekf.state import P as IP
-from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state
-from mlla_graph.estimators.ekf.updates import update_pose_fix, update_position_fixes, update_vo
+from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
+from mlla_graph.estimators.ekf.updates import update_landmark_fixes, update_pose_fix, update_position_fixes, update_vo
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.types import Trajectory
@@ -60,6 +60,7 @@ def imu_noise(ds: Dataset, cfg: Config) -> ImuNoise:
     return ImuNoise(
         gyro=k * c.gyro_noise_density, accel=k * c.accel_noise_density,
         gyro_bias_rw=k * c.gyro_bias_random_walk, accel_bias_rw=k * c.accel_bias_random_walk,
+        landmark_rw=cfg.ekf.landmark_random_walk,
     )
 
 
@@ -99,7 +100,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
             state = propagate(state, ts, f, w, noise, gravity)
         if kind == _VO:
             if abs(payload.t0_s - state.t_clone_s) < 1e-6:
-                state, _ = update_vo(state, payload, ecfg.vo_gate_probability)
+                state, _ = update_vo(state, payload, ecfg.vo_gate_probability, ecfg.vo_sigma_scale)
         elif kind == _CLONE:
             state = clone_pose(state)
         elif kind == _FIX:
@@ -118,6 +119,15 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     )
 
 
+def _prune_landmarks(state: EkfState, ecfg) -> EkfState:
+    """Marginalise landmarks unseen for the window, then the longest unseen beyond the cap."""
+    seen = state.landmark_seen_s
+    keep = state.t_s - seen <= ecfg.landmark_window_s
+    if keep.sum() > ecfg.max_landmarks:
+        keep &= seen >= np.sort(seen[keep])[-ecfg.max_landmarks]
+    return keep_landmarks(state, keep)
+
+
 def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState:
     """Match the frame with the filter's own estimate and covariance, then update."""
     res = matcher.match_frame(
@@ -126,6 +136,13 @@ def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState
     for key, n in outcome_counts(res).items():
         match_counts[key] = match_counts.get(key, 0) + n
     matched = res.matched
+    if ecfg.map_error_states:
+        state, outs = update_landmark_fixes(
+            state, [o.fix for o in matched], matcher.cov_map, ecfg.fix_gate_probability, ecfg.fix_sigma_scale
+        )
+        for o, out in zip(matched, outs):
+            fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
+        return _prune_landmarks(state, ecfg)
     if ecfg.use_pose_fixes and res.pose_fix is not None:
         pf = res.pose_fix
         state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, ecfg.pose_gate_probability)

@@ -32,6 +32,7 @@ class ImuNoise:
     accel: float  # m/s^2/sqrt(Hz)
     gyro_bias_rw: float  # rad/s^2/sqrt(Hz)
     accel_bias_rw: float  # m/s^3/sqrt(Hz)
+    landmark_rw: float = 0.0  # m/sqrt(s), on each landmark state
 
 
 def imu_segment(imu: ImuSeries, t_a: float, t_b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -87,8 +88,11 @@ def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: I
 
     Pm = s.P.copy()
     Pm[CORE, CORE] = Phi @ s.P[CORE, CORE] @ Phi.T + Q
-    Pm[CORE, 15:DIM] = Phi @ s.P[CORE, 15:DIM]
-    Pm[15:DIM, CORE] = Pm[CORE, 15:DIM].T
+    if noise.landmark_rw > 0 and len(Pm) > DIM:
+        idx = np.arange(DIM, len(Pm))
+        Pm[idx, idx] += noise.landmark_rw**2 * T
+    Pm[CORE, 15:] = Phi @ s.P[CORE, 15:]
+    Pm[15:, CORE] = Pm[CORE, 15:].T
     return replace(
         s, t_s=float(t[-1]), R_BtoG=nom.R_BtoG[-1], v_BinG=nom.v_BinG_mps[-1], p_BinG=nom.p_BinG_m[-1],
         P=0.5 * (Pm + Pm.T),

@@ -1,13 +1,16 @@
 """The EKF state as data: nominal values, one stochastic clone, and the error covariance.
 
-Error state (21): OpenVINS order [theta, p, v, b_g, b_a] (15) then the clone [theta_c, p_c]
-(6). Attitude errors are rotation vectors in G: R_BtoG = Exp(dtheta) R_hat (the same
-convention as the initial attitude sigmas); all other errors are additive.
+Error state: OpenVINS order [theta, p, v, b_g, b_a] (15), the clone [theta_c, p_c] (6),
+then 3 per map landmark held in the state (its position error, prior Sigma_map of eq. 9),
+as OpenVINS keeps SLAM features. A landmark's map error is the same at every sighting, so
+repeated fixes on it are correlated; carrying it as a state counts it once instead of
+once per frame. Attitude errors are rotation vectors in G: R_BtoG = Exp(dtheta) R_hat
+(the same convention as the initial attitude sigmas); all other errors are additive.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,7 +22,7 @@ CTH, CP = slice(15, 18), slice(18, 21)
 CORE = slice(0, 15)
 POSE = np.r_[0:3, 3:6]
 CLONE = np.r_[15:18, 18:21]
-DIM = 21
+DIM = 21  # without landmarks
 
 
 @dataclass(frozen=True, eq=False)
@@ -33,7 +36,13 @@ class EkfState:
     t_clone_s: float
     R_clone_BtoG: np.ndarray
     p_clone_BinG: np.ndarray
-    P: np.ndarray  # (21, 21)
+    P: np.ndarray  # (21 + 3 L, 21 + 3 L)
+    landmark_ids: tuple[int, ...] = ()
+    landmark_pos: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (L, 3) estimates in G
+    landmark_seen_s: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (L,) last sighting
+
+    def landmark_slice(self, i: int) -> slice:
+        return slice(DIM + 3 * i, DIM + 3 * i + 3)
 
 
 def initial_state(init: InitialState) -> EkfState:
@@ -72,5 +81,39 @@ def inject(s: EkfState, dx: np.ndarray, P_new: np.ndarray) -> EkfState:
         bias_accel=s.bias_accel + dx[BA],
         R_clone_BtoG=exp_so3(dx[CTH]) @ s.R_clone_BtoG,
         p_clone_BinG=s.p_clone_BinG + dx[CP],
+        landmark_pos=s.landmark_pos + dx[DIM:].reshape(-1, 3),
         P=0.5 * (P_new + P_new.T),
+    )
+
+
+def add_landmarks(s: EkfState, ids: list[int], p_map_G: np.ndarray, cov_map: np.ndarray) -> EkfState:
+    """Append map landmarks at their map positions, uncorrelated, with covariance Sigma_map."""
+    if not ids:
+        return s
+    n, k = s.P.shape[0], 3 * len(ids)
+    P = np.zeros((n + k, n + k))
+    P[:n, :n] = s.P
+    P[n:, n:] = np.kron(np.eye(len(ids)), cov_map)
+    return replace(
+        s,
+        landmark_ids=s.landmark_ids + tuple(int(i) for i in ids),
+        landmark_pos=np.vstack([s.landmark_pos, np.asarray(p_map_G, dtype=float).reshape(-1, 3)]),
+        landmark_seen_s=np.concatenate([s.landmark_seen_s, np.full(len(ids), s.t_s)]),
+        P=P,
+    )
+
+
+def keep_landmarks(s: EkfState, keep: np.ndarray) -> EkfState:
+    """Marginalise the landmarks where ``keep`` is False (drop their rows and columns)."""
+    keep = np.asarray(keep, dtype=bool)
+    if keep.all():
+        return s
+    kept = np.flatnonzero(keep)
+    rows = np.concatenate([np.arange(DIM), (DIM + 3 * kept[:, None] + np.arange(3)).ravel()]).astype(int)
+    return replace(
+        s,
+        landmark_ids=tuple(i for i, k in zip(s.landmark_ids, keep) if k),
+        landmark_pos=s.landmark_pos[keep],
+        landmark_seen_s=s.landmark_seen_s[keep],
+        P=s.P[np.ix_(rows, rows)],
     )

@@ -7,12 +7,13 @@ consistency checks.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.linalg import block_diag
 from scipy.stats import chi2
 
-from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, EkfState, inject
+from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, EkfState, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
 from mlla_graph.types import PositionFix, VoMeasurement
 
@@ -35,24 +36,83 @@ def nis(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> fl
 
 
 def kalman_update(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> EkfState:
-    """Joseph-form update, then injection of the correction into the nominal state."""
+    """Joseph-form update, then injection of the correction into the nominal state.
+
+    (I - KH) P (I - KH)^T + K R K^T is evaluated expanded, P - KHP - (KHP)^T + K S K^T,
+    which is the same matrix in O(n^2 m) instead of O(n^3) for n states and m rows."""
     Pm = state.P
     PHt = Pm @ H.T
     S = H @ PHt + R_meas
     K = np.linalg.solve(S, PHt.T).T
-    IKH = np.eye(DIM) - K @ H
-    P_new = IKH @ Pm @ IKH.T + K @ R_meas @ K.T
+    KHP = K @ PHt.T
+    P_new = Pm - KHP - KHP.T + K @ S @ K.T
     return inject(state, K @ r, P_new)
 
 
 def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Residual, Jacobian and noise of an absolute position fix (paper eq. 17 with the
     lever arm): p_fix = p_map - R_BtoG p_LinB, so r = p_fix - p_hat = dp - [R_hat p_LinB]x dtheta."""
-    H = np.zeros((3, DIM))
+    H = np.zeros((3, len(state.P)))
     H[:, P] = np.eye(3)
     if fix.p_LinB_m is not None:
         H[:, TH] = -skew(state.R_BtoG @ fix.p_LinB_m)
     return fix.p_BinG_m - state.p_BinG, H, fix.cov_m2
+
+
+def landmark_fix_model(state: EkfState, fix: PositionFix, i: int, cov_map: np.ndarray):
+    """A fix on landmark ``i`` of the state: the landmark at x_L = p + R p_LinB + n, so with
+    the landmark's estimate r = x_L_hat - R_hat p_LinB - p_hat = dp - [R_hat p_LinB]x dtheta
+    - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
+    w_G = state.R_BtoG @ fix.p_LinB_m
+    H = np.zeros((3, len(state.P)))
+    H[:, P] = np.eye(3)
+    H[:, TH] = -skew(w_G)
+    H[:, state.landmark_slice(i)] = -np.eye(3)
+    return state.landmark_pos[i] - w_G - state.p_BinG, H, fix.cov_m2 - cov_map
+
+
+def update_landmark_fixes(
+    state: EkfState, fixes: list[PositionFix], cov_map: np.ndarray, gate_probability: float | None,
+    sigma_scale: float = 1.0,
+) -> tuple[EkfState, list[UpdateOutcome]]:
+    """MLLA fixes with the map error carried in the state: landmarks not yet in it are
+    added at their map positions with prior Sigma_map; each fix is gated alone, the accepted
+    ones are applied in one stacked update, and landmarks added only for rejected fixes are
+    taken out again. Accepted sightings refresh a landmark's last-seen time."""
+    index = {lid: i for i, lid in enumerate(state.landmark_ids)}
+    new_ids, new_pos = [], []
+    for fix in fixes:
+        if fix.landmark_id not in index and fix.landmark_id not in new_ids:
+            new_ids.append(fix.landmark_id)
+            new_pos.append(fix.p_BinG_m + state.R_BtoG @ fix.p_LinB_m)  # the map position
+    n_before = len(state.landmark_ids)
+    state = add_landmarks(state, new_ids, np.array(new_pos), cov_map)
+    index = {lid: i for i, lid in enumerate(state.landmark_ids)}
+    threshold = gate(gate_probability, 3)
+    outcomes, rs, Hs, Rs, used = [], [], [], [], set()
+    for fix in fixes:
+        i = index[fix.landmark_id]
+        r, H, Rm = landmark_fix_model(state, fix, i, cov_map)
+        Rm = sigma_scale**2 * Rm
+        cols = np.r_[0:6, DIM + 3 * i : DIM + 3 * i + 3]  # H is zero elsewhere
+        Hc = H[:, cols]
+        S = Hc @ state.P[np.ix_(cols, cols)] @ Hc.T + Rm
+        d2 = float(r @ np.linalg.solve(S, r))
+        ok = d2 <= threshold
+        outcomes.append(UpdateOutcome(d2, 3, ok))
+        if ok:
+            rs.append(r)
+            Hs.append(H)
+            Rs.append(Rm)
+            used.add(i)
+    if rs:
+        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), block_diag(*Rs))
+        seen = state.landmark_seen_s.copy()
+        seen[list(used)] = state.t_s
+        state = replace(state, landmark_seen_s=seen)
+    keep = np.ones(len(state.landmark_ids), dtype=bool)
+    keep[n_before:] = [i in used for i in range(n_before, len(keep))]
+    return keep_landmarks(state, keep), outcomes
 
 
 def update_position_fixes(
@@ -72,11 +132,7 @@ def update_position_fixes(
             Hs.append(H)
             Rs.append(Rm)
     if rs:
-        n = len(rs)
-        R_all = np.zeros((3 * n, 3 * n))
-        for k, Rm in enumerate(Rs):
-            R_all[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = Rm
-        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), R_all)
+        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), block_diag(*Rs))
     return state, outcomes
 
 
@@ -86,7 +142,7 @@ def update_pose_fix(
     """Full pose update (paper eq. 16-17): r = [Log(R_meas R_hat^T); p_meas - p_hat], with
     ``cov`` over [rotation error in G, position] (6x6)."""
     r = np.concatenate([log_so3(R_BtoG_meas @ state.R_BtoG.T), p_BinG_meas - state.p_BinG])
-    H = np.zeros((6, DIM))
+    H = np.zeros((6, len(state.P)))
     H[0:3, TH] = np.eye(3)
     H[3:6, P] = np.eye(3)
     d2 = nis(state, r, H, cov)
@@ -94,7 +150,7 @@ def update_pose_fix(
     return (kalman_update(state, r, H, cov) if ok else state), UpdateOutcome(d2, 6, ok)
 
 
-def vo_model(state: EkfState, vo: VoMeasurement) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def vo_model(state: EkfState, vo: VoMeasurement, sigma_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative pose between the clone (at vo.t0) and the current pose (at vo.t1).
 
     Prediction: R_rel = R_c^T R, p_rel = R_c^T (p - p_c). With T_meas = T_rel Exp([n_th, n_p]),
@@ -106,7 +162,7 @@ def vo_model(state: EkfState, vo: VoMeasurement) -> tuple[np.ndarray, np.ndarray
     d = state.p_BinG - state.p_clone_BinG
     R_meas = quat_to_matrix(vo.q_B1toB0)
     r = np.concatenate([log_so3(R_rel.T @ R_meas), vo.p_B1inB0_m - Rc.T @ d])
-    H = np.zeros((6, DIM))
+    H = np.zeros((6, len(state.P)))
     H[0:3, TH] = R.T
     H[0:3, CTH] = -R.T
     H[3:6, P] = Rc.T
@@ -114,11 +170,14 @@ def vo_model(state: EkfState, vo: VoMeasurement) -> tuple[np.ndarray, np.ndarray
     H[3:6, CTH] = Rc.T @ skew(d)
     M = np.eye(6)
     M[3:6, 3:6] = R_rel
-    return r, H, M @ vo.cov @ M.T
+    return r, H, sigma_scale**2 * (M @ vo.cov @ M.T)
 
 
-def update_vo(state: EkfState, vo: VoMeasurement, gate_probability: float | None) -> tuple[EkfState, UpdateOutcome]:
-    r, H, Rm = vo_model(state, vo)
+def update_vo(
+    state: EkfState, vo: VoMeasurement, gate_probability: float | None, sigma_scale: float = 1.0
+) -> tuple[EkfState, UpdateOutcome]:
+    """VO update; ``sigma_scale`` inflates the stated VO sigmas."""
+    r, H, Rm = vo_model(state, vo, sigma_scale)
     d2 = nis(state, r, H, Rm)
     ok = d2 <= gate(gate_probability, 6)
     return (kalman_update(state, r, H, Rm) if ok else state), UpdateOutcome(d2, 6, ok)
