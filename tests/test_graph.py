@@ -14,38 +14,16 @@ import numpy as np
 import pytest
 
 from mlla_graph import MllaError
-from mlla_graph.config import Config, VoConfig
+from mlla_graph.config import Config
 from mlla_graph.estimators.graph import run_batch, run_online, smooth
 from mlla_graph.estimators.graph.online import online_pass, online_result
 from mlla_graph.eval.metrics import compute_metrics, position_errors, truth_at
-from mlla_graph.sim.imu import simulate_imu
-from mlla_graph.sim.scenario import simulate
-from mlla_graph.sim.vo import keyframe_times, simulate_vo
 from mlla_graph.types import PositionFix
 
 
 def _cfg(**graph) -> Config:
     cfg = Config()
     return cfg.model_copy(update={"graph": cfg.graph.model_copy(update=graph)}) if graph else cfg
-
-
-@pytest.fixture(scope="module")
-def paper():
-    return simulate(Config(), 0)
-
-
-@pytest.fixture(scope="module")
-def noise_free(paper):
-    """The paper traverse with exact IMU and VO (no noise, no VO biases), started from the truth."""
-    ds, motion, cfg = paper.dataset, paper.motion, Config()
-    imu, _ = simulate_imu(motion, cfg.imu, ds.gravity_G, np.random.default_rng(0), noise=False)
-    no_bias = {k: 0.0 for k in ("scale_error", "heading_error_deg") if k in VoConfig.model_fields}
-    vo_cfg = cfg.vo.model_copy(update=no_bias)
-    vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, vo_cfg), vo_cfg, np.random.default_rng(0), noise=False)
-    nav = ds.groundtruth_nav.copy()
-    nav[:, 4:] = 0.0
-    init = replace(ds.initial, state=motion.nav_state(motion.t_start))
-    return replace(ds, imu=imu, vo=vo, initial=init, groundtruth_nav=nav, frames=None)
 
 
 @pytest.fixture(scope="module")

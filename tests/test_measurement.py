@@ -11,6 +11,7 @@ from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3
 from mlla_graph.mlla import Matcher
 from mlla_graph.mlla.measurement import (
+    detection_arrays,
     landmark_in_B,
     measurement_cov_G,
     position_fixes,
@@ -33,6 +34,26 @@ def _detection_at(uv, range_m, cls=LandmarkClass.CRATER_FLAT, half_px=5.0, true_
     )
 
 
+def _observations(dets, cam, st):
+    box, range_raw, *_ = detection_arrays(dets)
+    return stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), range_raw, cam, st)
+
+
+def test_detection_arrays_read_every_field():
+    dets = [
+        Detection(LandmarkClass.ROCK, (1.0, 2.0, 3.0, 5.0), 0.9, 12.5, 0.7, True),
+        Detection(LandmarkClass.CRATER_RIMMED, (10.0, 20.0, 30.0, 40.0), 0.5, np.nan, 3.0, False),
+    ]
+    box, range_raw, size, partial, cls = detection_arrays(dets)
+    np.testing.assert_array_equal(box, [d.bbox_px for d in dets])
+    np.testing.assert_array_equal(0.5 * (box[:, :2] + box[:, 2:]), [d.center_px for d in dets])
+    np.testing.assert_array_equal(range_raw, [12.5, np.nan])
+    np.testing.assert_array_equal(size, [0.7, 3.0])
+    np.testing.assert_array_equal(partial, [True, False])
+    np.testing.assert_array_equal(cls, [LandmarkClass.ROCK, LandmarkClass.CRATER_RIMMED])
+    assert [a.shape for a in detection_arrays([])] == [(0, 4), (0,), (0,), (0,), (0,)]
+
+
 def test_matcher_map_covariance_is_eq9():
     """Sigma_map (eq. 9) with the paper's footnote values: 0.5 m per axis, rho 0.7."""
     one = Landmarks(id=np.array([1]), cls=np.array([0], np.int8), position_m=np.zeros((1, 3)), size_m=np.ones((1, 3)))
@@ -43,7 +64,7 @@ def test_matcher_map_covariance_is_eq9():
 def test_on_axis_covariance_is_the_papers_diagonal():
     cfg = Config()
     cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
-    obs = stereo_observations([_detection_at((cam.cx_px, cam.cy_px), 40.0)], cam, st)
+    obs = _observations([_detection_at((cam.cx_px, cam.cy_px), 40.0)], cam, st)
     z_hat = st.correct_depth(40.0)
     assert obs.range_m[0] == pytest.approx(z_hat)
     s_lat, s_z = st.sigma_lateral(z_hat), st.sigma_depth(z_hat)
@@ -56,7 +77,7 @@ def test_off_axis_range_correction_and_ray_aligned_covariance():
     cfg = Config()
     cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
     uv = (600.0, 400.0)
-    obs = stereo_observations([_detection_at(uv, 80.0)], cam, st)
+    obs = _observations([_detection_at(uv, 80.0)], cam, st)
     v = cam.bearing_C(np.array([uv]))[0]
     z_hat = st.correct_depth(80.0 * v[2])
     assert obs.range_m[0] == pytest.approx(z_hat / v[2])
@@ -72,10 +93,10 @@ def test_unusable_ranges_are_invalid():
     cfg = Config()
     cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
     dets = [_detection_at((320.0, 300.0), r) for r in (np.nan, -3.0, 0.0, 1.0, 20.0, 5000.0)]
-    obs = stereo_observations(dets, cam, st)
+    obs = _observations(dets, cam, st)
     np.testing.assert_array_equal(obs.valid, [False, False, False, False, True, False])
     assert np.isnan(obs.range_m[~obs.valid]).all()
-    assert len(stereo_observations([], cam, st)) == 0
+    assert len(_observations([], cam, st)) == 0
 
 
 def test_fix_recovers_the_rover_position_exactly():
@@ -86,7 +107,7 @@ def test_fix_recovers_the_rover_position_exactly():
     p = np.array([10.0, -4.0, 0.9])
     x_map = p + R @ np.array([35.0, 6.0, -1.0])
     p_C = cam.world_to_camera(x_map[None], R, p)
-    obs = stereo_observations([_detection_at(cam.project(p_C)[0], np.linalg.norm(p_C))], cam, st)
+    obs = _observations([_detection_at(cam.project(p_C)[0], np.linalg.norm(p_C))], cam, st)
     w_B = landmark_in_B(cam, obs.p_LinC_m)
     fix = position_fixes(3.0, x_map[None], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2), map_covariance(cfg.orbital_map), np.array([42]))[0]
     np.testing.assert_allclose(fix.p_BinG_m, p, atol=1e-9)
@@ -129,7 +150,7 @@ def _fix_mahalanobis_sq(sc, noise_free: bool, seed: int) -> np.ndarray:
             x_map = true_pts + rng.multivariate_normal(np.zeros(3), cov_map, len(rows))
         else:
             x_map = sc.landmarks_map.position_m[rows]
-        obs = stereo_observations(dets, cam, st)
+        obs = _observations(dets, cam, st)
         ok = obs.valid
         w_B = landmark_in_B(cam, obs.p_LinC_m[ok])
         fixes = position_fixes(0.0, x_map[ok], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2[ok]), cov_map, rows[ok])

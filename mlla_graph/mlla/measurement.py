@@ -27,6 +27,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from itertools import chain
 
 import numpy as np
 
@@ -57,14 +58,23 @@ class StereoObservations:
         return len(self.range_m)
 
 
-def stereo_observations(
-    detections: Sequence[Detection], camera: PinholeCamera, stereo: StereoModel
-) -> StereoObservations:
-    """Bearings, corrected ranges and covariances of a frame's detections (eq. 2, 4, 7-11)."""
+def detection_arrays(detections: Sequence[Detection]) -> tuple[np.ndarray, ...]:
+    """A frame's detections as columns, read in one pass: boxes (n, 4) [px], raw stereo
+    ranges (n,) [m], detector sizes (n,) [m], partial flags (n,) bool, classes (n,) int."""
     n = len(detections)
-    center_px = np.array([d.center_px for d in detections], dtype=float).reshape(n, 2)
-    raw_range = np.array([d.range_m for d in detections], dtype=float)
-    v = camera.bearing_C(center_px) if n else np.zeros((0, 3))
+    flat = chain.from_iterable([(*d.bbox_px, d.range_m, d.size_m, d.partial, d.cls) for d in detections])
+    a = np.fromiter(flat, dtype=float, count=8 * n).reshape(n, 8)
+    return a[:, :4], a[:, 4], a[:, 5], a[:, 6] != 0, a[:, 7].astype(np.intp)
+
+
+def stereo_observations(
+    center_px: np.ndarray, range_raw_m: np.ndarray, camera: PinholeCamera, stereo: StereoModel
+) -> StereoObservations:
+    """Bearings, corrected ranges and covariances of detections from their box centres
+    (n, 2) [px] and raw stereo ranges (n,) [m] (eq. 2, 4, 7-11)."""
+    center_px = np.asarray(center_px, dtype=float).reshape(-1, 2)
+    raw_range = np.asarray(range_raw_m, dtype=float)
+    v = camera.bearing_C(center_px) if len(center_px) else np.zeros((0, 3))
     vz = v[:, 2]
     depth_raw = raw_range * vz
     ok = np.isfinite(depth_raw) & (depth_raw > 0)

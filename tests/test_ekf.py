@@ -1,0 +1,195 @@
+"""Error-state EKF: Jacobians, noise-free tracking, gating, the paper scenario with and
+without MLLA, robustness to false detections, and the CLI."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mlla_graph.config import Config
+from mlla_graph.data.dataset import write_dataset
+from mlla_graph.estimators.ekf import run_ekf
+from mlla_graph.estimators.ekf.state import DIM, EkfState, add_landmarks
+from mlla_graph.estimators.ekf.updates import landmark_fix_model, position_fix_model, update_position_fixes, vo_model
+from mlla_graph.eval.metrics import position_errors, result_metrics
+from mlla_graph.geometry import exp_so3, matrix_to_quat
+from mlla_graph.sim.scenario import simulate
+from mlla_graph.types import PositionFix, VoMeasurement
+from tests.test_cli import mlla
+
+DURATION_S = 244.0
+
+
+def _state(rng) -> EkfState:
+    return EkfState(
+        t_s=1.0, R_BtoG=exp_so3(rng.normal(size=3) * 0.5), p_BinG=rng.normal(size=3) * 10, v_BinG=rng.normal(size=3),
+        bias_gyro=np.zeros(3), bias_accel=np.zeros(3), t_clone_s=0.0, R_clone_BtoG=exp_so3(rng.normal(size=3) * 0.5),
+        p_clone_BinG=rng.normal(size=3) * 10, P=np.eye(DIM) * 1e-2,
+    )
+
+
+def _perturbed(s: EkfState, dx: np.ndarray) -> EkfState:
+    return replace(
+        s, R_BtoG=exp_so3(dx[0:3]) @ s.R_BtoG, p_BinG=s.p_BinG + dx[3:6], R_clone_BtoG=exp_so3(dx[15:18]) @ s.R_clone_BtoG,
+        p_clone_BinG=s.p_clone_BinG + dx[18:21], landmark_pos=s.landmark_pos + dx[21:].reshape(-1, 3),
+    )
+
+
+# Convention: r = z - h(x_hat) ~ H dx for the true state x_hat (+) dx. Moving the estimate
+# by d changes the residual by -H d, so H = -dr/dd, checked by central differences.
+
+
+def test_vo_jacobian_matches_numerical():
+    rng = np.random.default_rng(0)
+    s = _state(rng)
+    R_rel = s.R_clone_BtoG.T @ s.R_BtoG  # a measurement near the prediction (small residual)
+    R_meas = R_rel @ exp_so3(rng.normal(size=3) * 1e-6)
+    p_meas = s.R_clone_BtoG.T @ (s.p_BinG - s.p_clone_BinG) + 0.01 * rng.normal(size=3)
+    vo = VoMeasurement(0.0, 1.0, matrix_to_quat(R_meas), p_meas, np.eye(6) * 1e-4)
+    _, H, _ = vo_model(s, vo)
+
+    def residual(st):
+        return vo_model(st, vo)[0]
+
+    num = np.zeros_like(H)
+    for k in range(DIM):
+        d = np.zeros(DIM)
+        d[k] = 1e-6
+        num[:, k] = (residual(_perturbed(s, -d)) - residual(_perturbed(s, d))) / 2e-6
+    np.testing.assert_allclose(H, num, atol=1e-6)
+
+
+def test_landmark_fix_jacobian_matches_numerical():
+    rng = np.random.default_rng(1)
+    s = add_landmarks(_state(rng), [7], np.array([[30.0, -4.0, 1.0]]), np.eye(3) * 0.25)
+    fix = PositionFix(1.0, rng.normal(size=3), np.eye(3) * 0.3, "mlla", 7, p_LinB_m=np.array([25.0, 3.0, -0.5]))
+    _, H, _ = landmark_fix_model(s, fix, 0, np.eye(3) * 0.25)
+    n = len(s.P)
+    num = np.zeros_like(H)
+    for k in range(n):
+        d = np.zeros(n)
+        d[k] = 1e-6
+        num[:, k] = (landmark_fix_model(_perturbed(s, -d), fix, 0, np.eye(3) * 0.25)[0]
+                     - landmark_fix_model(_perturbed(s, d), fix, 0, np.eye(3) * 0.25)[0]) / 2e-6
+    np.testing.assert_allclose(H, num, atol=1e-6)
+    assert np.abs(H[:, 0:3]).max() > 1.0  # the attitude enters through the 25 m lever
+
+
+def test_position_fix_model_with_lever_arm():
+    """A fix made with the estimated attitude from a landmark seen by the true state:
+    r = p_fix - p_hat ~ H dx, the attitude error entering through the lever arm."""
+    rng = np.random.default_rng(4)
+    s = _state(rng)
+    dx = np.zeros(DIM)
+    dx[0:6] = rng.normal(size=6) * 1e-4
+    true = _perturbed(s, dx)
+    w_B = np.array([40.0, -5.0, 0.3])
+    p_map = true.p_BinG + true.R_BtoG @ w_B
+    fix = PositionFix(1.0, p_map - s.R_BtoG @ w_B, np.eye(3) * 0.3, "mlla", 3, p_LinB_m=w_B)
+    r, H, _ = position_fix_model(s, fix)
+    np.testing.assert_allclose(r, H @ dx, atol=1e-5)  # second order: |lever| |dtheta|^2
+    assert np.linalg.norm(H[:, 0:3] @ dx[0:3]) > 1e-3  # the lever term matters here
+
+
+def test_vo_residual_sign_convention():
+    """r = H dx: a state error dx that the true state would have produces r ~ H dx."""
+    rng = np.random.default_rng(2)
+    s = _state(rng)
+    dx = np.zeros(DIM)
+    dx[0:6] = rng.normal(size=6) * 1e-3
+    true = _perturbed(s, dx)
+    R_rel = true.R_clone_BtoG.T @ true.R_BtoG
+    p_rel = true.R_clone_BtoG.T @ (true.p_BinG - true.p_clone_BinG)
+    vo = VoMeasurement(0.0, 1.0, matrix_to_quat(R_rel), p_rel, np.eye(6) * 1e-4)
+    r, H, _ = vo_model(s, vo)
+    np.testing.assert_allclose(r, H @ dx, atol=1e-7)
+
+
+def test_gate_rejects_a_20m_fix_and_keeps_a_good_one():
+    rng = np.random.default_rng(3)
+    s = _state(rng)
+    good = PositionFix(1.0, s.p_BinG + 0.05, np.eye(3) * 0.01)
+    bad = PositionFix(1.0, s.p_BinG + np.array([20.0, 0, 0]), np.eye(3) * 0.01)
+    s2, outs = update_position_fixes(s, [good, bad], 0.99)
+    assert [o.accepted for o in outs] == [True, False]
+    assert outs[1].nis > 1000
+    assert np.linalg.norm(s2.p_BinG - s.p_BinG) < 0.1
+
+
+def test_noise_free_filter_stays_on_the_truth(noise_free):
+    """Exact IMU and VO, exact external fixes every second: within 1 cm over the traverse."""
+    gt = noise_free.groundtruth
+    sel = np.flatnonzero(np.isclose(np.mod(gt.t_s, 1.0), 0.0))[1:]
+    fixes = [PositionFix(float(gt.t_s[i]), gt.p_BinG_m[i].copy(), np.eye(3) * 1e-4) for i in sel]
+    ds = replace(noise_free, fixes=fixes)
+    res = run_ekf(ds, Config(), use_mlla=False)
+    err = np.linalg.norm(position_errors(res, gt), axis=1)
+    assert err.max() < 0.01
+    assert len(res.trajectory) == len(fixes) + 1  # recorded at the measurement times without frames
+
+
+@pytest.fixture(scope="module")
+def paper_results(paper):
+    ds = paper.dataset
+    out = {}
+    for mlla_on in (False, True):
+        res = run_ekf(ds, Config(), use_mlla=mlla_on)
+        out[mlla_on] = (res, result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S))
+    return out
+
+
+def test_paper_scenario_mlla_removes_the_drift(paper_results):
+    vins = paper_results[False][1]
+    fused = paper_results[True][1]
+    assert vins["rmse_pos_m"] > 8.0  # the VINS baseline drifts (paper: 12.01 m)
+    assert fused["rmse_pos_m"] < 1.0  # paper: 0.41 m
+    assert fused["rmse_pos_m"] < 0.1 * vins["rmse_pos_m"]
+    assert fused["n_fixes_accepted"] > 10_000
+    assert fused["n_false_fixes_accepted"] < 0.02 * fused["n_fixes_accepted"]
+
+
+def test_paper_scenario_biases_converge(paper, paper_results):
+    res, m = paper_results[True]
+    # Initial bias sigmas are the repeatabilities, 1 deg/h and 1 mg; both end well inside.
+    assert m["final_bias_accel_err_mg"] < 0.3
+    assert m["final_bias_gyro_err_dph"] < 1.0
+    nav = paper.dataset.groundtruth_nav
+    bg0 = np.degrees(np.linalg.norm(nav[0, 4:7])) * 3600
+    assert m["final_bias_gyro_err_dph"] < bg0  # better than the zero initial estimate
+
+
+def test_paper_scenario_covariance_is_reported(paper_results):
+    res, m = paper_results[True]
+    assert res.cov_pos.shape == (len(res.trajectory), 3, 3)
+    assert np.all(np.linalg.eigvalsh(res.cov_pos) > 0)
+    assert 0.5 < m["nees_pos_mean"] < 15.0  # recorded; the 20-seed check is scripts/mc_ekf.py
+
+
+def test_false_detections_do_not_make_it_diverge(paper_results):
+    """~20 % of the detections false (commission): RMSE stays below twice the clean value."""
+    cfg = Config.model_validate({"detector": {"commission_rate": 28.0}})
+    ds = simulate(cfg, 0).dataset
+    n_false = sum(d.true_id == -1 for f in ds.frames for d in f.detections)
+    n_all = sum(len(f.detections) for f in ds.frames)
+    assert 0.17 < n_false / n_all < 0.23
+    res = run_ekf(ds, cfg, use_mlla=True)
+    m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S)
+    assert m["rmse_pos_m"] < 2.0 * paper_results[True][1]["rmse_pos_m"]
+    assert "n_false_fixes_accepted" in m
+
+
+def test_cli_ekf_writes_the_outputs(paper, tmp_path):
+    run = write_dataset(replace(paper.dataset, frames=paper.dataset.frames[:200]), tmp_path / "run")
+    res = mlla("ekf", str(run), "--out", str(tmp_path / "out"), "--mlla", "off")
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    for key in ("rmse_pos_m", "rmse_ori_deg", "max_pos_err_m", "final_pos_err_m", "path_length_m", "n_fixes_accepted",
+                "n_fixes_rejected", "n_false_fixes_accepted", "nees_pos_mean", "runtime_s", "realtime_factor"):
+        assert key in metrics
+    traj = np.loadtxt(tmp_path / "out" / "trajectory.tum")
+    assert traj.shape == (200, 8)
+    cov = np.loadtxt(tmp_path / "out" / "covariance.csv", delimiter=",", skiprows=1)
+    assert cov.shape == (200, 13)
