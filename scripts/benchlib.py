@@ -1,4 +1,5 @@
-"""Shared helpers of the benchmark scripts: the machine line and BENCHMARKS.md sections."""
+"""Shared helpers of the benchmark and Monte Carlo scripts: the machine line and the
+sections of BENCHMARKS.md / RESULTS.md."""
 
 from __future__ import annotations
 
@@ -7,7 +8,9 @@ import platform
 import re
 from pathlib import Path
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "BENCHMARKS.md"
+ROOT = Path(__file__).resolve().parent.parent
+BENCHMARKS = ROOT / "BENCHMARKS.md"
+RESULTS = ROOT / "RESULTS.md"
 
 
 def machine_line() -> str:
@@ -22,10 +25,11 @@ def machine_line() -> str:
     return f"{os.cpu_count()} cores, {cpu}, Python {platform.python_version()}"
 
 
-def replace_section(title: str, body: str) -> None:
-    """Replace (or append) the section '## title' of BENCHMARKS.md."""
-    text = BENCHMARKS.read_text() if BENCHMARKS.exists() else "# Benchmarks\n\nWritten by `scripts/bench_*.py`.\n"
+def replace_section(title: str, body: str, path: Path = BENCHMARKS) -> None:
+    """Replace (or append) the section '## title' of BENCHMARKS.md (or ``path``)."""
+    heading = "# Benchmarks\n\nWritten by `scripts/bench_*.py`.\n" if path == BENCHMARKS else "# Results\n\nWritten by `scripts/mc_*.py`.\n"
+    text = path.read_text() if path.exists() else heading
     section = f"## {title}\n\n{body.rstrip()}\n"
     pattern = re.compile(rf"^## {re.escape(title)}\n.*?(?=^## |\Z)", re.S | re.M)
     text = pattern.sub(lambda _: section + "\n", text) if pattern.search(text) else text.rstrip() + "\n\n" + section
-    BENCHMARKS.write_text(text.rstrip() + "\n")
+    path.write_text(text.rstrip() + "\n")

@@ -1,0 +1,126 @@
+"""Monte Carlo comparison of the estimators over seeds (the paper's Table 3 experiment).
+
+One run = one seed: simulate the scenario, run every requested estimator on it, keep the
+metrics and the per-time NEES. Runs are independent, so they go to a process pool.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from mlla_graph.config import Config
+from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.base import EstimatorResult
+from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics
+
+
+def _ekf(mlla: bool) -> Callable[[Dataset, Config], EstimatorResult]:
+    def run(ds: Dataset, cfg: Config) -> EstimatorResult:
+        from mlla_graph.estimators.ekf import run_ekf
+
+        return run_ekf(ds, cfg, use_mlla=mlla)
+
+    return run
+
+
+def _graph(mode: str, batch: bool = False) -> Callable[[Dataset, Config], EstimatorResult]:
+    def run(ds: Dataset, cfg: Config) -> EstimatorResult:
+        from mlla_graph.estimators.graph import run_batch, run_online
+
+        return (run_batch if batch else run_online)(ds, cfg, mode)
+
+    return run
+
+
+ESTIMATORS: dict[str, Callable[[Dataset, Config], EstimatorResult]] = {
+    "ekf": _ekf(False),
+    "ekf+mlla": _ekf(True),
+    "graph": _graph("off"),
+    "graph+mlla-relative": _graph("relative"),
+    "graph+mlla-absolute": _graph("absolute"),
+    "smoother+mlla-absolute": _graph("absolute", batch=True),
+}
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    seed: int
+    estimator: str
+    metrics: dict
+    t_s: np.ndarray
+    nees_pos: np.ndarray
+    nees_ori: np.ndarray
+
+
+def run_seed(cfg: Config, seed: int, estimators: Sequence[str]) -> list[RunOutcome]:
+    from mlla_graph.sim.scenario import simulate
+
+    ds = simulate(cfg, seed).dataset
+    duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
+    out = []
+    for name in estimators:
+        res = ESTIMATORS[name](ds, cfg)
+        m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, duration)
+        out.append(
+            RunOutcome(
+                seed=seed, estimator=name, metrics=m, t_s=res.trajectory.t_s,
+                nees_pos=nees(position_errors(res, ds.groundtruth), res.cov_pos),
+                nees_ori=nees(attitude_errors(res, ds.groundtruth), res.cov_att),
+            )
+        )
+    return out
+
+
+def run_monte_carlo(cfg: Config, seeds: Sequence[int], estimators: Sequence[str], workers: int = 1) -> list[RunOutcome]:
+    unknown = [e for e in estimators if e not in ESTIMATORS]
+    if unknown:
+        raise ValueError(f"unknown estimator(s) {unknown}; choose from {sorted(ESTIMATORS)}")
+    if workers <= 1:
+        return [o for s in seeds for o in run_seed(cfg, s, estimators)]
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        futures = [pool.submit(run_seed, cfg, s, estimators) for s in seeds]
+        return [o for f in futures for o in f.result()]
+
+
+@dataclass(frozen=True)
+class Consistency:
+    """Average NEES over N runs at each time against the two-sided 95 % chi-square
+    interval of chi2(dof N) / N."""
+
+    mean: float  # time average of the run-averaged NEES
+    lower: float
+    upper: float
+    fraction_inside: float  # share of times whose run-averaged NEES is inside
+
+
+def consistency(nees_runs: list[np.ndarray], dof: int) -> Consistency:
+    n = len(nees_runs)
+    length = min(len(x) for x in nees_runs)
+    avg = np.mean([x[:length] for x in nees_runs], axis=0)
+    lo, hi = chi2.ppf([0.025, 0.975], dof * n) / n
+    return Consistency(float(avg.mean()), float(lo), float(hi), float(np.mean((avg >= lo) & (avg <= hi))))
+
+
+def summarize(outcomes: list[RunOutcome]) -> dict[str, dict]:
+    """Per estimator: mean and std of the RMSEs over the runs, NEES consistency, runtime."""
+    table: dict[str, dict] = {}
+    for name in dict.fromkeys(o.estimator for o in outcomes):
+        runs = [o for o in outcomes if o.estimator == name]
+        rmse = np.array([o.metrics["rmse_pos_m"] for o in runs])
+        ori = np.array([o.metrics["rmse_ori_deg"] for o in runs])
+        table[name] = {
+            "runs": len(runs),
+            "rmse_pos_m_mean": float(rmse.mean()),
+            "rmse_pos_m_std": float(rmse.std(ddof=1)) if len(runs) > 1 else 0.0,
+            "rmse_ori_deg_mean": float(ori.mean()),
+            "nees_pos": consistency([o.nees_pos for o in runs], 3),
+            "nees_ori": consistency([o.nees_ori for o in runs], 3),
+            "false_fixes_accepted_mean": float(np.mean([o.metrics["n_false_fixes_accepted"] for o in runs])),
+            "realtime_factor_mean": float(np.mean([o.metrics["realtime_factor"] for o in runs])),
+        }
+    return table
