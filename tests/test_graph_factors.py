@@ -20,7 +20,7 @@ from mlla_graph.estimators.graph.keys import L, X
 from mlla_graph.sim.imu import simulate_imu
 from mlla_graph.sim.trajectory import commanded_motion
 from mlla_graph.types import ImuSeries, InitialState, NavState, VoMeasurement
-from tests.test_strapdown import SineTerrain
+from tests.analytic import SineTerrain
 
 RNG = np.random.default_rng(5)
 

@@ -71,25 +71,38 @@ def landmark_fix_model(state: EkfState, fix: PositionFix, i: int, cov_map: np.nd
     return state.landmark_pos[i] - w_G - state.p_BinG, H, fix.cov_m2 - cov_map
 
 
+def _apply_gated(state: EkfState, items: list, threshold: float) -> tuple[EkfState, list[UpdateOutcome]]:
+    """``items``: (r, H, R, nis) per measurement. Those with nis <= threshold are applied in
+    one stacked update, so that all measurements of a frame share one linearisation point."""
+    outcomes = [UpdateOutcome(d2, len(r), d2 <= threshold) for r, _, _, d2 in items]
+    accepted = [it for it, out in zip(items, outcomes) if out.accepted]
+    if accepted:
+        state = kalman_update(
+            state,
+            np.concatenate([it[0] for it in accepted]),
+            np.vstack([it[1] for it in accepted]),
+            block_diag(*[it[2] for it in accepted]),
+        )
+    return state, outcomes
+
+
 def update_landmark_fixes(
     state: EkfState, fixes: list[PositionFix], cov_map: np.ndarray, gate_probability: float | None,
     sigma_scale: float = 1.0,
 ) -> tuple[EkfState, list[UpdateOutcome]]:
     """MLLA fixes with the map error carried in the state: landmarks not yet in it are
-    added at their map positions with prior Sigma_map; each fix is gated alone, the accepted
-    ones are applied in one stacked update, and landmarks added only for rejected fixes are
-    taken out again. Accepted sightings refresh a landmark's last-seen time."""
-    index = {lid: i for i, lid in enumerate(state.landmark_ids)}
-    new_ids, new_pos = [], []
+    added at their map positions with prior Sigma_map; each fix is gated alone (chi-square,
+    3 dof), the accepted ones are applied together, and landmarks added only for rejected
+    fixes are taken out again. Accepted sightings refresh a landmark's last-seen time."""
+    known = set(state.landmark_ids)
+    new = {}
     for fix in fixes:
-        if fix.landmark_id not in index and fix.landmark_id not in new_ids:
-            new_ids.append(fix.landmark_id)
-            new_pos.append(fix.p_BinG_m + state.R_BtoG @ fix.p_LinB_m)  # the map position
+        if fix.landmark_id not in known and fix.landmark_id not in new:
+            new[fix.landmark_id] = fix.p_BinG_m + state.R_BtoG @ fix.p_LinB_m  # the map position
     n_before = len(state.landmark_ids)
-    state = add_landmarks(state, new_ids, np.array(new_pos), cov_map)
+    state = add_landmarks(state, list(new), np.array(list(new.values())), cov_map)
     index = {lid: i for i, lid in enumerate(state.landmark_ids)}
-    threshold = gate(gate_probability, 3)
-    outcomes, rs, Hs, Rs, used = [], [], [], [], set()
+    items = []
     for fix in fixes:
         i = index[fix.landmark_id]
         r, H, Rm = landmark_fix_model(state, fix, i, cov_map)
@@ -97,43 +110,26 @@ def update_landmark_fixes(
         cols = np.r_[0:6, DIM + 3 * i : DIM + 3 * i + 3]  # H is zero elsewhere
         Hc = H[:, cols]
         S = Hc @ state.P[np.ix_(cols, cols)] @ Hc.T + Rm
-        d2 = float(r @ np.linalg.solve(S, r))
-        ok = d2 <= threshold
-        outcomes.append(UpdateOutcome(d2, 3, ok))
-        if ok:
-            rs.append(r)
-            Hs.append(H)
-            Rs.append(Rm)
-            used.add(i)
-    if rs:
-        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), block_diag(*Rs))
-        seen = state.landmark_seen_s.copy()
-        seen[list(used)] = state.t_s
-        state = replace(state, landmark_seen_s=seen)
-    keep = np.ones(len(state.landmark_ids), dtype=bool)
-    keep[n_before:] = [i in used for i in range(n_before, len(keep))]
+        items.append((r, H, Rm, float(r @ np.linalg.solve(S, r))))
+    state, outcomes = _apply_gated(state, items, gate(gate_probability, 3))
+    used = np.zeros(len(state.landmark_ids), dtype=bool)
+    used[[index[f.landmark_id] for f, out in zip(fixes, outcomes) if out.accepted]] = True
+    state = replace(state, landmark_seen_s=np.where(used, state.t_s, state.landmark_seen_s))
+    keep = np.ones(len(used), dtype=bool)
+    keep[n_before:] = used[n_before:]
     return keep_landmarks(state, keep), outcomes
 
 
 def update_position_fixes(
     state: EkfState, fixes: list[PositionFix], gate_probability: float | None
 ) -> tuple[EkfState, list[UpdateOutcome]]:
-    """Gate each fix alone (chi-square, 3 dof), then apply the accepted ones in one
-    stacked update, so that all fixes of a frame see the same linearisation point."""
-    threshold = gate(gate_probability, 3)
-    outcomes, rs, Hs, Rs = [], [], [], []
+    """Independent fixes (external, or MLLA without map-error states): each gated alone
+    (chi-square, 3 dof), the accepted ones applied together."""
+    items = []
     for fix in fixes:
         r, H, Rm = position_fix_model(state, fix)
-        d2 = nis(state, r, H, Rm)
-        ok = d2 <= threshold
-        outcomes.append(UpdateOutcome(d2, 3, ok))
-        if ok:
-            rs.append(r)
-            Hs.append(H)
-            Rs.append(Rm)
-    if rs:
-        state = kalman_update(state, np.concatenate(rs), np.vstack(Hs), block_diag(*Rs))
-    return state, outcomes
+        items.append((r, H, Rm, nis(state, r, H, Rm)))
+    return _apply_gated(state, items, gate(gate_probability, 3))
 
 
 def update_pose_fix(
