@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CV2_HEADLESS := opencv-python-headless==5.1.0.95
 
-.PHONY: setup run test bench clean
+.PHONY: setup run test bench montecarlo clean
 
 setup: $(STAMP)
 
@@ -18,14 +18,27 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $(STAMP)
 
+RUN := runs/paper-seed0
+
+# The main job on the paper scenario: simulate, then the VINS baseline, the EKF with MLLA
+# and the factor graph with MLLA (results under $(RUN)-*/).
 run: $(STAMP)
-	$(VENV)/bin/mlla simulate --config configs/paper.yaml --seed 0 --out runs/paper-seed0 --force
+	$(VENV)/bin/mlla simulate --config configs/paper.yaml --seed 0 --out $(RUN) --force
+	$(VENV)/bin/mlla ekf $(RUN) --config configs/paper.yaml --mlla off --out $(RUN)-ekf-vins --force
+	$(VENV)/bin/mlla ekf $(RUN) --config configs/paper.yaml --mlla on --out $(RUN)-ekf-mlla --force
+	$(VENV)/bin/mlla online $(RUN) --config configs/paper.yaml --mlla absolute --out $(RUN)-graph-mlla --force
 
 test: $(STAMP)
 	$(PY) -m pytest -q
 
 bench: $(STAMP)
 	$(PY) scripts/bench_sim.py
+	$(PY) scripts/bench_matcher.py
+	$(PY) scripts/bench_ekf.py
+	$(PY) scripts/bench_graph.py
+
+montecarlo: $(STAMP)
+	$(PY) scripts/mc_compare.py --seeds 20 --workers 2
 
 clean:
 	rm -rf runs .pytest_cache
