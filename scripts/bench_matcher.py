@@ -1,6 +1,7 @@
 """Benchmark: MLLA matcher cost per detection and memory against the map size.
 
     .venv/bin/python scripts/bench_matcher.py [--sizes 1000 10000 100000 1000000] [--frames 40] [--seed 0]
+        [--scenario-repeat 3] [--no-scenario]
 
 Maps of N landmarks at a constant density (0.02 per m^2, the paper scene's mapped craters
 >= 2 m and rocks >= 1 m), so the area grows with N and the landmarks near the rover stay
@@ -11,12 +12,18 @@ The map holds no unmapped small landmarks, but the matcher still assumes the lun
 size-frequency law (unmapped test), so small far craters are rejected as it would on the
 Moon.
 Times ``Matcher.match_frame`` (search region, preselection, likelihood, assignment,
-consistency check, fixes and PnP; detection generation excluded), best of --repeat runs.
+consistency check, fixes and PnP; detection generation excluded) and the building of
+every ``DetectionOutcome``, best of --repeat runs.
 Memory: tracemalloc peak of building the matcher, and of matching above what the built
-matcher holds (Python and numpy allocations; the k-d tree's C++ nodes are not traced),
-and the process RSS growth over both.
+matcher holds (Python and numpy allocations), and the process RSS growth over both.
 
-Prints a markdown table and replaces the "## Matcher" section of BENCHMARKS.md.
+The paper scenario (``simulate(Config(), seed)``, 244 s, 5 Hz frames): every frame is
+matched once from its ground-truth pose with a 5 cm / 0.05 deg covariance, as the
+estimators call ``Matcher.match_frame``; per-frame times (p50, p99) and the total per
+traverse, best of --scenario-repeat runs, also with every ``DetectionOutcome`` built (the
+result builds them on first access).
+
+Prints markdown tables and replaces the "## Matcher" section of BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -39,8 +46,9 @@ from benchlib import machine_line, replace_section  # noqa: E402
 
 from mlla_graph.camera import PinholeCamera  # noqa: E402
 from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.geometry import exp_so3  # noqa: E402
+from mlla_graph.geometry import exp_so3, quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
+from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.stereo import StereoModel  # noqa: E402
 from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks  # noqa: E402
 from mlla_graph.world.orbital_map import map_covariance  # noqa: E402
@@ -138,6 +146,8 @@ def bench_size(n: int, args, cfg: Config) -> list[dict]:
             gc.disable()  # as timeit does
             t0 = time.perf_counter()
             results = [m.match_frame(f, R, p, P_pos, P_att) for f, (R, p) in zip(frames, poses)]
+            for r in results:
+                r.outcomes  # noqa: B018 (built on first access; timed too)
             best = min(best, time.perf_counter() - t0)
             gc.enable()
         matched = sum(len(r.matched) for r in results)
@@ -160,6 +170,40 @@ def bench_size(n: int, args, cfg: Config) -> list[dict]:
     return rows
 
 
+def bench_scenario(args, cfg: Config) -> dict:
+    """The paper scenario: per-frame ``match_frame`` times from the ground-truth poses."""
+    ds = simulate(cfg, args.seed).dataset
+    gt, frames = ds.groundtruth, ds.frames  # ground truth sampled at the frame times
+    matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo)
+    R_BtoG = quat_to_matrix(gt.q_BtoG)
+    P_pos, P_att = np.eye(3) * 0.05**2, np.eye(3) * np.radians(0.05) ** 2
+    best = None
+    for _ in range(args.scenario_repeat):
+        times, outcomes_s = np.empty(len(frames)), 0.0
+        gc.collect()
+        gc.disable()
+        for k, frame in enumerate(frames):
+            t0 = time.perf_counter()
+            result = matcher.match_frame(frame, R_BtoG[k], gt.p_BinG_m[k], P_pos, P_att)
+            t1 = time.perf_counter()
+            result.outcomes  # noqa: B018 (built on first access)
+            outcomes_s += time.perf_counter() - t1
+            times[k] = t1 - t0
+        gc.enable()
+        if best is None or times.sum() < best[0].sum():
+            best = (times, outcomes_s)
+    times, outcomes_s = best
+    return {
+        "frames": len(frames),
+        "duration_s": frames[-1].t_s - frames[0].t_s,
+        "det_per_frame": np.mean([len(f.detections) for f in frames]),
+        "p50_ms": 1e3 * np.percentile(times, 50),
+        "p99_ms": 1e3 * np.percentile(times, 99),
+        "total_s": times.sum(),
+        "total_outcomes_s": times.sum() + outcomes_s,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[1000, 10000, 100000, 1000000])
@@ -167,6 +211,8 @@ def main() -> None:
     ap.add_argument("--max-detections", type=int, default=30)
     ap.add_argument("--repeat", type=int, default=9)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scenario-repeat", type=int, default=3)
+    ap.add_argument("--no-scenario", action="store_true", help="leave out the paper scenario")
     ap.add_argument("--no-write", action="store_true", help="print only, leave BENCHMARKS.md alone")
     args = ap.parse_args()
     cfg = Config()
@@ -184,19 +230,34 @@ def main() -> None:
         for r in rows
     ]
     table = head + "\n" + "\n".join(lines)
+    scenario = ""
+    if not args.no_scenario:
+        sc = bench_scenario(args, cfg)
+        scenario = (
+            f"\n\nPaper scenario (`simulate(Config(), {args.seed})`, {sc['duration_s']:.0f} s traverse): every frame "
+            "matched once from its ground-truth pose, P_pos = (5 cm)^2 I, P_att = (0.05 deg)^2 I, best of "
+            f"{args.scenario_repeat}; the outcomes are built on first access, so the last column adds building them "
+            "all (as `estimators.base.outcome_counts` does by iterating them).\n\n"
+            "| frames | detections / frame | p50 [ms / frame] | p99 [ms / frame] | total per traverse [s] | "
+            "x real time | total with all outcomes built [s] |\n"
+            "|---:|---:|---:|---:|---:|---:|---:|\n"
+            f"| {sc['frames']} | {sc['det_per_frame']:.1f} | {sc['p50_ms']:.2f} | {sc['p99_ms']:.2f} | "
+            f"{sc['total_s']:.2f} | {sc['duration_s'] / sc['total_s']:.0f} | {sc['total_outcomes_s']:.2f} |"
+        )
     cmd = "`.venv/bin/python scripts/bench_matcher.py" + ("" if len(sys.argv) == 1 else " " + " ".join(sys.argv[1:])) + "`"
     body = (
         f"Command: {cmd}  \nMachine: {machine_line()}\n\n"
         f"Constant density ({DENSITY_PER_M2} mapped landmarks per m^2, the area grows with the count); "
         f"{args.frames} frames per map at random poses, prior sigma 1 m (attitude 0.05/0.05/0.2 deg), up to "
         f"{args.max_detections} detections of mapped landmarks + 1 false positive per frame. Time per detection "
-        "covers the whole `Matcher.match_frame` (search region, k-d tree preselection, likelihood, unmapped test, "
-        "joint assignment, ambiguity, consistency check, fixes, PnP), best of "
+        "covers the whole `Matcher.match_frame` (search region, grid preselection, likelihood, unmapped test, "
+        "joint assignment, ambiguity, consistency check, fixes, PnP) and building every outcome, best of "
         f"{args.repeat} (garbage collector off while timed); \"default\" runs the second pass from the refined position when the fixes shrink the horizontal "
         "covariance plus the map's twofold (every frame here), \"single pass\" is `refine_pass: false`. The map has no small "
         "unmapped landmarks, but the matcher assumes the lunar size-frequency law, so small far craters are "
-        "rejected as on the Moon. Memory (default pipeline): tracemalloc peaks (Python and numpy; the k-d tree's "
-        f"C++ nodes are not traced) and the RSS growth. The machine is shared: repeated runs vary by ~20 %.\n\n{table}"
+        "rejected as on the Moon. Memory (default pipeline): tracemalloc peaks (Python and numpy) and the RSS "
+        f"growth. The machine is shared: repeated runs vary by ~20 %.\n\n{table}"
+        f"{scenario}"
     )
     print(body)
     if not args.no_write:

@@ -23,6 +23,7 @@ from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3, quat_to_matrix
 from mlla_graph.mlla import Matcher, RejectReason, match_statistics
+from mlla_graph.mlla import matcher as matcher_module
 from mlla_graph.mlla.consistency import (
     chi_square_test,
     chi_square_threshold,
@@ -328,6 +329,43 @@ def test_independent_assignment_runs_and_reports(scenario):
     assert "assignment" not in stats.reasons
 
 
+def _outcome_fields(res):
+    return [
+        (o.index, o.landmark_id, o.reason, o.n_candidates, o.mahalanobis, o.log_likelihood, o.likelihood_ratio,
+         o.reprojection_px, None if o.fix is None else tuple(o.fix.p_BinG_m))
+        for o in res.outcomes
+    ]
+
+
+def test_tree_pairing_equals_the_dense_one(scenario, monkeypatch):
+    """Large regions pair detections and candidates with a k-d tree instead of a dense
+    distance matrix: the same outcomes."""
+    att = np.radians([0.05, 0.05, 0.2])
+    dense = run_scenario(scenario, 10.0 / 3.0, att, seed=2)
+    monkeypatch.setattr(matcher_module, "_DENSE_PAIRS", 0)
+    tree = run_scenario(scenario, 10.0 / 3.0, att, seed=2)
+    for a, b in zip(dense, tree):
+        fa, fb = _outcome_fields(a), _outcome_fields(b)
+        assert [f[:4] for f in fa] == [f[:4] for f in fb]
+        np.testing.assert_allclose(np.array([f[4:8] for f in fa], float), np.array([f[4:8] for f in fb], float), rtol=1e-9)
+
+
+def test_outcomes_are_built_once_and_counted(scenario):
+    matcher = Matcher(scenario.landmarks_map, scenario.cfg)
+    for frame, R, p in zip(scenario.frames[:6], scenario.R_BtoG, scenario.p_BinG):
+        res = matcher.match_frame(frame, R, p, 1e-4 * np.eye(3))
+        matched = res.matched  # built before the others
+        assert all(a is b for a, b in zip(res.matched, matched))
+        assert matched == [o for o in res.outcomes if o.matched]  # the same objects (eq is identity)
+        assert res.outcomes is res.outcomes
+        assert res.fixes == [o.fix for o in res.outcomes if o.fix is not None]
+        counts = {}
+        for o in res.outcomes:
+            key = "matched" if o.matched else o.reason.value
+            counts[key] = counts.get(key, 0) + 1
+        assert res.reason_counts() == counts
+
+
 def test_region_candidates_equal_brute_force(scenario):
     matcher = Matcher(scenario.landmarks_map, scenario.cfg)
     for R, p in zip(scenario.R_BtoG[::6], scenario.p_BinG[::6]):
@@ -426,6 +464,10 @@ def test_bad_input():
         m.match_frame(frame, np.eye(3), np.zeros(3), -np.eye(3))
     with pytest.raises(ValueError, match="positive semi-definite"):
         m.match_frame(frame, np.eye(3), np.zeros(3), np.eye(3), np.array([[1.0, 2.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))
+    # Not diagonally dominant: positive semi-definite (eigenvalues 2.8, 0.1, 0.1) passes, indefinite fails.
+    m.match_frame(frame, np.eye(3), np.zeros(3), np.full((3, 3), 0.9) + 0.1 * np.eye(3))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        m.match_frame(frame, np.eye(3), np.zeros(3), np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 1.0]]))
 
 
 def test_refined_position_covariance_matches_monte_carlo():

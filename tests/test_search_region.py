@@ -77,6 +77,23 @@ def test_minkowski_sum_equals_hull_of_vertex_sums(seed):
         np.testing.assert_array_equal(ours[~near], theirs[~near])
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_sum_region_equals_its_merged_polygon(seed):
+    """A region given as a sum tests containment by the operands' half-planes and support
+    values: the same as the merged polygon, and its bounding circle holds every vertex."""
+    rng = np.random.default_rng(seed)
+    for _ in range(10):
+        P = ellipse_polygon(_random_cov(rng), 3.0, 32)
+        Q = sector_polygons(rng.normal(0, 20, 2), rng.uniform(-np.pi, np.pi), rng.uniform(0.1, np.pi), rng.uniform(5, 150), 32)[0]
+        summed, merged = SearchRegion(sums=((P, Q),)), SearchRegion((minkowski_sum_convex(P, Q),))
+        np.testing.assert_array_equal(summed.pieces[0], merged.pieces[0])
+        lo, hi = np.min(merged.pieces[0], 0) - 5, np.max(merged.pieces[0], 0) + 5
+        pts = rng.uniform(lo, hi, (3000, 2))
+        near = shapely.distance(merged.polygon.exterior, shapely.points(pts)) < 1e-6
+        np.testing.assert_array_equal(summed.contains_xy(pts)[~near], merged.contains_xy(pts)[~near])
+        np.testing.assert_allclose(summed.bounding_box, merged.bounding_box, rtol=0, atol=1e-9)
+
+
 def test_minkowski_sum_with_a_point_is_a_translation():
     P = ellipse_polygon(np.diag([4.0, 1.0]), 3.0, 16)
     S = minkowski_sum_convex(P, np.array([[2.0, 3.0], [2.0, 3.0], [2.0, 3.0]]))
@@ -128,11 +145,14 @@ def test_wide_sector_is_split_into_convex_pieces():
         assert shapely.Polygon(p).convex_hull.area == pytest.approx(shapely.Polygon(p).area)
 
 
-def test_circle_polygon_and_bounding_circle():
+def test_circle_polygon_and_bounding_box():
     c = circle_polygon(np.array([3.0, -2.0]), 10.0, 32)
     reg = SearchRegion((c,))
-    center, radius = reg.bounding_circle
-    assert np.all(np.linalg.norm(c - center, axis=1) <= radius + 1e-9)
+    lo, hi = reg.bounding_box
+    np.testing.assert_array_equal(lo, c.min(axis=0))
+    np.testing.assert_array_equal(hi, c.max(axis=0))
+    two = SearchRegion((c, c + 30.0))
+    np.testing.assert_array_equal(two.bounding_box, [c.min(axis=0), c.max(axis=0) + 30.0])
     assert reg.contains_xy(np.array([[3.0, -2.0], [12.9, -2.0]])).all()
     assert not reg.contains_xy(np.array([[14.0, -2.0]]))[0]
 

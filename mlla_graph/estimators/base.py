@@ -43,11 +43,3 @@ class EstimatorResult:
     latency_ms: np.ndarray | None = None  # per-update latencies (online modes)
     matches: dict[str, int] = field(default_factory=dict)  # matcher outcome counts
 
-
-def outcome_counts(match_result) -> dict[str, int]:
-    """Matcher outcomes of one frame by reason ("matched" or a RejectReason value)."""
-    counts: dict[str, int] = {}
-    for o in match_result.outcomes:
-        key = "matched" if o.matched else o.reason.value
-        counts[key] = counts.get(key, 0) + 1
-    return counts

@@ -35,6 +35,7 @@ from mlla_graph.camera import PinholeCamera
 # Variance added to the prior position covariance before inverting it [m^2] (1 um sigma),
 # so that an exactly known prior position stays usable.
 _MIN_PRIOR_VAR_M2 = 1e-12
+_I2, _I3 = np.eye(2), np.eye(3)
 
 
 @lru_cache(maxsize=64)
@@ -90,20 +91,34 @@ def reprojection_test(
     Returns (passed (N,), residual norm [px] (N,), squared normalised residual (N,)).
     Points behind the camera fail.
     """
-    points_G = np.atleast_2d(points_G)
-    p_BinG = np.broadcast_to(p_BinG, points_G.shape)
-    R_CtoG = R_BtoG @ camera.R_CtoB
-    p_CinG = p_BinG + R_BtoG @ camera.p_CinB_m
-    p_LinC = np.einsum("ji,nj->ni", R_CtoG, points_G - p_CinG)
-    res = camera.project(p_LinC) - np.atleast_2d(uv_px)
-    k2 = chi_square_threshold(probability, 2)
-    A = pixel_jacobian_G(camera, R_BtoG, p_LinC_obs)
-    C = A @ (cov_pos + cov_points) @ A.transpose(0, 2, 1) + (gate_px**2 / k2) * np.eye(2)
-    behind = ~np.all(np.isfinite(res), axis=1)
-    m2 = np.full(len(res), np.inf)
-    if np.any(~behind):
-        m2[~behind] = mahalanobis_sq(res[~behind], C[~behind])
-    return m2 <= k2, np.linalg.norm(res, axis=1), m2
+    test = _ReprojectionTest(camera, R_BtoG, points_G, cov_points, uv_px, p_LinC_obs, gate_px, probability)
+    return test(p_BinG, cov_pos)
+
+
+class _ReprojectionTest:
+    """``reprojection_test`` of fixed points and attitude, for camera positions that vary:
+    the pixel Jacobians ``A`` and the position-independent part of the residual covariance,
+    ``A Sigma_point A^T + (g / k)^2 I``, are formed once."""
+
+    def __init__(self, camera, R_BtoG, points_G, cov_points, uv_px, p_LinC_obs, gate_px, probability):
+        self.camera = camera
+        self.R_CtoG = R_BtoG @ camera.R_CtoB
+        self.points_C = (np.atleast_2d(points_G) - R_BtoG @ camera.p_CinB_m) @ self.R_CtoG  # in C for p_BinG = 0
+        self.uv_px = np.atleast_2d(uv_px)
+        self.k2 = chi_square_threshold(probability, 2)
+        self.A = pixel_jacobian_G(camera, R_BtoG, p_LinC_obs)
+        self.A_T = self.A.transpose(0, 2, 1)
+        self.cov_fixed = self.A @ cov_points @ self.A_T + (gate_px**2 / self.k2) * _I2
+
+    def __call__(self, p_BinG, cov_pos) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(passed, residual norm [px], squared normalised residual) at ``p_BinG``, ``cov_pos``."""
+        res = self.camera.project(self.points_C - p_BinG @ self.R_CtoG) - self.uv_px
+        C = self.A @ cov_pos @ self.A_T + self.cov_fixed
+        a, b, d = C[:, 0, 0], C[:, 0, 1], C[:, 1, 1]
+        x, y = res[:, 0], res[:, 1]  # NaN behind the camera
+        m2 = (d * x * x - 2.0 * b * x * y + a * y * y) / (a * d - b * b)
+        m2 = np.where(np.isfinite(x) & np.isfinite(y), m2, np.inf)
+        return m2 <= self.k2, np.hypot(x, y), m2
 
 
 def frame_consistency(
@@ -134,23 +149,23 @@ def frame_consistency(
     Returns (passed (N,), residual norm [px] (N,) against the last reference pose).
     """
     n = len(fix_p)
-    info_prior = np.linalg.inv(P_prior + _MIN_PRIOR_VAR_M2 * np.eye(3))
+    info_prior = np.linalg.inv(P_prior + _MIN_PRIOR_VAR_M2 * _I3)
     info_fix = np.linalg.inv(fix_cov)
-    eta_fix = (info_fix @ fix_p[:, :, None])[:, :, 0]
+    eta_fix = np.einsum("nij,nj->ni", info_fix, fix_p)
+    eta_prior = info_prior @ p_prior
     gate_fix = chi_square_threshold(probability, 3)
     gate_px2 = chi_square_threshold(probability, 2)
+    pixel_test = _ReprojectionTest(camera, R_BtoG, points_G, cov_points, uv_px, p_LinC_obs, gate_px, probability)
     active = np.ones(n, dtype=bool)
     while True:
-        info_all = info_prior + info_fix[active].sum(axis=0)
-        eta_all = info_prior @ p_prior + eta_fix[active].sum(axis=0)
+        info_all = info_prior + info_fix.compress(active, axis=0).sum(axis=0)
+        eta_all = eta_prior + eta_fix.compress(active, axis=0).sum(axis=0)
         # Leave-one-out: remove match i's own fix where it is still active.
         info_loo = info_all - np.where(active[:, None, None], info_fix, 0.0)
         eta_loo = eta_all - np.where(active[:, None], eta_fix, 0.0)
         cov_loo = np.linalg.inv(info_loo)
-        p_loo = (cov_loo @ eta_loo[:, :, None])[:, :, 0]
-        ok_px, res_px, m2_px = reprojection_test(
-            camera, R_BtoG, p_loo, cov_loo, points_G, cov_points, uv_px, p_LinC_obs, gate_px, probability
-        )
+        p_loo = np.einsum("nij,nj->ni", cov_loo, eta_loo)
+        ok_px, res_px, m2_px = pixel_test(p_loo, cov_loo)
         m2_fix = mahalanobis_sq(fix_p - p_loo, fix_cov + cov_loo)
         failing = active & ~(ok_px & (m2_fix <= gate_fix))
         if not failing.any():

@@ -6,15 +6,17 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    position covariance (+) the detectable sector at the camera. The ellipse also holds the
    map error (``P_xy + Sigma_map,xy``: a mapped landmark may sit that far from the true
    one); with an attitude covariance the sector widens by k sigma of the heading per side;
-2. preselection: the map's x, y sit in a k-d tree built once; the ball around the region
-   is queried, then the exact region test (vectorised half planes); per class a k-d tree
-   over the region's landmarks pairs each detection with those near its predicted
-   landmark; then the class and the size gate ``|s_det - s_map| <= size_gate_rel s_map +
-   size_gate_abs_m + k s_det sigma_r / r`` (k = ellipse_sigma; the last term, beyond the
-   brief's gate, is the stereo range error the size inherits: 13 % at 150 m). ``s_det`` is
-   the detector's ``w r / f`` rescaled to the box's angular width (a pixel off the axis
-   spans cos^2(alpha) less angle) and to the corrected range; ``s_map`` is what a box
-   measures of the map landmark from here (``Matcher.apparent_size``);
+2. preselection: the map's x, y sit in a grid of square cells built once; the cells under
+   the region's bounding box are read, then the exact region test (vectorised half
+   planes); per class a distance
+   matrix (a k-d tree for large regions) pairs each detection with the region's landmarks
+   near its predicted landmark; then the class and the size gate ``|s_det - s_map| <=
+   size_gate_rel s_map + size_gate_abs_m + k s_det sigma_r / r`` (k = ellipse_sigma; the
+   last term, beyond the brief's gate, is the stereo range error the size inherits: 13 %
+   at 150 m). ``s_det`` is the detector's ``w r / f`` rescaled to the box's angular width
+   (a pixel off the axis spans cos^2(alpha) less angle) and to the corrected range;
+   ``s_map`` is what a box measures of the map landmark from here
+   (``Matcher.apparent_size``);
 3. likelihood (eq. 5): the Gaussian likelihood of each candidate's map position given
    the landmark predicted from the state and the detection, ``p_L = p_BinG + R_BtoG
    (p_CinB + R_CtoB r_hat v)``, with ``S = state covariance at the landmark + R Sigma_C
@@ -51,8 +53,9 @@ from __future__ import annotations
 import math
 from collections import Counter
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import Enum
+from functools import cached_property
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -63,9 +66,10 @@ from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
 from mlla_graph.mlla.measurement import (
+    detection_arrays,
     landmark_in_B,
-    measurement_cov_G,
     position_fixes,
+    ray_covariance,
     skew_rows,
     state_cov_at_landmark,
     StereoObservations,
@@ -101,8 +105,16 @@ class RejectReason(str, Enum):
 
 # Reasons as int8 codes inside match_frame; -1 = still a match.
 _REASONS = list(RejectReason)
+_ROCK = int(LandmarkClass.ROCK)  # a plain int compares with int arrays far faster than the enum
 _CODE = {r: np.int8(k) for k, r in enumerate(_REASONS)}
 _NO_REASON = np.int8(-1)
+# Reason by the number of preselection stages a detection passed (each implies the one
+# before): class in the region, a candidate near, size, chi-square gates, unmapped test.
+_STAGE_REASON = np.array(
+    [_CODE[RejectReason.NO_CANDIDATE], _CODE[RejectReason.GATE], _CODE[RejectReason.SIZE], _CODE[RejectReason.GATE],
+     _CODE[RejectReason.UNMAPPED], _NO_REASON],
+    dtype=np.int8,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -132,33 +144,91 @@ class DetectionOutcome:
 
 @dataclass(frozen=True, eq=False)
 class FrameMatchResult:
-    """All outcomes of one frame; ``fixes`` are the position fixes of the matches."""
+    """All outcomes of one frame; ``fixes`` are the position fixes of the matches.
+
+    The outcomes are held as per-detection columns and each ``DetectionOutcome`` is built
+    once, when first asked for: ``fixes``, ``matched`` and ``reason_counts`` cost only what
+    they return, ``outcomes`` builds them all."""
 
     t_s: float
-    outcomes: tuple[DetectionOutcome, ...]
     region: SearchRegion
     n_region_landmarks: int  # map landmarks of any class in the search region
+    _columns: _OutcomeColumns = field(repr=False)
     pose_fix: PoseFix | None = None
     refined: bool = False  # the second pass, from the position refined by the first's fixes
 
+    @cached_property
+    def outcomes(self) -> tuple[DetectionOutcome, ...]:
+        return tuple(self._columns.outcomes(range(len(self._columns.codes))))
+
     @property
     def fixes(self) -> list[PositionFix]:
-        return [o.fix for o in self.outcomes if o.fix is not None]
+        return list(self._columns.fixes)
 
     @property
     def matched(self) -> list[DetectionOutcome]:
-        return [o for o in self.outcomes if o.matched]
+        return self._columns.outcomes(self._columns.matched)
+
+    def reason_counts(self) -> dict[str, int]:
+        """Outcomes by reason: ``"matched"`` or a ``RejectReason`` value -> count, for the
+        reasons that occur."""
+        counts = np.bincount(self._columns.codes.astype(np.intp) + 1, minlength=len(_REASONS) + 1).tolist()
+        keys = ["matched"] + [r.value for r in _REASONS]
+        return {k: c for k, c in zip(keys, counts) if c}
+
+
+class _OutcomeColumns:
+    """A frame's outcomes as per-detection columns: the detections, map ids, reason codes
+    (int8, ``_NO_REASON`` for a match) and the scores (arrays in ``DetectionOutcome``'s
+    field order, from n_candidates on); the matched detections (ascending) and their
+    position fixes. ``outcomes`` builds each ``DetectionOutcome`` once."""
+
+    def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
+                 fixes: list[PositionFix]):
+        self.codes = codes
+        self.matched = matched
+        self.fixes = fixes
+        self._detections = detections
+        self._landmark_id = landmark_id
+        self._scores = scores
+        self._built: list[DetectionOutcome | None] = [None] * len(codes)
+
+    def outcomes(self, index) -> list[DetectionOutcome]:
+        """The outcomes of the detections ``index`` (an iterable of ints)."""
+        index = list(index)
+        todo = [i for i in index if self._built[i] is None]
+        if todo:
+            fix_of = dict(zip(self.matched, self.fixes))
+            built = map(
+                DetectionOutcome,
+                todo,
+                [self._detections[i] for i in todo],
+                self._landmark_id[todo].tolist(),
+                [None if k < 0 else _REASONS[k] for k in self.codes[todo].tolist()],
+                *(a[todo].tolist() for a in self._scores),
+                map(fix_of.get, todo),
+            )
+            for i, o in zip(todo, built):
+                self._built[i] = o
+        return [self._built[i] for i in index]
 
 
 def _checked(a, shape: tuple[int, ...], name: str, covariance: bool = False) -> np.ndarray:
     arr = np.asarray(a, dtype=float)
     if arr.shape != shape:
         raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    values = arr.ravel().tolist()  # Python floats: faster than numpy for a few values
+    if not all(map(math.isfinite, values)):
         raise ValueError(f"{name} must be finite")
     if covariance:
-        scale = max(float(np.max(np.abs(arr))), 1e-300)
-        if np.max(np.abs(arr - arr.T)) > 1e-9 * scale or np.linalg.eigvalsh(arr)[0] < -1e-9 * scale:
+        tol = 1e-9 * max(max(map(abs, values)), 1e-300)
+        k = shape[0]
+        rows = [values[i * k:(i + 1) * k] for i in range(k)]
+        asym = max(abs(rows[i][j] - rows[j][i]) for i in range(k) for j in range(i))
+        # A diagonally dominant symmetric matrix is positive semi-definite (Gershgorin);
+        # only others need their eigenvalues.
+        dominant = all(2.0 * r[i] >= sum(map(abs, r)) for i, r in enumerate(rows))
+        if asym > tol or not (dominant or np.linalg.eigvalsh(arr)[0] >= -tol):
             raise ValueError(f"{name} must be a symmetric positive semi-definite covariance")
     return arr
 
@@ -230,10 +300,14 @@ class Matcher:
         self._hsize = hsize
         self._size_xy = np.ascontiguousarray(np.asarray(landmarks_map.size_m, dtype=float)[:, :2])
         self._ids = np.asarray(landmarks_map.id, dtype=np.int64)
-        self._tree = cKDTree(self._xy)
+        self._grid = _MapGrid(self._xy)
         self._gate_d2 = chi_square_threshold(self.cfg.gate_probability, 3)
         self._gate_d2_4 = chi_square_threshold(self.cfg.gate_probability, 4)
         self._size_var_map = cfg.orbital_map.size_sigma_rel**2
+        # Relative size variance of a detection per class value, and of the box edges [px^2].
+        sigma_rel = {_ROCK: self.cfg.size_sigma_rel_rock}
+        self._size_var_rel = np.array([sigma_rel.get(k, self.cfg.size_sigma_rel_crater) ** 2 for k in range(len(LandmarkClass))])
+        self._box_var_px2 = 2.0 * self.cfg.box_edge_sigma_px**2
         self._log_ambiguity = math.log(self.cfg.ambiguity_ratio)
         self._alt_d2 = self._gate_d2_4 + 2.0 * self._log_ambiguity
         self._unmapped = _unmapped_prior(cfg)
@@ -268,7 +342,7 @@ class Matcher:
         along x, y of G) the extent across the horizontal line of sight,
         ``sqrt((size_x sin psi)^2 + (size_y cos psi)^2)`` at azimuth psi."""
         out = self._hsize[rows]
-        is_rock = self._cls[rows] == LandmarkClass.ROCK
+        is_rock = self._cls[rows] == _ROCK
         if is_rock.any():
             rock = rows[is_rock]
             d = self._xy[rock] - p_CinG[:2]
@@ -278,10 +352,10 @@ class Matcher:
         return out
 
     def region_candidates(self, region: SearchRegion) -> np.ndarray:
-        """Map row indices inside the region: k-d tree ball, then the exact test."""
-        center, radius = region.bounding_circle
-        idx = np.asarray(self._tree.query_ball_point(center, radius), dtype=np.intp)
-        return idx[region.contains_xy(self._xy[idx])]
+        """Map row indices inside the region: the grid cells under its bounding box, then
+        the exact test."""
+        idx = self._grid.rows_in(*region.bounding_box)
+        return idx[region.contains_xy(self._xy.take(idx, axis=0))]
 
     def match_frame(
         self,
@@ -309,82 +383,80 @@ class Matcher:
         fo = self._observe(frame, R_BtoG)
         prior = (p_BinG, P_pos)
         region = self.search_region(R_BtoG, p_BinG, P_pos, P_att)
-        cand = self.region_candidates(region)
-        rc = _RegionCandidates.build(region, cand, self._xy, self._cls)
+        rc = _RegionCandidates(region, self.region_candidates(region), self._xy, self._cls)
         dec = self._decide(fo, rc, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior)
         refined = False
-        if self.cfg.refine_pass and len(dec.fix_idx):
+        map_xy, prior_xy = self.cov_map[0, 0] + self.cov_map[1, 1], P_pos[0, 0] + P_pos[1, 1]
+        # The refined covariance is positive semi-definite: it can only halve the sum with
+        # the map's when the prior's trace exceeds the map's.
+        if self.cfg.refine_pass and len(dec.fix_idx) and prior_xy > map_xy:
             p_ref, P_ref, P_att_pos_ref = refined_position(
-                dec.fix_p, dec.fix_cov, fo.w_G[dec.fix_idx], p_BinG, P_pos, P_att, P_att_pos
+                dec.fix_p, dec.fix_cov, fo.w_G.take(dec.fix_idx, axis=0), p_BinG, P_pos, P_att, P_att_pos
             )
-            map_xy = np.trace(self.cov_map[:2, :2])
-            if np.trace(P_ref[:2, :2]) + map_xy <= _REFINE_MIN_GAIN * (np.trace(P_pos[:2, :2]) + map_xy):
+            if P_ref[0, 0] + P_ref[1, 1] + map_xy <= _REFINE_MIN_GAIN * (prior_xy + map_xy):
                 p_BinG, refined = p_ref, True
                 dec = self._decide(fo, rc, R_BtoG, p_ref, P_ref, P_att, P_att_pos_ref, prior)
         return self._result(frame, fo, rc, dec, R_BtoG, p_BinG, refined)
 
     def _observe(self, frame: Frame, R_BtoG: np.ndarray) -> _FrameObs:
         """What the detections say independently of the position estimate: partial and
-        range rejections, landmark vectors (eq. 6-12), measurement covariances, sizes."""
+        range rejections, landmark vectors (eq. 6-12), measurement covariances, sizes and
+        the size's terms of the 4x4 covariance (module docstring, step 4)."""
         dets = frame.detections
-        n = len(dets)
-        reason = np.full(n, _NO_REASON, dtype=np.int8)
-        obs = stereo_observations(dets, self.camera, self.stereo)
-        partial = np.array([d.partial for d in dets], dtype=bool)
-        if n:
-            partial |= self.camera.touches_border(np.array([d.bbox_px for d in dets], dtype=float))
-        reason[partial] = _CODE[RejectReason.PARTIAL]
-        reason[~partial & ~obs.valid] = _CODE[RejectReason.RANGE]
-        w_B = landmark_in_B(self.camera, obs.p_LinC_m)
-        s_det, var_rel = self._sizes(dets, obs)
-        cls = np.array([int(d.cls) for d in dets], dtype=np.intp)
+        box, range_raw, size_raw, partial, cls = detection_arrays(dets)
+        obs = stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), range_raw, self.camera, self.stereo)
+        partial |= self.camera.touches_border(box)
+        reason = np.where(obs.valid, _NO_REASON, _CODE[RejectReason.RANGE])
+        reason = np.where(partial, _CODE[RejectReason.PARTIAL], reason)
         live = reason == _NO_REASON
-        log_unmapped = np.full(n, -np.inf)
-        if self.cfg.unmapped_test and live.any():
-            with np.errstate(divide="ignore"):
-                log_unmapped[live] = np.log(self._unmapped_size_density(cls[live], s_det[live], var_rel[live]))
+        w_B = landmark_in_B(self.camera, obs.p_LinC_m)
+        v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
+        sigma_r, rel_range = obs.sigma_range_m, obs.sigma_range_m / obs.range_m
+        s_det, var_rel = self._sizes(box, range_raw, size_raw, cls, obs.range_m, rel_range)
         return _FrameObs(
             dets=dets,
             obs=obs,
-            reason=reason,
+            reason=reason.astype(np.int8),
             live=live,
             w_B=w_B,
             w_G=w_B @ R_BtoG.T,
-            cov_meas_G=measurement_cov_G(self.camera, R_BtoG, obs.cov_C_m2),
+            cov_meas_G=ray_covariance(v_G, sigma_r, obs.sigma_lateral_m),
             s_det=s_det,
             var_rel=var_rel,
             cls=cls,
-            log_unmapped=log_unmapped,
+            live_by_cls={k: li for k in range(len(LandmarkClass)) if len(li := (live & (cls == k)).nonzero()[0])},
+            size_margin=self.cfg.ellipse_sigma * s_det * rel_range,
+            size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
+            size_var=s_det**2 * (var_rel + self._size_var_map),
         )
 
     def _decide(self, fo: _FrameObs, rc: _RegionCandidates, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior) -> _Decision:
         """One matching pass over the region candidates from the position estimate
         (p_BinG, P_pos): preselection, likelihoods, assignment, ambiguity and the stage-1
         check, which always fuses against ``prior`` (the caller's estimate)."""
-        n, live, w_G = len(fo.dets), fo.live, fo.w_G
+        n, w_G = len(fo.dets), fo.w_G
         reason = fo.reason.copy()
-        # Covariance of the landmark predicted from the state and the detection (eq. 5-9).
-        S = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-        S[live] = state_cov_at_landmark(w_G[live], P_pos, P_att, P_att_pos) + fo.cov_meas_G[live] + self.cov_map
-        S4 = self._joint_cov(fo, R_BtoG, S)
-        null = self._null_hypothesis(fo, S4)
+        # Covariance of the landmark predicted from the state and the detection (eq. 5-9);
+        # NaN for a detection without a range, which is not live and pairs with nothing.
+        S = state_cov_at_landmark(w_G, P_pos, P_att, P_att_pos) + fo.cov_meas_G + self.cov_map
         p_CinG = p_BinG + R_BtoG @ self.camera.p_CinB_m
-        pairs = self._score_pairs(fo, rc, p_CinG, p_BinG + w_G, S, np.linalg.inv(S4), null, reason)
+        pairs = self._score_pairs(fo, rc, p_CinG, p_BinG + w_G, S, reason)
         chosen = self._assign(pairs, n)
         ratio = self._ambiguity(pairs, chosen, reason)
 
         # Stage-1 consistency of the surviving matches against the frame's other fixes.
-        acc = np.flatnonzero(reason == _NO_REASON)
-        rows = pairs.row[chosen[acc]]
-        fix_p = self._pos[rows] - w_G[acc]  # eq. 6
-        fix_cov = fo.cov_meas_G[acc] + self.cov_map  # eq. 6-9
+        acc = (reason == _NO_REASON).nonzero()[0]
+        points = self._pos.take(pairs.row[chosen[acc]], axis=0)
+        w_acc = w_G.take(acc, axis=0)
+        fix_p = points - w_acc  # eq. 6
+        fix_cov = fo.cov_meas_G.take(acc, axis=0) + self.cov_map  # eq. 6-9
         reproj = np.full(n, np.nan)
         ok = np.zeros(len(acc), dtype=bool)
         if len(acc):
             # The attitude error moves a landmark's reprojection and its fix by [w]_x dtheta.
             att = np.zeros((len(acc), 3, 3))
             if P_att is not None:
-                Wx = skew_rows(w_G[acc])
+                Wx = skew_rows(w_acc)
                 att = Wx @ P_att @ Wx.transpose(0, 2, 1)
             cov_points = self.cov_map + att
             ok, reproj[acc] = frame_consistency(
@@ -393,38 +465,43 @@ class Matcher:
                 *prior,
                 fix_p,
                 fix_cov + att,
-                self._pos[rows],
+                points,
                 cov_points,
-                fo.obs.center_px[acc],
-                fo.obs.p_LinC_m[acc],
+                fo.obs.center_px.take(acc, axis=0),
+                fo.obs.p_LinC_m.take(acc, axis=0),
                 self.cfg.reprojection_gate_px,
                 self.cfg.gate_probability,
             )
             reason[acc[~ok]] = _CODE[RejectReason.REPROJECTION]
-        # Scores of the chosen candidate, or of the best one where none was chosen.
+        # Scores of the chosen candidate, or of the best one where none was chosen (NaN
+        # without a size-gated candidate).
         d2 = np.where(chosen >= 0, pairs.d2[chosen] if len(pairs.d2) else np.nan, pairs.best_d2)
-        log_lik = -0.5 * (3.0 * math.log(2.0 * math.pi) + np.linalg.slogdet(S)[1] + d2)
+        log_lik = np.full(n, np.nan)
+        log_lik[pairs.has] = -0.5 * (3.0 * math.log(2.0 * math.pi) + pairs.logdet_S + d2[pairs.has])
         return _Decision(
             pairs=pairs, chosen=chosen, reason=reason, d2=d2, log_lik=log_lik, ratio=ratio, reproj=reproj,
-            fix_idx=acc[ok], fix_p=fix_p[ok], fix_cov=fix_cov[ok],
+            fix_idx=acc[ok], fix_p=fix_p.compress(ok, axis=0), fix_cov=fix_cov.compress(ok, axis=0),
         )
 
     def _result(
         self, frame: Frame, fo: _FrameObs, rc: _RegionCandidates, dec: _Decision, R_BtoG, p_BinG, refined: bool
     ) -> FrameMatchResult:
         """Outcomes, position fixes (eq. 6-12) and the PnP pose fix."""
+        n = len(fo.dets)
         keep = dec.fix_idx
         rows_k = dec.pairs.row[dec.chosen[keep]]
-        fixes = dict(zip(keep.tolist(), position_fixes(
-            frame.t_s, self._pos[rows_k], fo.w_B[keep], R_BtoG, fo.cov_meas_G[keep], self.cov_map, self._ids[rows_k]
-        )))
+        points = self._pos.take(rows_k, axis=0)
+        fixes = position_fixes(
+            frame.t_s, points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
+            self._ids[rows_k],
+        )
         pose_fix = None
         if len(keep) >= self.cfg.min_pnp_landmarks:
             pose_fix = solve_pose_pnp(
                 frame.t_s,
                 self.camera,
-                self._pos[rows_k],
-                fo.obs.center_px[keep],
+                points,
+                fo.obs.center_px.take(keep, axis=0),
                 self._ids[rows_k],
                 self.cov_map,
                 self._sigma_px,
@@ -432,141 +509,117 @@ class Matcher:
                 p_BinG,
                 self.cfg.gate_probability,
             )
-        reason, chosen = dec.reason, dec.chosen
-        outcomes = tuple(
-            DetectionOutcome(
-                index=i,
-                detection=fo.dets[i],
-                landmark_id=int(self._ids[dec.pairs.row[chosen[i]]]) if reason[i] == _NO_REASON else -1,
-                reason=None if reason[i] == _NO_REASON else _REASONS[reason[i]],
-                n_candidates=int(dec.pairs.n_class[i]),
-                mahalanobis=float(np.sqrt(dec.d2[i])),
-                log_likelihood=float(dec.log_lik[i]),
-                likelihood_ratio=float(dec.ratio[i]),
-                reprojection_px=float(dec.reproj[i]),
-                fix=fixes.get(i),
-            )
-            for i in range(len(fo.dets))
-        )
+        landmark_id = np.full(n, -1, dtype=np.int64)
+        landmark_id[keep] = self._ids[rows_k]
+        scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
+        columns = _OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), fixes)
         return FrameMatchResult(
-            t_s=frame.t_s, outcomes=outcomes, region=rc.region, n_region_landmarks=len(rc.rows),
-            pose_fix=pose_fix, refined=refined,
+            t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns, pose_fix=pose_fix,
+            refined=refined,
         )
 
-    def _sizes(self, dets, obs) -> tuple[np.ndarray, np.ndarray]:
+    def _sizes(self, box, range_raw, size_raw, cls, range_m, rel_range) -> tuple[np.ndarray, np.ndarray]:
         """Detected sizes rescaled to the box's angular width and the corrected range (n,),
         and their relative variance without the map's size error (n,) (module docstring,
-        step 4)."""
-        c = self.cfg
-        n = len(dets)
-        raw = np.array([d.range_m for d in dets], dtype=float)
-        box = np.array([d.bbox_px for d in dets], dtype=float).reshape(n, 4)
+        step 4); ``rel_range`` is sigma_r / r."""
         width_px = box[:, 2] - box[:, 0]
-        is_rock = np.array([d.cls is LandmarkClass.ROCK for d in dets], dtype=bool)
         # The detector's size w r / f takes the box width as an angle w / f; off the axis a
         # pixel spans less angle (u = f tan(alpha)), by cos^2(alpha): 18 % at the image
         # edge. Rescale to the box's true angular width, and to the corrected range.
-        f, cx = self.camera.focal_px, self.camera.cx_px
-        angle = np.arctan((box[:, 2] - cx) / f) - np.arctan((box[:, 0] - cx) / f)
-        to_angular = np.where(width_px > 0, angle * f / np.where(width_px > 0, width_px, 1.0), 1.0)
-        s_det = np.array([d.size_m for d in dets], dtype=float) * obs.range_m / raw * to_angular
-        var_rel = (
-            np.where(is_rock, c.size_sigma_rel_rock, c.size_sigma_rel_crater) ** 2
-            + 2.0 * c.box_edge_sigma_px**2 / np.maximum(width_px, 1.0) ** 2
-            + (obs.sigma_range_m / obs.range_m) ** 2
-        )
+        f = self.camera.focal_px
+        edges = np.arctan((box[:, ::2] - self.camera.cx_px) / f)
+        angle = edges[:, 1] - edges[:, 0]
+        to_angular = np.divide(angle * f, width_px, out=np.ones_like(width_px), where=width_px > 0)
+        s_det = size_raw * range_m / range_raw * to_angular
+        var_rel = self._size_var_rel[cls] + self._box_var_px2 / np.maximum(width_px, 1.0) ** 2 + rel_range**2
         return s_det, var_rel
 
-    def _joint_cov(self, fo: _FrameObs, R_BtoG: np.ndarray, S: np.ndarray) -> np.ndarray:
-        """4x4 covariances (n, 4, 4) of [position, size]: the size shares the range error
-        with the position along the ray (cross term sigma_r^2 (s / r) v_G)."""
-        obs, live, n = fo.obs, fo.live, len(fo.dets)
-        S4 = np.broadcast_to(np.eye(4), (n, 4, 4)).copy()
-        S4[:, :3, :3] = S
-        v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
-        cross = (obs.sigma_range_m**2 * fo.s_det / obs.range_m)[:, None] * v_G
-        S4[live, :3, 3] = cross[live]
-        S4[live, 3, :3] = cross[live]
-        S4[live, 3, 3] = (fo.s_det**2 * (fo.var_rel + self._size_var_map))[live]
-        return S4
-
-    def _score_pairs(self, fo: _FrameObs, rc: _RegionCandidates, p_CinG, p_pred, S, S4_inv, null: _Null, reason) -> _Pairs:
+    def _score_pairs(self, fo: _FrameObs, rc: _RegionCandidates, p_CinG, p_pred, S, reason) -> _Pairs:
         """The (detection, candidate) pairs of the frame that pass class and size gates,
-        scored at once; a pair is eligible ("gated") inside both chi-square gates and when
-        likelier than the unmapped hypothesis ``null``. Sets NO_CANDIDATE / SIZE / GATE /
-        UNMAPPED in ``reason``.
+        scored at once; a pair is eligible ("gated") inside both chi-square gates and, with
+        the unmapped test, when likelier than an unmapped look-alike. Sets NO_CANDIDATE /
+        SIZE / GATE / UNMAPPED in ``reason``.
 
         Only region candidates within ``sqrt(_alt_d2 lambda_max(S_xy))`` of a detection's
-        predicted landmark are paired (a k-d tree over the region's landmarks): farther
-        ones have d^2 > _alt_d2, so they can neither be gated nor make a choice ambiguous.
-        SIZE thus means that the candidates near enough all fail the size gate."""
+        predicted landmark are paired: farther ones have d^2 > _alt_d2, so they can
+        neither be gated nor make a choice ambiguous. SIZE thus means that the candidates
+        near enough all fail the size gate ``|s_det - s_map| <= size_gate_rel s_map +
+        size_gate_abs_m + k s_det sigma_r / r``. The distances come from the Cholesky
+        factor of the 4x4 covariance of [position, size] (the size shares the range error
+        with the position along the ray: cross term ``sigma_r^2 (s / r) v_G``), whose
+        leading 3x3 block is that of S; it is formed only for the detections with a
+        size-gated pair."""
         c = self.cfg
-        n, live, s_det, obs, det_cls = len(fo.dets), fo.live, fo.s_det, fo.obs, fo.cls
-        cand = rc.rows
-        n_class = np.where(live, np.bincount(self._cls[cand], minlength=len(LandmarkClass))[det_cls], 0)
+        n, s_det = len(fo.dets), fo.s_det
         a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
-        lam_max = 0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b)
-        radius = np.sqrt(self._alt_d2 * lam_max)
-        dets_k, rows_k = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
-        for k, (rows, tree) in rc.by_cls.items():
-            li = np.flatnonzero(live & (det_cls == k))
-            if len(li):
-                near = tree.query_ball_point(p_pred[li, :2], radius[li])
-                dets_k.append(np.repeat(li, [len(x) for x in near]))
-                rows_k.append(rows[np.concatenate(near).astype(np.intp)])
-        det = np.concatenate(dets_k)
-        order = np.argsort(det, kind="stable")  # pairs grouped by detection, ascending
-        det, row = det[order], np.concatenate(rows_k)[order]
+        radius2 = self._alt_d2 * (0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b))
+        px, py = p_pred[:, 0], p_pred[:, 1]
+        dets, rows = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+        for k, li in fo.live_by_cls.items():
+            if k in rc.by_cls:
+                i, j = rc.near(k, px[li], py[li], radius2[li])
+                dets.append(li[i])
+                rows.append(rc.by_cls[k][j])
+        det = np.concatenate(dets)
+        order = det.argsort(kind="stable")  # pairs grouped by detection, ascending
+        det, row = det[order], np.concatenate(rows)[order]
         n_near = np.bincount(det, minlength=n)
-        S_inv = np.linalg.inv(S)
         s_map = self.apparent_size(row, p_CinG)
-        margin = c.ellipse_sigma * s_det * obs.sigma_range_m / obs.range_m
-        keep = np.abs(s_det[det] - s_map) <= c.size_gate_rel * s_map + c.size_gate_abs_m + margin[det]
-        det, row = det[keep], row[keep]
+        keep = np.abs(s_det[det] - s_map) <= c.size_gate_rel * s_map + c.size_gate_abs_m + fo.size_margin[det]
+        det, row, s_map = det[keep], row[keep], s_map[keep]
+        n_size = np.bincount(det, minlength=n)
+        has = n_size.nonzero()[0]
+        start = det.searchsorted(has)
+        slot = np.arange(len(has)).repeat(n_size[has])  # each pair's detection among has
+        S4 = np.empty((len(has), 4, 4))
+        S4[:, :3, :3] = S.take(has, axis=0)
+        S4[:, :3, 3] = S4[:, 3, :3] = fo.size_cross.take(has, axis=0)
+        S4[:, 3, 3] = fo.size_var[has]
+        L4 = np.linalg.cholesky(S4)
         r4 = np.empty((len(det), 4))
-        r4[:, :3] = self._pos[row] - p_pred[det]
-        r4[:, 3] = s_map[keep] - s_det[det]
-        d2 = np.einsum("ni,nij,nj->n", r4[:, :3], S_inv[det], r4[:, :3])
+        r4[:, :3] = self._pos.take(row, axis=0) - p_pred.take(det, axis=0)
+        r4[:, 3] = s_map - s_det[det]
+        L = L4.take(slot, axis=0)
+        z = _whitened(L, r4)
+        d2 = z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
         # The 4D distance is at least the 3D one: beyond _alt_d2 a pair can neither pass the
         # 4D gate nor be an alternative that makes a gated choice ambiguous; left at inf.
-        near = np.flatnonzero(d2 <= self._alt_d2)
-        d2_4 = np.full(len(det), np.inf)
-        d2_4[near] = np.einsum("ni,nij,nj->n", r4[near], S4_inv[det[near]], r4[near])
+        d2_4 = np.where(d2 <= self._alt_d2, d2 + z[3] * z[3], np.inf)
         gated = (d2 <= self._gate_d2) & (d2_4 <= self._gate_d2_4)
-        n_size = np.bincount(det, minlength=n)
         n_inside = np.bincount(det[gated], minlength=n)
-        g = np.flatnonzero(gated)
-        r3 = r4[g][:, _XYS]
-        log_match = null.log_norm[det[g]] - 0.5 * np.einsum("ni,nij,nj->n", r3, null.cov_inv[det[g]], r3)
-        gated[g[log_match < null.log_threshold[det[g]]]] = False
+        if c.unmapped_test:
+            g = gated.nonzero()[0]
+            gated[g[self._unmapped_likelier(fo, det[g], [z_k[g] for z_k in z], L.take(g, axis=0))]] = False
         n_gated = np.bincount(det[gated], minlength=n)
-        reason[live & (n_class == 0)] = _CODE[RejectReason.NO_CANDIDATE]
-        reason[live & (n_class > 0) & (n_near == 0)] = _CODE[RejectReason.GATE]
-        reason[live & (n_near > 0) & (n_size == 0)] = _CODE[RejectReason.SIZE]
-        reason[live & (n_size > 0) & (n_inside == 0)] = _CODE[RejectReason.GATE]
-        reason[live & (n_inside > 0) & (n_gated == 0)] = _CODE[RejectReason.UNMAPPED]
+        # Each stage passed implies the ones before it; the first one failed names the reason.
+        n_class = np.where(fo.live, rc.counts[fo.cls], 0)
+        stage = (n_class > 0).astype(np.intp) + (n_near > 0) + (n_size > 0) + (n_inside > 0) + (n_gated > 0)
+        reason[fo.live] = _STAGE_REASON[stage[fo.live]]
         # Pairs are grouped by detection (ascending): per-detection minima by reduceat.
-        has = np.flatnonzero(n_size)
-        start = np.searchsorted(det, has)
         best_d2 = np.full(n, np.nan)
         if len(has):
             best_d2[has] = np.minimum.reduceat(d2, start)
         return _Pairs(
-            det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, start=start
+            det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
+            logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
         )
 
     def _assign(self, pairs: _Pairs, n: int) -> np.ndarray:
         """Chosen pair per detection (n,), -1 for none, among the gated pairs: the 4D most
         likely each, or, with joint_assignment, the most detections assigned with no map
-        row used twice and, among those assignments, the least total 4D -log L."""
+        row used twice and, among those assignments, the least total 4D -log L (which is
+        the 4D most likely each when no two detections share a gated map row)."""
         chosen = np.full(n, -1, dtype=np.intp)
-        g = np.flatnonzero(pairs.gated)
+        g = pairs.gated.nonzero()[0]
         if not len(g):
             return chosen
-        if not self.cfg.joint_assignment:
+        rows_g = np.sort(pairs.row[g])
+        if not self.cfg.joint_assignment or not (rows_g[1:] == rows_g[:-1]).any():
             g = g[np.lexsort((pairs.d2_4[g], pairs.det[g]))]
-            first = np.r_[True, pairs.det[g][1:] != pairs.det[g][:-1]]
-            chosen[pairs.det[g[first]]] = g[first]
+            det_g = pairs.det[g]
+            first = np.ones(len(g), dtype=bool)
+            first[1:] = det_g[1:] != det_g[:-1]
+            chosen[det_g[first]] = g[first]
             return chosen
         dets, r = np.unique(pairs.det[g], return_inverse=True)
         rows, cidx = np.unique(pairs.row[g], return_inverse=True)
@@ -587,51 +640,55 @@ class Matcher:
         n = len(chosen)
         ratio = np.full(n, np.nan)
         reason[(reason == _NO_REASON) & (chosen < 0)] = _CODE[RejectReason.ASSIGNMENT]
-        has = np.flatnonzero(chosen >= 0)
+        has = (chosen >= 0).nonzero()[0]
         if not len(has):
             return ratio
         others = pairs.d2_4.copy()
         others[chosen[has]] = np.inf
         alt = np.minimum.reduceat(others, pairs.start)  # per detection with pairs
-        alt = alt[np.searchsorted(pairs.det[pairs.start], has)]
+        alt = alt[pairs.has.searchsorted(has)]
         log_ratio = 0.5 * (alt - pairs.d2_4[chosen[has]])
         ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
         reason[has[log_ratio < self._log_ambiguity]] = _CODE[RejectReason.AMBIGUITY]
         return ratio
 
-    def _null_hypothesis(self, fo: _FrameObs, S4: np.ndarray) -> _Null:
-        """The unmapped hypothesis per detection (beyond the paper): the detection shows a
-        landmark too small for the map. A candidate must be ``ambiguity_ratio`` times
-        likelier: its Gaussian density in (x, y, size) [1/(m^2 m)] (the 4D covariance's
-        marginal; the height is left to the gates) against the density of unmapped
-        landmarks of the class at the detected size (``_unmapped_size_density``)."""
-        C = S4[:, _XYS][:, :, _XYS]
-        return _Null(
-            cov_inv=np.linalg.inv(C),
-            log_norm=-0.5 * np.linalg.slogdet(2.0 * math.pi * C)[1],
-            log_threshold=fo.log_unmapped + self._log_ambiguity,
-        )
+    def _unmapped_likelier(self, fo: _FrameObs, det: np.ndarray, z: list[np.ndarray], L: np.ndarray) -> np.ndarray:
+        """True where the unmapped hypothesis (beyond the paper) wins for pairs of detections
+        ``det``: the detection may show a landmark too small for the map. A candidate must
+        be ``ambiguity_ratio`` times likelier: its Gaussian density in (x, y, size)
+        [1/(m^2 m)] (the 4D covariance's marginal; the height is left to the gates) against
+        the density of unmapped landmarks of the class at the detected size
+        (``_unmapped_size_density``).
+
+        From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size] and ``z = L^-1 r``
+        (components): with ``c = L^-1 e_z``, the marginal's quadratic form is
+        ``|z|^2 - (c . z)^2 / |c|^2`` and its determinant ``det(L L^T) |c|^2``."""
+        l22, l32, l33 = L[:, 2, 2], L[:, 3, 2], L[:, 3, 3]
+        c2, c3 = 1.0 / l22, -l32 / (l22 * l33)
+        cc, cz = c2 * c2 + c3 * c3, c2 * z[2] + c3 * z[3]
+        quad = z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3] - cz * cz / cc
+        log_det = 2.0 * np.log(L[:, 0, 0] * L[:, 1, 1] * l22 * l33) + np.log(cc)
+        log_match = -0.5 * (3.0 * math.log(2.0 * math.pi) + log_det + quad)
+        with np.errstate(divide="ignore"):
+            log_unmapped = np.log(self._unmapped_size_density(fo.cls[det], fo.s_det[det], fo.var_rel[det]))
+        return log_match < log_unmapped + self._log_ambiguity
 
     def _unmapped_size_density(self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray) -> np.ndarray:
         """Density [1/(m^2 m)] of unmapped landmarks of each class seen with size s_det:
         the differential size-frequency law below the map's size limit, convolved with the
         detected size's relative sigma (trapezoid rule on the tabulated sizes)."""
-        out = np.zeros(len(cls))
-        for c, (D, w_n) in self._unmapped.items():
-            sel = cls == c
-            if not sel.any():
-                continue
-            sd = np.sqrt(var_rel[sel])[:, None] * D[None, :]
-            z = (s_det[sel][:, None] - D[None, :]) / sd
-            out[sel] = np.sum(w_n * np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * sd), axis=1)
-        return out
+        D, w_n = self._unmapped[0][cls], self._unmapped[1][cls]
+        sd = np.sqrt(var_rel)[:, None] * D
+        z = (s_det[:, None] - D) / sd
+        return np.sum(w_n * np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * sd), axis=1)
 
 
-def _unmapped_prior(cfg: Config, n_grid: int = 33) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Per class, sizes D (K,) and quadrature weight x differential density n(D) (K,)
-    [1/m^2] of the landmarks too small for the orbital map, from the scene's
+def _unmapped_prior(cfg: Config, n_grid: int = 33) -> tuple[np.ndarray, np.ndarray]:
+    """Per class value (rows), sizes D (K,) and quadrature weight x differential density
+    n(D) (K,) [1/m^2] of the landmarks too small for the orbital map, from the scene's
     size-frequency laws: craters N(>=D) = c D^-k on [min_diameter, map limit) split by the
-    rimmed fraction, rocks N(>=s) = rho (s / s_min)^-k on [min_size, map limit)."""
+    rimmed fraction, rocks N(>=s) = rho (s / s_min)^-k on [min_size, map limit). A class
+    without such landmarks has zero weights (and D = 1 m)."""
     cc, rc, om = cfg.craters, cfg.rocks, cfg.orbital_map
     laws = {
         int(LandmarkClass.CRATER_RIMMED): (cc.min_diameter_m, om.min_crater_diameter_m,
@@ -640,7 +697,7 @@ def _unmapped_prior(cfg: Config, n_grid: int = 33) -> dict[int, tuple[np.ndarray
                                          cc.equilibrium_coeff_per_m2 * cc.density_fraction * (1.0 - cc.rimmed_fraction), cc.slope_index),
         int(LandmarkClass.ROCK): (rc.min_size_m, om.min_rock_size_m, rc.density_per_m2 * rc.min_size_m**rc.slope_index, rc.slope_index),
     }
-    out = {}
+    D_all, w_all = np.ones((len(LandmarkClass), n_grid)), np.zeros((len(LandmarkClass), n_grid))
     for c, (lo, hi, coeff, k) in laws.items():
         if hi <= lo or coeff <= 0:
             continue
@@ -648,11 +705,30 @@ def _unmapped_prior(cfg: Config, n_grid: int = 33) -> dict[int, tuple[np.ndarray
         D = np.geomspace(lo, hi, n_grid)
         w = np.full(n_grid, math.log(hi / lo) / (n_grid - 1))
         w[[0, -1]] *= 0.5
-        out[c] = (D, w * D * coeff * k * D ** (-k - 1.0))
-    return out
+        D_all[c], w_all[c] = D, w * D * coeff * k * D ** (-k - 1.0)
+    return D_all, w_all
 
 
-_XYS = [0, 1, 3]  # x, y and size within [x, y, z, size]
+def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
+    """The components of ``L^-1 r`` for lower-triangular factors L (m, k, k) and vectors r
+    (m, k), k (m,) arrays, by forward substitution: ``r^T (L L^T)^-1 r = |L^-1 r|^2``."""
+    z = []
+    for i in range(r.shape[1]):
+        acc = r[:, i]
+        for j, z_j in enumerate(z):
+            acc = acc - L[:, i, j] * z_j
+        z.append(acc / L[:, i, i])
+    return z
+
+
+# The map grid: cell side [m], at most this many cells (coarser for a huge sparse map), and
+# the margin a box is grown by before its cells are read [m].
+_GRID_CELL_M = 10.0
+_GRID_MAX_CELLS = 1 << 22
+_GRID_PAD_M = 1e-3
+# Region candidates x detections up to this many are paired by a dense distance matrix
+# (a few MB), beyond by a k-d tree over the region's rows of the class.
+_DENSE_PAIRS = 1 << 17
 
 
 @dataclass(frozen=True, eq=False)
@@ -669,7 +745,10 @@ class _FrameObs:
     s_det: np.ndarray  # (n,) detected size, angular-width and range corrected [m]
     var_rel: np.ndarray  # (n,) its relative variance, without the map's size error
     cls: np.ndarray  # (n,) class values
-    log_unmapped: np.ndarray  # (n,) log density of unmapped look-alikes, -inf when none or off
+    live_by_cls: dict[int, np.ndarray]  # live detections (ascending) per class value
+    size_margin: np.ndarray  # (n,) k s_det sigma_r / r, the size gate's range term [m]
+    size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
+    size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
 
 
 @dataclass(frozen=True, eq=False)
@@ -688,46 +767,87 @@ class _Decision:
     fix_cov: np.ndarray  # (k, 3, 3) and covariances (eq. 6-9)
 
 
-@dataclass(frozen=True, eq=False)
+class _MapGrid:
+    """The map's x, y bucketed in square cells, for the rows near a box: per cell
+    (row-major) its map rows, in map order."""
+
+    def __init__(self, xy: np.ndarray):
+        self.lo = xy.min(axis=0)
+        extent = xy.max(axis=0) - self.lo
+        self.cell = _GRID_CELL_M
+        while np.prod(extent // self.cell + 1) > _GRID_MAX_CELLS:  # a huge sparse map
+            self.cell *= 2.0
+        self.nx, self.ny = ((extent // self.cell).astype(int) + 1).tolist()
+        cell = ((xy[:, 1] - self.lo[1]) // self.cell).astype(np.intp) * self.nx
+        cell += ((xy[:, 0] - self.lo[0]) // self.cell).astype(np.intp)
+        self.rows = cell.argsort(kind="stable")
+        self.start = np.zeros(self.nx * self.ny + 1, dtype=np.intp)
+        np.cumsum(np.bincount(cell, minlength=self.nx * self.ny), out=self.start[1:])
+
+    def rows_in(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        """Map rows in the cells that meet the box [lo, hi] (grown by _GRID_PAD_M): all the
+        rows inside it, and more."""
+        (i0, j0), (i1, j1) = ((np.array([lo, hi]) - self.lo + [[-_GRID_PAD_M], [_GRID_PAD_M]]) // self.cell).tolist()
+        i0, j0, i1, j1 = max(int(i0), 0), max(int(j0), 0), min(int(i1), self.nx - 1), min(int(j1), self.ny - 1)
+        if i0 > i1 or j0 > j1:
+            return np.zeros(0, dtype=np.intp)
+        start = self.start
+        return np.concatenate(
+            [self.rows[start[j * self.nx + i0]:start[j * self.nx + i1 + 1]] for j in range(j0, j1 + 1)]
+        )
+
+
 class _RegionCandidates:
-    """The frame's search region, the map rows inside it, and per class those rows with a
-    k-d tree over their x, y."""
+    """The frame's search region, the map rows inside it, and per class those rows with
+    their x, y (shared by both passes)."""
 
-    region: SearchRegion
-    rows: np.ndarray
-    by_cls: dict[int, tuple[np.ndarray, cKDTree]]
+    def __init__(self, region: SearchRegion, rows: np.ndarray, xy: np.ndarray, cls: np.ndarray):
+        self.region = region
+        self.rows = rows
+        cls_rows = cls[rows]
+        self.counts = np.bincount(cls_rows, minlength=len(LandmarkClass))  # rows per class value
+        # Rows grouped by class (stable: in region order within a class), as slices.
+        by_class = rows[cls_rows.argsort(kind="stable")]
+        x, y = xy.take(by_class, axis=0).T
+        ends = self.counts.cumsum().tolist()
+        self.by_cls = {}
+        self._xy = {}
+        for k, (lo, hi) in enumerate(zip([0] + ends[:-1], ends)):
+            if hi > lo:
+                self.by_cls[k] = by_class[lo:hi]
+                self._xy[k] = (x[lo:hi], y[lo:hi])
+        self._trees: dict[int, cKDTree] = {}
 
-    @staticmethod
-    def build(region: SearchRegion, rows: np.ndarray, xy: np.ndarray, cls: np.ndarray) -> _RegionCandidates:
-        by_cls = {}
-        for k in np.unique(cls[rows]).tolist():
-            r = rows[cls[rows] == k]
-            by_cls[k] = (r, cKDTree(xy[r]))
-        return _RegionCandidates(region, rows, by_cls)
-
-
-@dataclass(frozen=True, eq=False)
-class _Null:
-    """Per detection: the (x, y, size) marginal of its 4D covariance, inverted, with its
-    Gaussian log normaliser, and the log density a candidate must reach (unmapped test)."""
-
-    cov_inv: np.ndarray  # (n, 3, 3)
-    log_norm: np.ndarray  # (n,)
-    log_threshold: np.ndarray  # (n,) log(ambiguity_ratio * unmapped density), -inf when off
+    def near(self, k: int, x: np.ndarray, y: np.ndarray, radius2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (i, j) of points (x_i, y_i) and the rows of class k (j: position in
+        ``by_cls[k]``) with ``|p_i - xy_j|^2 <= radius2_i``, ordered by i, then j: by a
+        dense distance matrix, or a k-d tree (built once) for more than ``_DENSE_PAIRS``
+        combinations."""
+        xk, yk = self._xy[k]
+        if len(x) * len(xk) <= _DENSE_PAIRS:
+            dx = np.subtract.outer(x, xk)
+            dy = np.subtract.outer(y, yk)
+            return np.nonzero(dx * dx + dy * dy <= radius2[:, None])
+        if k not in self._trees:
+            self._trees[k] = cKDTree(np.column_stack([xk, yk]))
+        lists = self._trees[k].query_ball_point(np.column_stack([x, y]), np.sqrt(radius2))
+        return np.arange(len(x)).repeat([len(v) for v in lists]), np.concatenate(lists).astype(np.intp)
 
 
 @dataclass(frozen=True, eq=False)
 class _Pairs:
     """Scored (detection, map row) pairs of one frame, after the class and size gates."""
 
-    det: np.ndarray  # (m,) detection index
+    det: np.ndarray  # (m,) detection index, ascending
     row: np.ndarray  # (m,) map row
     d2: np.ndarray  # (m,) position Mahalanobis^2 (3 dof)
     d2_4: np.ndarray  # (m,) position + size Mahalanobis^2 (4 dof)
-    gated: np.ndarray  # (m,) inside both chi-square gates
+    gated: np.ndarray  # (m,) eligible: inside both chi-square gates, likelier than unmapped
     n_class: np.ndarray  # (n,) candidates of the detection's class in the region
     best_d2: np.ndarray  # (n,) smallest d2 per detection, NaN without pairs
-    start: np.ndarray  # first pair of each detection that has pairs (ascending)
+    has: np.ndarray  # detections that have pairs (ascending)
+    start: np.ndarray  # first pair of each of them
+    logdet_S: np.ndarray  # log det S of each of them
 
 
 @dataclass(frozen=True)

@@ -27,7 +27,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import chain
+from operator import attrgetter
 
 import numpy as np
 
@@ -50,21 +52,41 @@ class StereoObservations:
     bearing_C: np.ndarray  # (n, 3) unit bearings v (eq. 10-11)
     range_m: np.ndarray  # (n,) bias-corrected range r_hat along v
     sigma_range_m: np.ndarray  # (n,) sigma of r_hat, sigma_Z / v_z (eq. 4)
+    sigma_lateral_m: np.ndarray  # (n,) sigma across the ray, from the bearing cone (eq. 8)
     p_LinC_m: np.ndarray  # (n, 3) landmark position in C
-    cov_C_m2: np.ndarray  # (n, 3, 3) measurement covariance in C (eq. 7-8, ray aligned)
     valid: np.ndarray  # (n,) bool
 
     def __len__(self) -> int:
         return len(self.range_m)
+
+    @cached_property
+    def cov_C_m2(self) -> np.ndarray:
+        """(n, 3, 3) measurement covariance in C (eq. 7-8, ray aligned)."""
+        return ray_covariance(self.bearing_C, self.sigma_range_m, self.sigma_lateral_m)
+
+
+def ray_covariance(v: np.ndarray, sigma_r: np.ndarray, sigma_lat: np.ndarray) -> np.ndarray:
+    """Covariances ``sigma_r^2 v v^T + sigma_lat^2 (I - v v^T)`` (n, 3, 3) of points along
+    unit rays v (n, 3), in the frame of v (eq. 7-8, ray aligned)."""
+    vvT = v[:, :, None] * v[:, None, :]
+    return sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (_I3 - vvT)
 
 
 def detection_arrays(detections: Sequence[Detection]) -> tuple[np.ndarray, ...]:
     """A frame's detections as columns, read in one pass: boxes (n, 4) [px], raw stereo
     ranges (n,) [m], detector sizes (n,) [m], partial flags (n,) bool, classes (n,) int."""
     n = len(detections)
-    flat = chain.from_iterable([(*d.bbox_px, d.range_m, d.size_m, d.partial, d.cls) for d in detections])
-    a = np.fromiter(flat, dtype=float, count=8 * n).reshape(n, 8)
-    return a[:, :4], a[:, 4], a[:, 5], a[:, 6] != 0, a[:, 7].astype(np.intp)
+    boxes, ranges, sizes, partial, cls = zip(*map(_DETECTION_FIELDS, detections)) if n else ((),) * 5
+    return (
+        np.fromiter(chain.from_iterable(boxes), dtype=float, count=4 * n).reshape(n, 4),
+        np.fromiter(ranges, dtype=float, count=n),
+        np.fromiter(sizes, dtype=float, count=n),
+        np.fromiter(partial, dtype=bool, count=n),
+        np.fromiter(cls, dtype=np.intp, count=n),
+    )
+
+
+_DETECTION_FIELDS = attrgetter("bbox_px", "range_m", "size_m", "partial", "cls")
 
 
 def stereo_observations(
@@ -83,17 +105,13 @@ def stereo_observations(
     rng = np.where(ok, depth / vz, np.nan)
     ok &= rng >= stereo.min_range_m
     rng[~ok] = np.nan
-    sigma_r = stereo.sigma_depth(rng * vz) / vz
-    sigma_lat = stereo.sigma_lateral(rng)
-    vvT = v[:, :, None] * v[:, None, :]
-    cov = sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (np.eye(3) - vvT)
     return StereoObservations(
         center_px=center_px,
         bearing_C=v,
         range_m=rng,
-        sigma_range_m=sigma_r,
+        sigma_range_m=stereo.sigma_depth(rng * vz) / vz,
+        sigma_lateral_m=stereo.sigma_lateral(rng),
         p_LinC_m=rng[:, None] * v,
-        cov_C_m2=cov,
         valid=ok,
     )
 
@@ -147,12 +165,10 @@ def state_cov_at_landmark(
     of G (``R = Exp(dtheta) R_hat``), ``dp_L = dp - [w_G]_x dtheta``. ``P_att`` (3x3, rad^2)
     and the cross-covariance ``P_att_pos = E[dtheta dp^T]`` (3x3) are optional.
     """
-    n = len(w_G)
-    out = np.broadcast_to(P_pos, (n, 3, 3)).copy()
     if P_att is None:
-        return out
+        return np.repeat(np.asarray(P_pos, dtype=float)[None], len(w_G), axis=0)
     Wx = skew_rows(w_G)
-    out += Wx @ P_att @ Wx.transpose(0, 2, 1)
+    out = Wx @ P_att @ Wx.transpose(0, 2, 1) + P_pos
     if P_att_pos is not None:
         cross = -Wx @ P_att_pos  # E[(-[w] dtheta) dp^T]
         out += cross + cross.transpose(0, 2, 1)
@@ -161,8 +177,13 @@ def state_cov_at_landmark(
 
 def skew_rows(w: np.ndarray) -> np.ndarray:
     """Cross-product matrices of the rows of w (n, 3) -> (n, 3, 3)."""
-    S = np.zeros((len(w), 3, 3))
-    S[:, 0, 1], S[:, 0, 2] = -w[:, 2], w[:, 1]
-    S[:, 1, 0], S[:, 1, 2] = w[:, 2], -w[:, 0]
-    S[:, 2, 0], S[:, 2, 1] = -w[:, 1], w[:, 0]
-    return S
+    S = np.zeros((len(w), 9))
+    S[:, _SKEW_AT] = w.take(_SKEW_OF, axis=1) * _SKEW_SIGN
+    return S.reshape(-1, 3, 3)
+
+
+_I3 = np.eye(3)
+# [w]_x, flattened: entries 1, 2, 3, 5, 6, 7 are -w2, w1, w2, -w0, -w1, w0.
+_SKEW_AT = np.array([1, 2, 3, 5, 6, 7])
+_SKEW_OF = np.array([2, 1, 2, 0, 1, 0])
+_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])

@@ -20,13 +20,14 @@ dof, so a set of matches that no single pose explains gives no pose fix.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
 from mlla_graph.camera import PinholeCamera
-from mlla_graph.mlla.consistency import chi_square_threshold, pixel_jacobian_G
+from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.mlla.measurement import skew_rows
 
 _MAX_ITERATIONS = 20
@@ -57,15 +58,42 @@ class _Solution:
 
 
 def _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px):
-    """Pixel residuals (n, 2), Jacobians (n, 2, 6), weights (n, 2, 2); None if a point is behind C."""
-    p_LinC = camera.world_to_camera(points_G, R, p)
-    if np.any(p_LinC[:, 2] <= 1e-6):
+    """Pixel residuals (n, 2), Jacobians (n, 2, 6) and the lower Cholesky factors L of the
+    pixel covariances ``L L^T = W^-1`` as their entries (l00, l10, l11), (n,) each; None
+    if a point is behind C.
+
+    The pixel Jacobian w.r.t. the point in G is ``A = (f / z) (R_CtoG^T[:2] - [x/z, y/z]
+    R_CtoG^T[2])`` (as ``consistency.pixel_jacobian_G``)."""
+    R_GtoC = (R @ camera.R_CtoB).T
+    d = points_G - p  # body -> point in G
+    p_LinC = (d - R @ camera.p_CinB_m) @ R_GtoC.T
+    z = p_LinC[:, 2]
+    if not z.min() > 1e-6:
         return None
-    r = camera.project(p_LinC) - uv_px
-    A = pixel_jacobian_G(camera, R, p_LinC)
-    J = np.concatenate([A @ skew_rows(points_G - p), -A], axis=2)
-    W = np.linalg.inv(sigma_px**2 * np.eye(2) + A @ cov_points @ A.transpose(0, 2, 1))
-    return r, J, W
+    inv_z = 1.0 / z
+    xy_z = p_LinC[:, :2] * inv_z[:, None]
+    r = camera.focal_px * xy_z + (camera.cx_px, camera.cy_px) - uv_px
+    A = (camera.focal_px * inv_z)[:, None, None] * (R_GtoC[:2] - xy_z[:, :, None] * R_GtoC[2])
+    J = np.empty((len(d), 2, 6))
+    np.matmul(A, skew_rows(d), out=J[:, :, :3])
+    np.negative(A, out=J[:, :, 3:])
+    C = A @ cov_points @ A.transpose(0, 2, 1)  # + sigma_px^2 I: positive definite
+    l00 = np.sqrt(C[:, 0, 0] + sigma_px**2)
+    l10 = C[:, 1, 0] / l00
+    return r, J, (l00, l10, np.sqrt(C[:, 1, 1] + sigma_px**2 - l10 * l10))
+
+
+def _whitened(L, r: np.ndarray, J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``L^-1 r`` (2n,) and, given J, ``L^-1 J`` (2n, 6), stacked over the points, for the
+    factors ``L = (l00, l10, l11)`` of ``_residuals``: the weighted cost is ``|L^-1 r|^2``
+    and the Gauss-Newton information ``(L^-1 J)^T L^-1 J``."""
+    l00, l10, l11 = (v[:, None] for v in L)
+    x = r[:, :, None] if J is None else np.concatenate([J, r[:, :, None]], axis=2)
+    out = np.empty_like(x)
+    out[:, 0] = x[:, 0] / l00
+    out[:, 1] = (x[:, 1] - l10 * out[:, 0]) / l11
+    out = out.reshape(-1, x.shape[2])
+    return out[:, -1], (None if J is None else out[:, :-1])
 
 
 def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | None:
@@ -75,38 +103,32 @@ def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | 
     out = _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px)
     if out is None:
         return None
+    r, J, L = out
+    e, Je = _whitened(L, r, J)
+    H = Je.T @ Je
     for _ in range(_MAX_ITERATIONS):
-        r, J, W = out
-        cost = float(np.einsum("ni,nij,nj->", r, W, r))
-        JtW = J.transpose(0, 2, 1) @ W
-        H = np.sum(JtW @ J, axis=0)
-        g = np.einsum("nij,nj->i", JtW, r)
+        cost = float(e @ e)
+        g = Je.T @ e
         try:
             step = -np.linalg.solve(H, g)
         except np.linalg.LinAlgError:
             return None
-        if -g @ step < _COST_TOL * (1.0 + cost) or np.linalg.norm(step) < _STEP_TOL:
+        if -g @ step < _COST_TOL * (1.0 + cost) or math.sqrt(step @ step) < _STEP_TOL:
             break
         for _ in range(8):
             R_new, p_new = cv2.Rodrigues(step[:3])[0] @ R, p + step[3:]
             out_new = _residuals(camera, R_new, p_new, points_G, uv_px, cov_points, sigma_px)
             if out_new is not None:
-                r_new = out_new[0]
-                if float(np.einsum("ni,nij,nj->", r_new, W, r_new)) <= cost:
+                e_new = _whitened(L, out_new[0])[0]
+                if float(e_new @ e_new) <= cost:
                     break
             step *= 0.5
         else:
             break  # no descent: (R, p) is the minimum to numerical precision
-        R, p, out = R_new, p_new, out_new
-    r, J, W = out
-    JtW = J.transpose(0, 2, 1) @ W
-    return _Solution(
-        R_BtoG=R,
-        p_BinG=p,
-        info=np.sum(JtW @ J, axis=0),
-        chi2=float(np.einsum("ni,nij,nj->", r, W, r)),
-        rms_px=float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
-    )
+        R, p, (r, J, L) = R_new, p_new, out_new
+        e, Je = _whitened(L, r, J)
+        H = Je.T @ Je
+    return _Solution(R_BtoG=R, p_BinG=p, info=H, chi2=float(e @ e), rms_px=math.sqrt(float(np.vdot(r, r)) / len(r)))
 
 
 def _sqpnp_body_pose(camera: PinholeCamera, points_G, uv_px) -> tuple[np.ndarray, np.ndarray] | None:
@@ -147,7 +169,7 @@ def solve_pose_pnp(
     n = len(points_G)
     if points_G.shape != (n, 3) or uv_px.shape != (n, 2) or n < 4:
         raise ValueError(f"PnP needs n >= 4 points (n, 3) and pixels (n, 2), got {points_G.shape}, {uv_px.shape}")
-    cov_points = np.broadcast_to(cov_points, (n, 3, 3))
+    cov_points = np.asarray(cov_points, dtype=float)  # (3, 3) broadcasts against the points
     gate = chi_square_threshold(probability, 2 * n - 6)
     best = None
     # SQPnP first; the prior pose only when SQPnP's refined solution fails the test.
@@ -158,9 +180,14 @@ def solve_pose_pnp(
             best = sol
         if best is not None and best.chi2 <= gate:
             break
-    if best is None or best.chi2 > gate or np.linalg.cond(best.info) > 1e12:
+    if best is None or best.chi2 > gate:
         return None
-    cov = np.linalg.inv(best.info)
+    # The information is symmetric positive semi-definite: its condition number is the
+    # ratio of its extreme eigenvalues, and its inverse the covariance.
+    eigval, eigvec = np.linalg.eigh(best.info)
+    if not eigval[0] * 1e12 >= eigval[-1]:
+        return None
+    cov = (eigvec / eigval) @ eigvec.T
     return PoseFix(
         t_s=float(t_s),
         R_BtoG=best.R_BtoG,

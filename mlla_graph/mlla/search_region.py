@@ -8,7 +8,9 @@ landmark that the exact region holds.
 
 The Minkowski sum of two convex polygons is computed exactly by the linear edge merge
 (Alg. 2): both boundaries are walked counter-clockwise from their lowest vertex and the
-edges are merged by polar angle. A sector wider than 180 deg is not convex; it is split
+edges are merged by polar angle. The matcher's containment test does without the merged
+vertices: the sum's edges are its operands' edges, each at the sum of the operands'
+support values (``SearchRegion``). A sector wider than 180 deg is not convex; it is split
 into convex pieces and the region is the union of the sums (the Minkowski sum
 distributes over a union).
 """
@@ -16,8 +18,7 @@ distributes over a union).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from functools import cached_property
+from functools import cached_property, lru_cache
 
 import numpy as np
 import shapely
@@ -35,18 +36,26 @@ def ellipse_axes(cov_xy: np.ndarray, k_sigma: float) -> tuple[np.ndarray, np.nda
     if cov_xy.shape != (2, 2):
         raise ValueError(f"cov_xy must be 2x2, got shape {cov_xy.shape}")
     eigval, eigvec = np.linalg.eigh(0.5 * (cov_xy + cov_xy.T))
-    if np.linalg.det(eigvec) < 0:
+    if eigvec[0, 0] * eigvec[1, 1] < eigvec[0, 1] * eigvec[1, 0]:  # det < 0
         eigvec[:, 1] = -eigvec[:, 1]
-    semi = np.maximum(k_sigma * np.sqrt(np.clip(eigval, 0.0, None)), _MIN_SEMI_AXIS_M)
+    semi = np.maximum(k_sigma * np.sqrt(np.maximum(eigval, 0.0)), _MIN_SEMI_AXIS_M)
     return semi, eigvec
+
+
+@lru_cache(maxsize=8)
+def _unit_polygon(n_vertices: int) -> np.ndarray:
+    """Counter-clockwise polygon (n, 2) circumscribing the unit circle, first vertex on +x
+    (read-only, shared)."""
+    t = 2.0 * np.pi * np.arange(n_vertices) / n_vertices
+    unit = np.stack([np.cos(t), np.sin(t)], axis=1) / math.cos(np.pi / n_vertices)
+    unit.setflags(write=False)
+    return unit
 
 
 def ellipse_polygon(cov_xy: np.ndarray, k_sigma: float, n_vertices: int, center_xy=(0.0, 0.0)) -> np.ndarray:
     """Counter-clockwise polygon (n, 2) circumscribing the k-sigma ellipse."""
     semi, axes = ellipse_axes(cov_xy, k_sigma)
-    t = 2.0 * np.pi * np.arange(n_vertices) / n_vertices
-    unit = np.stack([np.cos(t), np.sin(t)], axis=1) / math.cos(np.pi / n_vertices)
-    return (unit * semi) @ axes.T + np.asarray(center_xy, dtype=float)
+    return (_unit_polygon(n_vertices) * semi) @ axes.T + np.asarray(center_xy, dtype=float)
 
 
 def in_confidence_ellipse(points_xy: np.ndarray, center_xy: np.ndarray, cov_xy: np.ndarray, k_sigma: float) -> np.ndarray:
@@ -80,19 +89,29 @@ def sector_polygons(
     out = []
     for k in range(n_pieces):
         t = heading_rad - 0.5 * fov_rad + k * piece + step * np.arange(n_seg + 1)
-        arc = apex + r * np.stack([np.cos(t), np.sin(t)], axis=1)
-        out.append(np.vstack([apex, arc]))
+        poly = np.empty((n_seg + 2, 2))
+        poly[0] = apex
+        poly[1:, 0] = apex[0] + r * np.cos(t)
+        poly[1:, 1] = apex[1] + r * np.sin(t)
+        out.append(poly)
     return out
 
 
-def _ccw_from_lowest(poly: np.ndarray) -> list[tuple[float, float]]:
-    """Vertices as float tuples, counter-clockwise, starting at the lowest (then leftmost)."""
+def _ccw_from_lowest(poly: np.ndarray) -> list[list[float]]:
+    """Vertices as [x, y] float lists, counter-clockwise, starting at the lowest (then
+    leftmost, then first) vertex."""
     x, y = poly[:, 0], poly[:, 1]
-    signed_area2 = np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))
+    signed_area2 = np.dot(x, _next(y)) - np.dot(y, _next(x))
     if signed_area2 < 0:
         poly = poly[::-1]
-    start = int(np.lexsort((poly[:, 0], poly[:, 1]))[0])
-    return [tuple(p) for p in np.roll(poly, -start, axis=0).tolist()]
+    lowest = (poly[:, 1] == poly[:, 1].min()).nonzero()[0]
+    start = int(lowest[np.argmin(poly[lowest, 0])])
+    return np.concatenate((poly[start:], poly[:start])).tolist()
+
+
+def _next(a: np.ndarray) -> np.ndarray:
+    """The array shifted by one along axis 0, cyclically: element i is a[i + 1]."""
+    return np.concatenate((a[1:], a[:1]))
 
 
 def minkowski_sum_convex(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
@@ -123,41 +142,57 @@ def minkowski_sum_convex(P: np.ndarray, Q: np.ndarray) -> np.ndarray:
     return np.array(out)
 
 
-@dataclass(frozen=True, eq=False)
 class SearchRegion:
-    """Union of convex counter-clockwise polygons in G (x, y) (most often one).
+    """Union of convex counter-clockwise polygons in G (x, y) (most often one), each given
+    by its vertices (``pieces``) or as the Minkowski sum ``P (+) Q`` of two (``sums``).
 
-    Containment is a vectorised half-plane test (numpy, no shapely call per point);
-    ``polygon`` gives the shapely geometry for plots and diagnostics.
+    Containment is a vectorised half-plane test (numpy, no shapely call per point). The
+    edges of a sum are those of its operands, so its half-planes are theirs, offset by the
+    sum of the operands' support values. The vertices of a sum (Alg. 2) are merged only
+    when ``pieces`` is read; ``polygon`` gives the shapely geometry for plots and
+    diagnostics.
     """
 
-    pieces: tuple[np.ndarray, ...]
+    def __init__(self, pieces: tuple[np.ndarray, ...] = (), sums: tuple[tuple[np.ndarray, np.ndarray], ...] = ()):
+        self._polygons = tuple(pieces)
+        self._sums = tuple(sums)
+
+    @cached_property
+    def pieces(self) -> tuple[np.ndarray, ...]:
+        """Vertices (k, 2) of each convex piece, counter-clockwise."""
+        return self._polygons + tuple(minkowski_sum_convex(P, Q) for P, Q in self._sums)
 
     @cached_property
     def _half_planes(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per piece, inward unit normals (k, 2) of its edges and the least n . x (k,) of a
+        point inside (tolerance included)."""
         planes = []
-        for v in self.pieces:
-            e = np.roll(v, -1, axis=0) - v
-            length = np.hypot(e[:, 0], e[:, 1])
-            keep = length > 0
-            normal = np.stack([-e[keep, 1], e[keep, 0]], axis=1) / length[keep, None]  # inward
-            planes.append((normal, np.einsum("ij,ij->i", normal, v[keep])))
+        for v in self._polygons:
+            normal, start = _inward_normals(v)
+            planes.append((normal, np.einsum("ij,ij->i", normal, start) - _CONTAIN_TOL_M))
+        for P, Q in self._sums:
+            normal = np.concatenate([_inward_normals(P)[0], _inward_normals(Q)[0]])
+            support = (P @ normal.T).min(axis=0) + (Q @ normal.T).min(axis=0)
+            planes.append((normal, support - _CONTAIN_TOL_M))
         return planes
 
     def contains_xy(self, points_xy: np.ndarray) -> np.ndarray:
         """True where a point (N, 2) lies in the region (boundary included)."""
-        pts = np.atleast_2d(np.asarray(points_xy, dtype=float))
-        inside = np.zeros(len(pts), dtype=bool)
-        for normal, offset in self._half_planes:
-            inside |= np.all(pts @ normal.T >= offset - _CONTAIN_TOL_M, axis=1)
+        pts_T = np.atleast_2d(np.asarray(points_xy, dtype=float)).T
+        inside = np.zeros(pts_T.shape[1], dtype=bool)
+        for normal, limit in self._half_planes:
+            inside |= (normal @ pts_T >= limit[:, None]).all(axis=0)
         return inside
 
     @cached_property
-    def bounding_circle(self) -> tuple[np.ndarray, float]:
-        """A circle (centre, radius) holding the whole region: centre of the bounding box."""
-        v = np.vstack(self.pieces)
-        center = 0.5 * (v.min(axis=0) + v.max(axis=0))
-        return center, float(np.sqrt(np.max(np.sum((v - center) ** 2, axis=1))))
+    def bounding_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper corners (2,) of the region's bounding box (a sum's is the sum of
+        its operands' boxes)."""
+        boxes = [(v.min(axis=0), v.max(axis=0)) for v in self._polygons]
+        boxes += [(P.min(axis=0) + Q.min(axis=0), P.max(axis=0) + Q.max(axis=0)) for P, Q in self._sums]
+        if len(boxes) == 1:
+            return boxes[0]
+        return np.min([lo for lo, _ in boxes], axis=0), np.max([hi for _, hi in boxes], axis=0)
 
     @cached_property
     def polygon(self) -> shapely.Geometry:
@@ -166,6 +201,17 @@ class SearchRegion:
     @property
     def area_m2(self) -> float:
         return float(self.polygon.area)
+
+
+def _inward_normals(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inward unit normals (k, 2) of the edges of nonzero length of a counter-clockwise
+    polygon (n, 2), and the start vertex of each (k, 2)."""
+    e = _next(v) - v
+    length = np.hypot(e[:, 0], e[:, 1])
+    keep = length > 0
+    if not keep.all():
+        e, v, length = e.compress(keep, axis=0), v.compress(keep, axis=0), length[keep]
+    return e[:, ::-1] * (-1.0, 1.0) / length[:, None], v
 
 
 def search_region(
@@ -189,4 +235,4 @@ def search_region(
         areas = sector_polygons(p_CinG_xy, heading_rad, fov_rad, range_m, n_vertices)
     else:
         raise ValueError(f"detectable_area must be 'sector' or 'circle', got {detectable_area!r}")
-    return SearchRegion(tuple(minkowski_sum_convex(ellipse, a) for a in areas))
+    return SearchRegion(sums=tuple((ellipse, a) for a in areas))

@@ -15,7 +15,7 @@ import numpy as np
 
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
-from mlla_graph.estimators.base import EstimatorResult, FixRecord, outcome_counts
+from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ImuNoise, imu_segment, propagate
 from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
@@ -133,7 +133,7 @@ def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState
     res = matcher.match_frame(
         frame, state.R_BtoG, state.p_BinG, state.P[IP, IP], P_att=state.P[TH, TH], P_att_pos=state.P[TH, IP]
     )
-    for key, n in outcome_counts(res).items():
+    for key, n in res.reason_counts().items():
         match_counts[key] = match_counts.get(key, 0) + n
     matched = res.matched
     if ecfg.map_error_states:

@@ -50,7 +50,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
-from mlla_graph.estimators.base import EstimatorResult, FixRecord, outcome_counts
+from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, L, V, X
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
@@ -311,7 +311,7 @@ class MatcherAdapter:
         matched = res.matched
         fixes = [o.fix for o in matched]
         p_maps = [self.map_point(f, R_BtoG) for f in fixes]
-        return fixes, p_maps, [o.detection.true_id for o in matched], outcome_counts(res)
+        return fixes, p_maps, [o.detection.true_id for o in matched], res.reason_counts()
 
     def map_point(self, fix: PositionFix, R_BtoG: np.ndarray) -> np.ndarray:
         """The map landmark of a fix: ``p_fix + R p_LinB`` (or the map entry of its id)."""
