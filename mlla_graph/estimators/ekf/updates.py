@@ -10,7 +10,6 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.linalg import block_diag
 from scipy.stats import chi2
 
 from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, EkfState, add_landmarks, inject, keep_landmarks
@@ -71,6 +70,18 @@ def landmark_fix_model(state: EkfState, fix: PositionFix, i: int, cov_map: np.nd
     return state.landmark_pos[i] - w_G - state.p_BinG, H, fix.cov_m2 - cov_map
 
 
+def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
+    """Block-diagonal matrix of square blocks. Written out because scipy.linalg.block_diag
+    took 0.5 ms per call here (a tenth of the EKF's time per frame), this loop ~20 us."""
+    n = sum(len(b) for b in blocks)
+    out = np.zeros((n, n))
+    k = 0
+    for b in blocks:
+        out[k : k + len(b), k : k + len(b)] = b
+        k += len(b)
+    return out
+
+
 def _apply_gated(state: EkfState, items: list, threshold: float) -> tuple[EkfState, list[UpdateOutcome]]:
     """``items``: (r, H, R, nis) per measurement. Those with nis <= threshold are applied in
     one stacked update, so that all measurements of a frame share one linearisation point."""
@@ -81,7 +92,7 @@ def _apply_gated(state: EkfState, items: list, threshold: float) -> tuple[EkfSta
             state,
             np.concatenate([it[0] for it in accepted]),
             np.vstack([it[1] for it in accepted]),
-            block_diag(*[it[2] for it in accepted]),
+            _block_diag([it[2] for it in accepted]),
         )
     return state, outcomes
 
@@ -102,15 +113,18 @@ def update_landmark_fixes(
     n_before = len(state.landmark_ids)
     state = add_landmarks(state, list(new), np.array(list(new.values())), cov_map)
     index = {lid: i for i, lid in enumerate(state.landmark_ids)}
-    items = []
-    for fix in fixes:
-        i = index[fix.landmark_id]
-        r, H, Rm = landmark_fix_model(state, fix, i, cov_map)
-        Rm = sigma_scale**2 * Rm
-        cols = np.r_[0:6, DIM + 3 * i : DIM + 3 * i + 3]  # H is zero elsewhere
-        Hc = H[:, cols]
-        S = Hc @ state.P[np.ix_(cols, cols)] @ Hc.T + Rm
-        items.append((r, H, Rm, float(r @ np.linalg.solve(S, r))))
+    if not fixes:
+        return state, []
+    models = [landmark_fix_model(state, fix, index[fix.landmark_id], cov_map) for fix in fixes]
+    # NIS of every fix at once: H is zero outside attitude, position and its landmark.
+    lm = np.array([index[f.landmark_id] for f in fixes])
+    cols = np.concatenate([np.broadcast_to(np.arange(6), (len(fixes), 6)), DIM + 3 * lm[:, None] + np.arange(3)], axis=1)
+    Hc = np.take_along_axis(np.stack([H for _, H, _ in models]), np.repeat(cols[:, None, :], 3, axis=1), axis=2)
+    Rm = sigma_scale**2 * np.stack([R for _, _, R in models])
+    S = Hc @ state.P[cols[:, :, None], cols[:, None, :]] @ Hc.transpose(0, 2, 1) + Rm
+    r = np.stack([r for r, _, _ in models])
+    d2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[:, :, None])[:, :, 0])
+    items = [(r[k], models[k][1], Rm[k], float(d2[k])) for k in range(len(fixes))]
     state, outcomes = _apply_gated(state, items, gate(gate_probability, 3))
     used = np.zeros(len(state.landmark_ids), dtype=bool)
     used[[index[f.landmark_id] for f, out in zip(fixes, outcomes) if out.accepted]] = True
