@@ -33,7 +33,7 @@ _VO, _CLONE, _FIX, _FRAME = range(4)
 class _Recorder:
     t: list
     p: list
-    q: list
+    R: list
     v: list
     cov_pos: list
     cov_att: list
@@ -47,7 +47,7 @@ class _Recorder:
     def add(self, s: EkfState) -> None:
         self.t.append(s.t_s)
         self.p.append(s.p_BinG)
-        self.q.append(matrix_to_quat(s.R_BtoG))
+        self.R.append(s.R_BtoG)
         self.v.append(s.v_BinG)
         self.cov_pos.append(s.P[IP, IP])
         self.cov_att.append(s.P[TH, TH])
@@ -111,7 +111,9 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
                 state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
             rec.add(state)
     runtime = time.perf_counter() - wall0
-    traj = Trajectory(t_s=np.array(rec.t), p_BinG_m=np.array(rec.p), q_BtoG=np.array(rec.q), v_BinG_mps=np.array(rec.v))
+    traj = Trajectory(
+        t_s=np.array(rec.t), p_BinG_m=np.array(rec.p), q_BtoG=matrix_to_quat(np.array(rec.R)), v_BinG_mps=np.array(rec.v)
+    )
     return EstimatorResult(
         trajectory=traj, cov_pos=np.array(rec.cov_pos), cov_att=np.array(rec.cov_att),
         bias_gyro=np.array(rec.bg), bias_accel=np.array(rec.ba), fixes=fix_log, runtime_s=runtime,
