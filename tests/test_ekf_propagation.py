@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mlla_graph.estimators.ekf.propagation import ImuNoise, imu_segment, propagate
+from mlla_graph.estimators.ekf.propagation import ProcessNoise, imu_segment, propagate
 from mlla_graph.estimators.ekf.state import DIM, EkfState
 from mlla_graph.geometry import exp_so3, log_so3
 from mlla_graph.types import ImuSeries
@@ -52,7 +52,7 @@ def _phi(s0, t, f, w) -> np.ndarray:
     for k in range(15):
         P0 = np.zeros((DIM, DIM))
         P0[k, 15] = P0[15, k] = 1.0
-        Phi[:, k] = propagate(replace(s0, P=P0), t, f, w, ImuNoise(0, 0, 0, 0), G).P[:15, 15]
+        Phi[:, k] = propagate(replace(s0, P=P0), t, f, w, ProcessNoise(0, 0, 0, 0), G).P[:15, 15]
     return Phi
 
 
@@ -60,7 +60,7 @@ def test_transition_matches_numerical_perturbation():
     imu = _imu()
     t, f, w = imu_segment(imu, 0.0, 1.0)
     s0 = _state()
-    nominal = propagate(s0, t, f, w, ImuNoise(0, 0, 0, 0), G)
+    nominal = propagate(s0, t, f, w, ProcessNoise(0, 0, 0, 0), G)
     Phi = _phi(s0, t, f, w)
     assert not np.allclose(Phi, np.eye(15))
     rng = np.random.default_rng(3)
@@ -68,7 +68,7 @@ def test_transition_matches_numerical_perturbation():
     for group in range(5):  # one state group at a time, so no block hides behind a larger one
         dx = np.zeros(15)
         dx[3 * group : 3 * group + 3] = scale[3 * group : 3 * group + 3] * rng.normal(size=3)
-        actual = _error(propagate(_perturb(s0, dx), t, f, w, ImuNoise(0, 0, 0, 0), G), nominal)
+        actual = _error(propagate(_perturb(s0, dx), t, f, w, ProcessNoise(0, 0, 0, 0), G), nominal)
         predicted = Phi @ dx
         # First order: the residual is second order in dx, far below the first-order effect.
         for block in range(5):
@@ -78,7 +78,7 @@ def test_transition_matches_numerical_perturbation():
 
 def test_covariance_stays_symmetric_positive_definite():
     imu = _imu(n=2001)
-    noise = ImuNoise(1.45e-5, 4.9e-4, 1e-7, 1e-5)
+    noise = ProcessNoise(1.45e-5, 4.9e-4, 1e-7, 1e-5)
     s = _state(P=np.eye(DIM) * 1e-4)
     for k in range(10):
         t, f, w = imu_segment(imu, s.t_s, s.t_s + 1.0)

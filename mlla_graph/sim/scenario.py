@@ -6,7 +6,6 @@ toggling one error source leaves the other streams' draws unchanged.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -21,8 +20,6 @@ from mlla_graph.sim.trajectory import TruthMotion, build_motion
 from mlla_graph.sim.vo import keyframe_times, simulate_vo
 from mlla_graph.world.orbital_map import build_orbital_map
 from mlla_graph.world.scene import Scene, generate_scene
-
-log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)

@@ -7,7 +7,6 @@ frame's MLLA matches; the estimate is recorded after the frame.
 
 from __future__ import annotations
 
-import logging
 import time
 from dataclasses import dataclass
 
@@ -16,15 +15,13 @@ import numpy as np
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
-from mlla_graph.estimators.ekf.propagation import ImuNoise, imu_segment, propagate
+from mlla_graph.estimators.ekf.propagation import ProcessNoise, imu_segment, propagate
 from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
 from mlla_graph.estimators.ekf.updates import update_landmark_fixes, update_pose_fix, update_position_fixes, update_vo
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.types import Trajectory
-
-log = logging.getLogger(__name__)
 
 _VO, _CLONE, _FIX, _FRAME = range(4)
 
@@ -55,9 +52,9 @@ class _Recorder:
         self.ba.append(s.bias_accel)
 
 
-def imu_noise(ds: Dataset, cfg: Config) -> ImuNoise:
+def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
     c, k = ds.imu_calibration, cfg.ekf.imu_noise_scale
-    return ImuNoise(
+    return ProcessNoise(
         gyro=k * c.gyro_noise_density, accel=k * c.accel_noise_density,
         gyro_bias_rw=k * c.gyro_bias_random_walk, accel_bias_rw=k * c.accel_bias_random_walk,
         landmark_rw=cfg.ekf.landmark_random_walk,
@@ -86,7 +83,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     """Run the filter over a dataset. ``use_mlla`` switches the MLLA matches off (the
     VINS baseline: IMU + visual odometry, plus any external fixes)."""
     wall0 = time.perf_counter()
-    noise = imu_noise(ds, cfg)
+    noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
     matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
     state = initial_state(ds.initial)
@@ -142,18 +139,15 @@ def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState
         state, outs = update_landmark_fixes(
             state, [o.fix for o in matched], matcher.cov_map, ecfg.fix_gate_probability, ecfg.fix_sigma_scale
         )
-        for o, out in zip(matched, outs):
-            fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
-        return _prune_landmarks(state, ecfg)
-    if ecfg.use_pose_fixes and res.pose_fix is not None:
+        state = _prune_landmarks(state, ecfg)
+    elif ecfg.use_pose_fixes and res.pose_fix is not None:
         pf = res.pose_fix
         state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, ecfg.pose_gate_probability)
-        for o in matched:
-            fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
-        return state
-    if not matched:
-        return state
-    state, outs = update_position_fixes(state, [o.fix for o in matched], ecfg.fix_gate_probability)
-    for o, out in zip(matched, outs):
-        fix_log.append(FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis))
+        outs = [out] * len(matched)  # one pose update carries all of the frame's matches
+    else:
+        state, outs = update_position_fixes(state, [o.fix for o in matched], ecfg.fix_gate_probability)
+    fix_log.extend(
+        FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis)
+        for o, out in zip(matched, outs)
+    )
     return state

@@ -25,8 +25,9 @@ from mlla_graph.types import ImuSeries
 
 
 @dataclass(frozen=True)
-class ImuNoise:
-    """Continuous-time noise densities of the filter's IMU model."""
+class ProcessNoise:
+    """Continuous-time noise densities of the filter's process model: the IMU's, and the
+    random walk of the landmark states."""
 
     gyro: float  # rad/s/sqrt(Hz)
     accel: float  # m/s^2/sqrt(Hz)
@@ -48,7 +49,7 @@ def imu_segment(imu: ImuSeries, t_a: float, t_b: float) -> tuple[np.ndarray, np.
     return t, f, w
 
 
-def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ImuNoise, gravity_G: np.ndarray) -> EkfState:
+def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ProcessNoise, gravity_G: np.ndarray) -> EkfState:
     """Propagate state and covariance over sample times ``t`` (from ``s.t_s``) with the
     specific forces ``f`` and angular rates ``w`` at those times."""
     dt = np.diff(t)
