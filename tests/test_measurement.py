@@ -170,3 +170,29 @@ def test_fix_covariance_is_honest(noise_free):
     assert inside >= 0.99
     # Not grossly pessimistic either: with map error alone the NEES is still a good part of 3.
     assert m2.mean() > 0.5
+
+
+def test_box_centre_is_the_bisector_of_the_edge_rays():
+    """The box of a sphere (or of a level circle, in azimuth) off the optical axis: the
+    bisector of its edge rays is exactly the centre's pixel; the box's pixel midpoint is
+    pulled outward by ~f delta^2 tan(alpha) / cos^2(alpha)."""
+    cam = PinholeCamera.from_config(Config().camera)
+    centre = np.array([4.0, -1.5, 6.0])  # in C: 34 deg right of the axis, 14 deg up
+    radius = 1.2
+    # The sphere's box from a dense sampling of its silhouette directions.
+    k = np.linspace(0.0, 2.0 * np.pi, 20001)
+    d = np.linalg.norm(centre)
+    axis = centre / d
+    e1 = np.cross(axis, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(axis, e1)
+    tangent = (d - radius**2 / d) * axis + radius * np.sqrt(1.0 - (radius / d) ** 2) * (np.cos(k)[:, None] * e1 + np.sin(k)[:, None] * e2)
+    uv = cam.project(tangent)
+    box = np.array([[uv[:, 0].min(), uv[:, 1].min(), uv[:, 0].max(), uv[:, 1].max()]])
+    truth = cam.project(centre)[0]
+    np.testing.assert_allclose(cam.box_centre_px(box)[0], truth, atol=1e-3)
+    midpoint = 0.5 * (box[0, :2] + box[0, 2:])
+    assert abs(midpoint[0] - truth[0]) > 5.0  # px, outward (right of the centre)
+    assert midpoint[0] > truth[0]
+    # On the axis both agree.
+    np.testing.assert_allclose(cam.box_centre_px(np.array([[300.0, 220.0, 340.0, 260.0]]))[0], [320.0, 240.0])

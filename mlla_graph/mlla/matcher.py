@@ -404,7 +404,7 @@ class Matcher:
         the size's terms of the 4x4 covariance (module docstring, step 4)."""
         dets = frame.detections
         box, range_raw, size_raw, partial, cls = detection_arrays(dets)
-        obs = stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), range_raw, self.camera, self.stereo)
+        obs = stereo_observations(self.camera.box_centre_px(box), range_raw, self.camera, self.stereo)
         partial |= self.camera.touches_border(box)
         reason = np.where(obs.valid, _NO_REASON, _CODE[RejectReason.RANGE])
         reason = np.where(partial, _CODE[RejectReason.PARTIAL], reason)

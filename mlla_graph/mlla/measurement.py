@@ -1,9 +1,10 @@
 """Optical measurement of a detected landmark and the position fix it gives (paper §3.5,
 eq. 6-12).
 
-A detection's box centre gives the unit bearing ``v`` in C (eq. 10-11); the raw stereo
-range along it is converted to depth (``Z_bar = range * v_z``), bias-corrected (eq. 2)
-and scaled back to a range ``r_hat = Z_hat / v_z``. The landmark then sits at
+A detection's box centre (``PinholeCamera.box_centre_px``: the bisector of the edge rays,
+which the box's pixel midpoint is not off the optical axis) gives the unit bearing ``v``
+in C (eq. 10-11); the raw stereo range along it is converted to depth (``Z_bar = range *
+v_z``), bias-corrected (eq. 2) and scaled back to a range ``r_hat = Z_hat / v_z``. The landmark then sits at
 ``p_LinC = r_hat * v`` in C.
 
 Measurement covariance (eq. 7-8). The paper writes ``diag(sigma_x^2, sigma_y^2,
