@@ -116,10 +116,12 @@ ekf:  # Error-state EKF (paper §3.6.2).
   map_error_states: true  # carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)
   landmark_window_s: 20.0  # a landmark state unseen this long is marginalised [s]
   max_landmarks: 60  # most landmark states kept; the longest unseen go first [-]
-  landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, e.g. box centre vs landmark centre, which neither the constant map error nor white noise covers; measured on the paper scenario)
-  fix_sigma_scale: 1.5  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen, as landmark_random_walk)
+  landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)
+  fix_sigma_scale: 2.5  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen on 4 seeds: 1.5 / 2 / 2.5 give position NEES 3.7 / 2.7 / 2.3 and RMSE 0.16 / 0.145 / 0.137 m; the stereo depth is skewed and its sigma, taken at the measured depth, shrinks with the error)
   imu_noise_scale: 1.0  # inflation of the IMU noise densities in the filter model [-]
   vo_sigma_scale: 4.0  # inflation of the VO sigmas in the filter [-] (chosen: the simulated VO's systematic errors are not in its stated covariance; as graph.vo_sigma_scale)
+  vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]
+  vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]
 graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)

@@ -2,6 +2,7 @@
 landmark matching (MLLA), fused in an error-state EKF and a GTSAM factor graph."""
 
 import logging
+import os
 
 __version__ = "0.1.0"
 
@@ -29,3 +30,14 @@ def data_error(path, message: str, line: int | None = None, field: str | None = 
     where = str(path) if line is None else f"{path}:{line}"
     what = message if field is None else f"field '{field}': {message}"
     return DataError(f"{where}: {what}")
+
+
+def one_blas_thread() -> None:
+    """Ask numpy's BLAS for one thread unless the environment already chose (effective
+    only before numpy is first imported: the CLI, the scripts and the tests call it first).
+
+    The estimators multiply matrices of at most a few hundred rows, where BLAS threads
+    cost more than they bring: on the 2-core test machine under load the EKF took 5.9 s
+    with one thread and 15-54 s with the default two."""
+    for var in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")

@@ -269,10 +269,12 @@ class EkfConfig(_Section):
     map_error_states: bool = Field(True, description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)")
     landmark_window_s: float = Field(20.0, gt=0, description="a landmark state unseen this long is marginalised [s]")
     max_landmarks: int = Field(60, ge=1, description="most landmark states kept; the longest unseen go first [-]")
-    landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, e.g. box centre vs landmark centre, which neither the constant map error nor white noise covers; measured on the paper scenario)")
-    fix_sigma_scale: float = Field(1.5, gt=0, description="inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen, as landmark_random_walk)")
+    landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)")
+    fix_sigma_scale: float = Field(2.5, gt=0, description="inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen on 4 seeds: 1.5 / 2 / 2.5 give position NEES 3.7 / 2.7 / 2.3 and RMSE 0.16 / 0.145 / 0.137 m; the stereo depth is skewed and its sigma, taken at the measured depth, shrinks with the error)")
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
     vo_sigma_scale: float = Field(4.0, gt=0, description="inflation of the VO sigmas in the filter [-] (chosen: the simulated VO's systematic errors are not in its stated covariance; as graph.vo_sigma_scale)")
+    vo_scale_sigma: float = Field(0.1, ge=0, description="prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]")
+    vo_heading_sigma_deg: float = Field(5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]")
 
 
 class GraphConfig(_Section):

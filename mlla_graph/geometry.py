@@ -6,12 +6,15 @@ coordinates in frame A to frame B: ``v_B = R_AtoB @ v_A``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 # Camera axes (x right, y down, z forward) in the body frame (x forward, y left, z up),
 # for a camera looking along body x with no tilt.
 R_CtoB_FORWARD = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+_I3 = np.eye(3)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -31,8 +34,18 @@ def skew_batch(v: np.ndarray) -> np.ndarray:
 
 
 def exp_so3(phi: np.ndarray) -> np.ndarray:
-    """Rotation matrix of a rotation vector (rad)."""
-    return Rotation.from_rotvec(phi).as_matrix()
+    """Rotation matrix of a rotation vector (rad), or matrices (n, 3, 3) of vectors (n, 3).
+
+    One vector goes through Rodrigues' formula: scipy's ``Rotation.from_rotvec`` costs
+    ~50 us per call against ~6 us here, and the EKF injects two rotations per update."""
+    phi = np.asarray(phi, dtype=float)
+    if phi.shape != (3,):
+        return Rotation.from_rotvec(phi).as_matrix()
+    theta = math.sqrt(phi @ phi)
+    if theta < 1e-8:
+        return _I3 + skew(phi)  # first order; the next term is below 1e-16
+    K = skew(phi / theta)
+    return _I3 + math.sin(theta) * K + (1.0 - math.cos(theta)) * (K @ K)
 
 
 def log_so3(R: np.ndarray) -> np.ndarray:

@@ -17,12 +17,12 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-import gtsam
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import machine_line, replace_section  # noqa: E402
+
+import gtsam  # noqa: E402
+import numpy as np  # noqa: E402
 
 from mlla_graph.config import Config, VoConfig, load_config  # noqa: E402
 from mlla_graph.estimators.graph import smooth  # noqa: E402

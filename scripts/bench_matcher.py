@@ -12,8 +12,10 @@ The map holds no unmapped small landmarks, but the matcher still assumes the lun
 size-frequency law (unmapped test), so small far craters are rejected as it would on the
 Moon.
 Times ``Matcher.match_frame`` (search region, preselection, likelihood, assignment,
-consistency check, fixes and PnP; detection generation excluded) and the building of
-every ``DetectionOutcome``, best of --repeat runs.
+consistency check and fixes; detection generation excluded) and the building of every
+``DetectionOutcome``, best of --repeat runs. The PnP pose fix is solved on first read of
+``FrameMatchResult.pose_fix``, after the timed loop (the EKF with map-error states never
+reads it).
 Memory: tracemalloc peak of building the matcher, and of matching above what the built
 matcher holds (Python and numpy allocations), and the process RSS growth over both.
 
@@ -36,13 +38,13 @@ import time
 import tracemalloc
 from pathlib import Path
 
-import numpy as np
-import psutil
-from scipy.spatial import cKDTree
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import machine_line, replace_section  # noqa: E402
+
+import numpy as np  # noqa: E402
+import psutil  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
 
 from mlla_graph.camera import PinholeCamera  # noqa: E402
 from mlla_graph.config import Config  # noqa: E402
@@ -251,7 +253,8 @@ def main() -> None:
         f"{args.frames} frames per map at random poses, prior sigma 1 m (attitude 0.05/0.05/0.2 deg), up to "
         f"{args.max_detections} detections of mapped landmarks + 1 false positive per frame. Time per detection "
         "covers the whole `Matcher.match_frame` (search region, grid preselection, likelihood, unmapped test, "
-        "joint assignment, ambiguity, consistency check, fixes, PnP) and building every outcome, best of "
+        "joint assignment, ambiguity, consistency check, fixes; the PnP pose fix is solved on first read, outside "
+        "the timing) and building every outcome, best of "
         f"{args.repeat} (garbage collector off while timed); \"default\" runs the second pass from the refined position when the fixes shrink the horizontal "
         "covariance plus the map's twofold (every frame here), \"single pass\" is `refine_pass: false`. The map has no small "
         "unmapped landmarks, but the matcher assumes the lunar size-frequency law, so small far craters are "

@@ -8,6 +8,10 @@ import platform
 import re
 from pathlib import Path
 
+from mlla_graph import one_blas_thread
+
+one_blas_thread()  # the timings are for one core
+
 ROOT = Path(__file__).resolve().parent.parent
 BENCHMARKS = ROOT / "BENCHMARKS.md"
 RESULTS = ROOT / "RESULTS.md"

@@ -13,6 +13,10 @@ for _var, _sub in (("HOME", ""), ("YOLO_CONFIG_DIR", "yolo"), ("MPLCONFIGDIR", "
 os.environ["MPLBACKEND"] = "Agg"
 os.environ["YOLO_OFFLINE"] = "1"
 
+from mlla_graph import one_blas_thread  # noqa: E402
+
+one_blas_thread()
+
 from dataclasses import replace  # noqa: E402
 
 import numpy as np  # noqa: E402

@@ -12,8 +12,14 @@ import pytest
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import write_dataset
 from mlla_graph.estimators.ekf import run_ekf
-from mlla_graph.estimators.ekf.state import DIM, EkfState, add_landmarks
-from mlla_graph.estimators.ekf.updates import landmark_fix_model, position_fix_model, update_position_fixes, vo_model
+from mlla_graph.estimators.ekf.state import DIM, EkfState, add_landmarks, keep_landmarks
+from mlla_graph.estimators.ekf.updates import (
+    landmark_fix_model,
+    position_fix_model,
+    update_landmark_fixes,
+    update_position_fixes,
+    vo_model,
+)
 from mlla_graph.eval.metrics import position_errors, result_metrics
 from mlla_graph.geometry import exp_so3, matrix_to_quat
 from mlla_graph.sim.scenario import simulate
@@ -27,14 +33,15 @@ def _state(rng) -> EkfState:
     return EkfState(
         t_s=1.0, R_BtoG=exp_so3(rng.normal(size=3) * 0.5), p_BinG=rng.normal(size=3) * 10, v_BinG=rng.normal(size=3),
         bias_gyro=np.zeros(3), bias_accel=np.zeros(3), t_clone_s=0.0, R_clone_BtoG=exp_so3(rng.normal(size=3) * 0.5),
-        p_clone_BinG=rng.normal(size=3) * 10, P=np.eye(DIM) * 1e-2,
+        p_clone_BinG=rng.normal(size=3) * 10, P=np.eye(DIM) * 1e-2, vo_scale=0.07, vo_heading_rad=0.075,
     )
 
 
 def _perturbed(s: EkfState, dx: np.ndarray) -> EkfState:
     return replace(
         s, R_BtoG=exp_so3(dx[0:3]) @ s.R_BtoG, p_BinG=s.p_BinG + dx[3:6], R_clone_BtoG=exp_so3(dx[15:18]) @ s.R_clone_BtoG,
-        p_clone_BinG=s.p_clone_BinG + dx[18:21], landmark_pos=s.landmark_pos + dx[21:].reshape(-1, 3),
+        p_clone_BinG=s.p_clone_BinG + dx[18:21], vo_scale=s.vo_scale + dx[21], vo_heading_rad=s.vo_heading_rad + dx[22],
+        landmark_pos=s.landmark_pos + dx[DIM:].reshape(-1, 3),
     )
 
 
@@ -60,6 +67,7 @@ def test_vo_jacobian_matches_numerical():
         d[k] = 1e-6
         num[:, k] = (residual(_perturbed(s, -d)) - residual(_perturbed(s, d))) / 2e-6
     np.testing.assert_allclose(H, num, atol=1e-6)
+    assert np.abs(H[3:6, 21:23]).max() > 1.0  # the VO calibration enters through the ~10 m step
 
 
 def test_landmark_fix_jacobian_matches_numerical():
@@ -102,10 +110,21 @@ def test_vo_residual_sign_convention():
     dx[0:6] = rng.normal(size=6) * 1e-3
     true = _perturbed(s, dx)
     R_rel = true.R_clone_BtoG.T @ true.R_BtoG
-    p_rel = true.R_clone_BtoG.T @ (true.p_BinG - true.p_clone_BinG)
+    c, sn = np.cos(true.vo_heading_rad), np.sin(true.vo_heading_rad)
+    A = (1.0 + true.vo_scale) * np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    p_rel = A @ true.R_clone_BtoG.T @ (true.p_BinG - true.p_clone_BinG)
     vo = VoMeasurement(0.0, 1.0, matrix_to_quat(R_rel), p_rel, np.eye(6) * 1e-4)
     r, H, _ = vo_model(s, vo)
     np.testing.assert_allclose(r, H @ dx, atol=1e-7)
+    dx[:] = 0.0
+    dx[21:23] = [1e-5, -2e-5]  # a calibration error alone
+    true = _perturbed(s, dx)
+    c, sn = np.cos(true.vo_heading_rad), np.sin(true.vo_heading_rad)
+    A = (1.0 + true.vo_scale) * np.array([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]])
+    R_rel = true.R_clone_BtoG.T @ true.R_BtoG
+    vo = VoMeasurement(0.0, 1.0, matrix_to_quat(R_rel), A @ true.R_clone_BtoG.T @ (true.p_BinG - true.p_clone_BinG), np.eye(6) * 1e-4)
+    r, H, _ = vo_model(s, vo)
+    np.testing.assert_allclose(r, H @ dx, atol=1e-8)
 
 
 def test_gate_rejects_a_20m_fix_and_keeps_a_good_one():
@@ -135,18 +154,23 @@ def test_noise_free_filter_stays_on_the_truth(noise_free):
 def paper_results(paper):
     ds = paper.dataset
     out = {}
-    for mlla_on in (False, True):
-        res = run_ekf(ds, Config(), use_mlla=mlla_on)
-        out[mlla_on] = (res, result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S))
+    uncalibrated = Config(ekf={"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0})
+    for key, cfg, mlla_on in (("vins", uncalibrated, False), (False, Config(), False), (True, Config(), True)):
+        res = run_ekf(ds, cfg, use_mlla=mlla_on)
+        out[key] = (res, result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S))
     return out
 
 
 def test_paper_scenario_mlla_removes_the_drift(paper_results):
-    vins = paper_results[False][1]
+    vins = paper_results["vins"][1]
+    calibrated = paper_results[False][1]
     fused = paper_results[True][1]
-    assert vins["rmse_pos_m"] > 8.0  # the VINS baseline drifts (paper: 12.01 m)
+    assert vins["rmse_pos_m"] > 8.0  # the paper's VINS filter (no VO calibration) drifts (paper: 12.01 m)
+    # The VO calibration states take much of the drift out with the IMU alone; not all.
+    assert 0.5 < calibrated["rmse_pos_m"] < 0.5 * vins["rmse_pos_m"]
     assert fused["rmse_pos_m"] < 1.0  # paper: 0.41 m
-    assert fused["rmse_pos_m"] < 0.1 * vins["rmse_pos_m"]
+    assert fused["rmse_pos_m"] < 0.1 * calibrated["rmse_pos_m"]
+    assert fused["rmse_pos_m"] < 0.02 * vins["rmse_pos_m"]
     assert fused["n_fixes_accepted"] > 10_000
     assert fused["n_false_fixes_accepted"] < 0.02 * fused["n_fixes_accepted"]
 
@@ -165,7 +189,7 @@ def test_paper_scenario_covariance_is_reported(paper_results):
     res, m = paper_results[True]
     assert res.cov_pos.shape == (len(res.trajectory), 3, 3)
     assert np.all(np.linalg.eigvalsh(res.cov_pos) > 0)
-    assert 0.5 < m["nees_pos_mean"] < 15.0  # recorded; the 20-seed check is scripts/mc_ekf.py
+    assert 0.5 < m["nees_pos_mean"] < 6.0  # seed 0: ~1.9; the 20-seed check is scripts/mc_compare.py
 
 
 def test_false_detections_do_not_make_it_diverge(paper_results):
@@ -193,3 +217,28 @@ def test_cli_ekf_writes_the_outputs(paper, tmp_path):
     assert traj.shape == (200, 8)
     cov = np.loadtxt(tmp_path / "out" / "covariance.csv", delimiter=",", skiprows=1)
     assert cov.shape == (200, 13)
+
+
+def test_fixes_on_a_retired_landmark_are_refused():
+    """A marginalised landmark's map error is already in the state: a later fix on it is
+    refused (added again with the prior it would count twice); others still update."""
+    rng = np.random.default_rng(5)
+    cov_map = np.eye(3) * 0.25
+    s = _state(rng)
+    w_B = np.array([20.0, 1.0, -0.5])
+    seen = s.p_BinG + s.R_BtoG @ w_B  # where both landmarks appear from the estimate
+    s = add_landmarks(s, [7, 8], np.array([seen, seen + 0.05]), cov_map)
+    s = keep_landmarks(s, np.array([False, True]), retire=True)
+    assert s.landmark_ids == (8,) and s.retired_ids == frozenset({7})
+
+    def fix(lid, x_map):
+        return PositionFix(1.0, x_map - s.R_BtoG @ w_B, np.eye(3) * 0.3, "mlla", lid, p_LinB_m=w_B)
+
+    new, outs = update_landmark_fixes(s, [fix(7, seen), fix(8, seen + 0.05)], cov_map, 0.99)
+    assert [o.accepted for o in outs] == [False, True]
+    assert np.isnan(outs[0].nis)
+    assert new.landmark_ids == (8,)
+    assert np.trace(new.P[3:6, 3:6]) < np.trace(s.P[3:6, 3:6])
+    only_retired, outs = update_landmark_fixes(s, [fix(7, seen)], cov_map, 0.99)
+    assert not outs[0].accepted and only_retired.landmark_ids == (8,)
+    np.testing.assert_array_equal(only_retired.P, s.P)

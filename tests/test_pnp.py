@@ -130,6 +130,37 @@ def test_matcher_pose_fixes_on_the_scenario():
     assert np.mean(nees <= chi2.ppf(0.999, 6)) >= 0.9
 
 
+def test_matcher_pose_fix_is_solved_on_first_read(monkeypatch):
+    """The matcher binds the PnP problem and solves it only when ``pose_fix`` is read,
+    once, with the matches' points and pixels and the estimate the frame was matched from
+    (copied: the caller may reuse its arrays)."""
+    import mlla_graph.mlla.matcher as matcher_module
+
+    sc = synthetic_scenario()
+    calls = []
+
+    def counting(*args):
+        calls.append(args)
+        return solve_pose_pnp(*args)
+
+    monkeypatch.setattr(matcher_module, "solve_pose_pnp", counting)
+    matcher = matcher_module.Matcher(sc.landmarks_map, sc.cfg)
+    P_pos, P_att = 0.1**2 * np.eye(3), np.diag(np.radians([0.05, 0.05, 0.2]) ** 2)
+    R, p = sc.R_BtoG[0].copy(), sc.p_BinG[0].copy()
+    res = matcher.match_frame(sc.frames[0], R, p, P_pos, P_att)
+    assert len(res.matched) >= sc.cfg.mlla.min_pnp_landmarks and not calls
+    R_used, p_used = R.copy(), p.copy()
+    R[:], p[:] = np.nan, np.nan  # the caller reuses its arrays before reading the fix
+    fix = res.pose_fix
+    assert len(calls) == 1 and res.pose_fix is fix and len(calls) == 1
+    direct = solve_pose_pnp(*calls[0])
+    assert np.array_equal(calls[0][7], R_used) and np.array_equal(calls[0][8], p_used)
+    assert fix is not None and direct is not None
+    assert np.array_equal(fix.R_BtoG, direct.R_BtoG) and np.array_equal(fix.p_BinG_m, direct.p_BinG_m)
+    assert np.array_equal(fix.cov, direct.cov)
+    assert sorted(fix.landmark_ids.tolist()) == sorted(o.landmark_id for o in res.matched)
+
+
 def test_degenerate_points_give_no_fix_or_a_valid_one():
     """Collinear landmarks leave the pose unobservable: no fix (or, from the prior, a
     finite one), never an exception."""

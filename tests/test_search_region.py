@@ -168,3 +168,20 @@ def test_bad_inputs():
         ellipse_axes(np.eye(3), 3.0)
     with pytest.raises(ValueError, match="detectable_area"):
         search_region(np.zeros(2), 0.0, np.eye(2), 3.0, "square", 1.0, 10.0, 32)
+
+
+def test_inward_normals_of_several_polygons_are_each_polygons_in_turn():
+    """One pass over two polygons' edges (a sum's half-planes) gives each polygon's unit
+    inward normals and start vertices, polygon after polygon; zero-length edges are left out."""
+    from mlla_graph.mlla.search_region import _inward_normals
+
+    P = ellipse_polygon(np.array([[2.0, 0.5], [0.5, 1.0]]), 3.0, 16)
+    Q = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])  # a repeated vertex
+    normal, start = _inward_normals(P, Q)
+    parts = [_inward_normals(v) for v in (P, Q)]
+    assert np.array_equal(normal, np.concatenate([n for n, _ in parts]))
+    assert np.array_equal(start, np.concatenate([s for _, s in parts]))
+    assert len(normal) == len(P) + len(Q) - 1
+    assert np.allclose(np.hypot(normal[:, 0], normal[:, 1]), 1.0)
+    centre = Q.mean(axis=0)  # inside Q: on the inner side of each of its edges
+    assert np.all(np.einsum("ij,ij->i", parts[1][0], centre - parts[1][1]) > 0)

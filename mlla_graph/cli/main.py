@@ -7,7 +7,9 @@ import argparse
 import logging
 import sys
 
-from mlla_graph import MllaError, __version__
+from mlla_graph import MllaError, __version__, one_blas_thread
+
+one_blas_thread()
 
 
 def _cmd_config_show(args: argparse.Namespace) -> None:

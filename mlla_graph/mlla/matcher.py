@@ -43,7 +43,8 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    position covariance plus the map's at least twofold (a prior sigma above ~0.6 m with
    many fixes), steps 2-5 run again from the position fused with them
    (``refined_position``, common attitude error included), over the same region;
-7. position fixes (eq. 6-12) and, from ``min_pnp_landmarks`` matches, a PnP pose fix.
+7. position fixes (eq. 6-12) and, from ``min_pnp_landmarks`` matches, a PnP pose fix
+   (solved when ``FrameMatchResult.pose_fix`` is first read).
 
 Every detection ends matched or rejected with a ``RejectReason``.
 """
@@ -52,10 +53,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import Enum
-from functools import cached_property
+from functools import cached_property, partial
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -148,14 +149,22 @@ class FrameMatchResult:
 
     The outcomes are held as per-detection columns and each ``DetectionOutcome`` is built
     once, when first asked for: ``fixes``, ``matched`` and ``reason_counts`` cost only what
-    they return, ``outcomes`` builds them all."""
+    they return, ``outcomes`` builds them all. The PnP ``pose_fix`` is likewise solved
+    only when first read (an estimator with map error states never reads it)."""
 
     t_s: float
     region: SearchRegion
     n_region_landmarks: int  # map landmarks of any class in the search region
     _columns: _OutcomeColumns = field(repr=False)
-    pose_fix: PoseFix | None = None
+    # solve_pose_pnp bound to the frame's matches, or None below min_pnp_landmarks
+    _pose_problem: Callable[[], PoseFix | None] | None = field(default=None, repr=False)
     refined: bool = False  # the second pass, from the position refined by the first's fixes
+
+    @cached_property
+    def pose_fix(self) -> PoseFix | None:
+        """The PnP pose fix of the matches (``solve_pose_pnp``), solved on first access:
+        None below ``min_pnp_landmarks`` matches or when PnP gives none."""
+        return None if self._pose_problem is None else self._pose_problem()
 
     @cached_property
     def outcomes(self) -> tuple[DetectionOutcome, ...]:
@@ -486,7 +495,8 @@ class Matcher:
     def _result(
         self, frame: Frame, fo: _FrameObs, rc: _RegionCandidates, dec: _Decision, R_BtoG, p_BinG, refined: bool
     ) -> FrameMatchResult:
-        """Outcomes, position fixes (eq. 6-12) and the PnP pose fix."""
+        """Outcomes, position fixes (eq. 6-12) and the PnP problem of the pose fix (solved
+        on first read of ``pose_fix``)."""
         n = len(fo.dets)
         keep = dec.fix_idx
         rows_k = dec.pairs.row[dec.chosen[keep]]
@@ -495,9 +505,11 @@ class Matcher:
             frame.t_s, points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
             self._ids[rows_k],
         )
-        pose_fix = None
+        pose_problem = None
         if len(keep) >= self.cfg.min_pnp_landmarks:
-            pose_fix = solve_pose_pnp(
+            # Copies of the pose: the caller may reuse its arrays before pose_fix is read.
+            pose_problem = partial(
+                solve_pose_pnp,
                 frame.t_s,
                 self.camera,
                 points,
@@ -505,8 +517,8 @@ class Matcher:
                 self._ids[rows_k],
                 self.cov_map,
                 self._sigma_px,
-                R_BtoG,
-                p_BinG,
+                R_BtoG.copy(),
+                p_BinG.copy(),
                 self.cfg.gate_probability,
             )
         landmark_id = np.full(n, -1, dtype=np.int64)
@@ -514,8 +526,8 @@ class Matcher:
         scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
         columns = _OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), fixes)
         return FrameMatchResult(
-            t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns, pose_fix=pose_fix,
-            refined=refined,
+            t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns,
+            _pose_problem=pose_problem, refined=refined,
         )
 
     def _sizes(self, box, range_raw, size_raw, cls, range_m, rel_range) -> tuple[np.ndarray, np.ndarray]:
@@ -589,7 +601,7 @@ class Matcher:
         n_inside = np.bincount(det[gated], minlength=n)
         if c.unmapped_test:
             g = gated.nonzero()[0]
-            gated[g[self._unmapped_likelier(fo, det[g], [z_k[g] for z_k in z], L.take(g, axis=0))]] = False
+            gated[g[self._unmapped_likelier(fo, det[g], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0))]] = False
         n_gated = np.bincount(det[gated], minlength=n)
         # Each stage passed implies the ones before it; the first one failed names the reason.
         n_class = np.where(fo.live, rc.counts[fo.cls], 0)
@@ -613,25 +625,31 @@ class Matcher:
         g = pairs.gated.nonzero()[0]
         if not len(g):
             return chosen
-        rows_g = np.sort(pairs.row[g])
-        if not self.cfg.joint_assignment or not (rows_g[1:] == rows_g[:-1]).any():
-            g = g[np.lexsort((pairs.d2_4[g], pairs.det[g]))]
+        det_g, row_g = pairs.det[g], pairs.row[g]
+        by_row = row_g.argsort(kind="stable")
+        rows_sorted = row_g[by_row]
+        new_row = _run_starts(rows_sorted)
+        if not self.cfg.joint_assignment or new_row.all():
+            g = g[np.lexsort((pairs.d2_4[g], det_g))]
             det_g = pairs.det[g]
-            first = np.ones(len(g), dtype=bool)
-            first[1:] = det_g[1:] != det_g[:-1]
+            first = _run_starts(det_g)
             chosen[det_g[first]] = g[first]
             return chosen
-        dets, r = np.unique(pairs.det[g], return_inverse=True)
-        rows, cidx = np.unique(pairs.row[g], return_inverse=True)
+        # np.unique(..., return_inverse=True) of det_g (ascending) and row_g by hand from the
+        # sorted runs: 2 x 10 us -> 2 x 2 us per frame.
+        new_det = _run_starts(det_g)
+        dets, r = det_g[new_det], new_det.cumsum() - 1
+        rows, cidx = rows_sorted[new_row], np.empty(len(g), dtype=np.intp)
+        cidx[by_row] = new_row.cumsum() - 1
         m, k = len(dets), len(rows)
         cost = np.full((m, k + m), np.inf)
         cost[np.arange(m), k + np.arange(m)] = _UNASSIGNED_COST
         cost[r, cidx] = 0.5 * pairs.d2_4[g]
         pair_of = np.full((m, k), -1, dtype=np.intp)
         pair_of[r, cidx] = g
-        for rr, cc in zip(*linear_sum_assignment(cost)):
-            if cc < k:
-                chosen[dets[rr]] = pair_of[rr, cc]
+        rr, cc = linear_sum_assignment(cost)
+        hit = cc < k
+        chosen[dets[rr[hit]]] = pair_of[rr[hit], cc[hit]]
         return chosen
 
     def _ambiguity(self, pairs: _Pairs, chosen: np.ndarray, reason: np.ndarray) -> np.ndarray:
@@ -652,7 +670,9 @@ class Matcher:
         reason[has[log_ratio < self._log_ambiguity]] = _CODE[RejectReason.AMBIGUITY]
         return ratio
 
-    def _unmapped_likelier(self, fo: _FrameObs, det: np.ndarray, z: list[np.ndarray], L: np.ndarray) -> np.ndarray:
+    def _unmapped_likelier(
+        self, fo: _FrameObs, det: np.ndarray, d2_4: np.ndarray, z2: np.ndarray, z3: np.ndarray, L: np.ndarray
+    ) -> np.ndarray:
         """True where the unmapped hypothesis (beyond the paper) wins for pairs of detections
         ``det``: the detection may show a landmark too small for the map. A candidate must
         be ``ambiguity_ratio`` times likelier: its Gaussian density in (x, y, size)
@@ -660,13 +680,14 @@ class Matcher:
         the density of unmapped landmarks of the class at the detected size
         (``_unmapped_size_density``).
 
-        From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size] and ``z = L^-1 r``
-        (components): with ``c = L^-1 e_z``, the marginal's quadratic form is
-        ``|z|^2 - (c . z)^2 / |c|^2`` and its determinant ``det(L L^T) |c|^2``."""
+        From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size], their 4D distances
+        ``d2_4 = |z|^2`` and the last two components z2, z3 of ``z = L^-1 r``: with
+        ``c = L^-1 e_z``, the marginal's quadratic form is ``|z|^2 - (c . z)^2 / |c|^2``
+        and its determinant ``det(L L^T) |c|^2``."""
         l22, l32, l33 = L[:, 2, 2], L[:, 3, 2], L[:, 3, 3]
         c2, c3 = 1.0 / l22, -l32 / (l22 * l33)
-        cc, cz = c2 * c2 + c3 * c3, c2 * z[2] + c3 * z[3]
-        quad = z[0] * z[0] + z[1] * z[1] + z[2] * z[2] + z[3] * z[3] - cz * cz / cc
+        cc, cz = c2 * c2 + c3 * c3, c2 * z2 + c3 * z3
+        quad = d2_4 - cz * cz / cc
         log_det = 2.0 * np.log(L[:, 0, 0] * L[:, 1, 1] * l22 * l33) + np.log(cc)
         log_match = -0.5 * (3.0 * math.log(2.0 * math.pi) + log_det + quad)
         with np.errstate(divide="ignore"):
@@ -707,6 +728,14 @@ def _unmapped_prior(cfg: Config, n_grid: int = 33) -> tuple[np.ndarray, np.ndarr
         w[[0, -1]] *= 0.5
         D_all[c], w_all[c] = D, w * D * coeff * k * D ** (-k - 1.0)
     return D_all, w_all
+
+
+def _run_starts(a: np.ndarray) -> np.ndarray:
+    """True where a sorted array (m >= 1,) starts a run of equal values."""
+    start = np.empty(len(a), dtype=bool)
+    start[0] = True
+    np.not_equal(a[1:], a[:-1], out=start[1:])
+    return start
 
 
 def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
@@ -825,9 +854,13 @@ class _RegionCandidates:
         combinations."""
         xk, yk = self._xy[k]
         if len(x) * len(xk) <= _DENSE_PAIRS:
-            dx = np.subtract.outer(x, xk)
+            d2 = np.subtract.outer(x, xk)
+            d2 *= d2
             dy = np.subtract.outer(y, yk)
-            return np.nonzero(dx * dx + dy * dy <= radius2[:, None])
+            dy *= dy
+            d2 += dy
+            # Flat indices split by divmod replace np.nonzero of the 2-D mask (~10 us -> ~4 us).
+            return np.divmod(np.flatnonzero(d2 <= radius2[:, None]), len(xk))
         if k not in self._trees:
             self._trees[k] = cKDTree(np.column_stack([xk, yk]))
         lists = self._trees[k].query_ball_point(np.column_stack([x, y]), np.sqrt(radius2))

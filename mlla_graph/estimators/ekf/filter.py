@@ -86,7 +86,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
     matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
-    state = initial_state(ds.initial)
+    state = initial_state(ds.initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
     rec = _Recorder.empty()
     fix_log: list[FixRecord] = []
     match_counts: dict[str, int] = {}
@@ -124,7 +124,7 @@ def _prune_landmarks(state: EkfState, ecfg) -> EkfState:
     keep = state.t_s - seen <= ecfg.landmark_window_s
     if keep.sum() > ecfg.max_landmarks:
         keep &= seen >= np.sort(seen[keep])[-ecfg.max_landmarks]
-    return keep_landmarks(state, keep)
+    return keep_landmarks(state, keep, retire=True)
 
 
 def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState:

@@ -7,13 +7,13 @@ consistency checks.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import chi2
-
-from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, EkfState, add_landmarks, inject, keep_landmarks
+from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
+from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.types import PositionFix, VoMeasurement
 
 
@@ -26,7 +26,7 @@ class UpdateOutcome:
 
 def gate(probability: float | None, dof: int) -> float:
     """Chi-square gate for ``dof`` degrees of freedom (inf when gating is off)."""
-    return np.inf if probability is None else float(chi2.ppf(probability, dof))
+    return np.inf if probability is None else chi_square_threshold(probability, dof)
 
 
 def nis(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray) -> float:
@@ -104,7 +104,16 @@ def update_landmark_fixes(
     """MLLA fixes with the map error carried in the state: landmarks not yet in it are
     added at their map positions with prior Sigma_map; each fix is gated alone (chi-square,
     3 dof), the accepted ones are applied together, and landmarks added only for rejected
-    fixes are taken out again. Accepted sightings refresh a landmark's last-seen time."""
+    fixes are taken out again. Accepted sightings refresh a landmark's last-seen time.
+    Fixes on retired (marginalised) landmarks are refused: added again with the prior
+    Sigma_map, their map error would count twice."""
+    if any(f.landmark_id in state.retired_ids for f in fixes):
+        live = [f.landmark_id not in state.retired_ids for f in fixes]
+        state, outs = update_landmark_fixes(
+            state, [f for f, ok in zip(fixes, live) if ok], cov_map, gate_probability, sigma_scale
+        )
+        it = iter(outs)
+        return state, [next(it) if ok else UpdateOutcome(math.nan, 3, False) for ok in live]
     known = set(state.landmark_ids)
     new = {}
     for fix in fixes:
@@ -163,21 +172,29 @@ def update_pose_fix(
 def vo_model(state: EkfState, vo: VoMeasurement, sigma_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative pose between the clone (at vo.t0) and the current pose (at vo.t1).
 
-    Prediction: R_rel = R_c^T R, p_rel = R_c^T (p - p_c). With T_meas = T_rel Exp([n_th, n_p]),
+    Prediction: R_rel = R_c^T R, p_rel = A R_c^T (p - p_c) with the VO calibration
+    A = (1 + s) R_z(psi). With T_meas = T_rel Exp([n_th, n_p]),
     r_th = Log(R_rel_hat^T R_meas) = R_hat^T (dth - dth_c) + n_th and
-    r_p = p_meas - p_rel_hat = R_c^T (dp - dp_c) + R_c^T [p - p_c]x dth_c + R_rel n_p.
+    r_p = p_meas - p_rel_hat = A R_c^T (dp - dp_c) + A R_c^T [p - p_c]x dth_c
+    + R_z R_c^T (p - p_c) ds + [e_z]x A R_c^T (p - p_c) dpsi + R_rel n_p.
     """
     Rc, R = state.R_clone_BtoG, state.R_BtoG
     R_rel = Rc.T @ R
     d = state.p_BinG - state.p_clone_BinG
+    c, s = np.cos(state.vo_heading_rad), np.sin(state.vo_heading_rad)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    A_Rc = (1.0 + state.vo_scale) * Rz @ Rc.T
+    p_rel = A_Rc @ d
     R_meas = quat_to_matrix(vo.q_B1toB0)
-    r = np.concatenate([log_so3(R_rel.T @ R_meas), vo.p_B1inB0_m - Rc.T @ d])
+    r = np.concatenate([log_so3(R_rel.T @ R_meas), vo.p_B1inB0_m - p_rel])
     H = np.zeros((6, len(state.P)))
     H[0:3, TH] = R.T
     H[0:3, CTH] = -R.T
-    H[3:6, P] = Rc.T
-    H[3:6, CP] = -Rc.T
-    H[3:6, CTH] = Rc.T @ skew(d)
+    H[3:6, P] = A_Rc
+    H[3:6, CP] = -A_Rc
+    H[3:6, CTH] = A_Rc @ skew(d)
+    H[3:6, VS] = Rz @ Rc.T @ d
+    H[3:6, VH] = [-p_rel[1], p_rel[0], 0.0]  # [e_z]x p_rel
     M = np.eye(6)
     M[3:6, 3:6] = R_rel
     return r, H, sigma_scale**2 * (M @ vo.cov @ M.T)
