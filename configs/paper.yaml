@@ -113,11 +113,12 @@ ekf:  # Error-state EKF (paper §3.6.2).
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)
   use_pose_fixes: true  # fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice
+  mlla_rate_hz: 1.0  # most frames matched per second: a frame is matched when 1 / rate has passed since the last matched one (None: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; 20 seeds: RMSE 0.183 m, NEES 3.2 at 1 Hz, 0.175 m at every 5 Hz frame with fix_sigma_scale 2.5, at about five times the cost)
   map_error_states: true  # carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)
   landmark_window_s: 20.0  # a landmark state unseen this long is marginalised [s]
   max_landmarks: 60  # most landmark states kept; the longest unseen go first [-]
   landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)
-  fix_sigma_scale: 2.5  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (chosen on 4 seeds: 1.5 / 2 / 2.5 give position NEES 3.7 / 2.7 / 2.3 and RMSE 0.16 / 0.145 / 0.137 m; the stereo depth is skewed and its sigma, taken at the measured depth, shrinks with the error)
+  fix_sigma_scale: 1.0  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (1 at the default mlla_rate_hz; matching every 5 Hz frame needs 2.5 for a consistent NEES (20 seeds: 2.77), as sightings 0.2 s apart share their errors)
   imu_noise_scale: 1.0  # inflation of the IMU noise densities in the filter model [-]
   vo_sigma_scale: 4.0  # inflation of the VO sigmas in the filter [-] (chosen: the simulated VO's systematic errors are not in its stated covariance; as graph.vo_sigma_scale)
   vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]

@@ -1,5 +1,5 @@
-"""Benchmark: real-time factor of the EKF on the paper traverse (one core), with and without
-MLLA, and the share of the matcher.
+"""Benchmark: real-time factor of the EKF on the paper traverse (one core), without MLLA,
+with MLLA at its default rate and on every frame, and the share of the matcher.
 
     .venv/bin/python scripts/bench_ekf.py [--seed S] [--repeat N]
 
@@ -45,25 +45,32 @@ def main() -> None:
             spent[0] += time.perf_counter() - t0
 
     Matcher.match_frame = timed
-    rows = ["| mode | runtime [s] (best of %d) | real-time factor | matcher [s] | filter without matcher: real-time factor | RMSE [m] |" % args.repeat,
-            "|---|---|---|---|---|---|"]
-    for mlla in (False, True):
+    rows = ["| mode | runtime [s] (best of %d) | real-time factor | matcher [s] | filter without matcher: real-time factor "
+            "| RMSE [m] | NEES pos |" % args.repeat, "|---|---|---|---|---|---|---|"]
+    # Every frame, with the inflation the config's fix_sigma_scale documents for it.
+    every_frame = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update={"mlla_rate_hz": None, "fix_sigma_scale": 2.5})})
+    modes = (
+        ("VINS (IMU + VO)", cfg, False),
+        (f"VINS + MLLA, default (frames matched at {cfg.ekf.mlla_rate_hz:g} Hz)", cfg, True),
+        (f"VINS + MLLA, every frame ({cfg.camera.frame_rate_hz:g} Hz, fix sigma x2.5)", every_frame, True),
+    )
+    for name, mode_cfg, mlla in modes:
         best, best_matcher, res = float("inf"), 0.0, None
         for _ in range(args.repeat):
             spent[0] = 0.0
-            res = run_ekf(ds, cfg, use_mlla=mlla)
+            res = run_ekf(ds, mode_cfg, use_mlla=mlla)
             if res.runtime_s < best:
                 best, best_matcher = res.runtime_s, spent[0]
         m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, duration)
         rows.append(
-            f"| {'VINS + MLLA' if mlla else 'VINS (IMU + VO)'} | {best:.2f} | {duration / best:.0f}x | {best_matcher:.2f} "
-            f"| {duration / (best - best_matcher):.0f}x | {m['rmse_pos_m']:.3f} |"
+            f"| {name} | {best:.2f} | {duration / best:.0f}x | {best_matcher:.2f} "
+            f"| {duration / (best - best_matcher):.0f}x | {m['rmse_pos_m']:.3f} | {m['nees_pos_mean']:.2f} |"
         )
-    rows.append("| target | | >= 200x | | | |")
+    rows.append("| target | | >= 200x | | | | |")
     table = "\n".join(rows)
     print(table)
-    replace_section("EKF", f"Command: `python scripts/bench_ekf.py --seed {args.seed}`  \nMachine: {machine_line()}; "
-                    f"traverse {duration:.0f} s, {len(ds.frames)} frames\n\n{table}\n")
+    replace_section("EKF", f"Command: `python scripts/bench_ekf.py --seed {args.seed}`  \nMachine: {machine_line()}; one BLAS "
+                    f"thread; traverse {duration:.0f} s, {len(ds.frames)} frames\n\n{table}\n")
 
 
 if __name__ == "__main__":

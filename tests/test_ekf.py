@@ -171,7 +171,7 @@ def test_paper_scenario_mlla_removes_the_drift(paper_results):
     assert fused["rmse_pos_m"] < 1.0  # paper: 0.41 m
     assert fused["rmse_pos_m"] < 0.1 * calibrated["rmse_pos_m"]
     assert fused["rmse_pos_m"] < 0.02 * vins["rmse_pos_m"]
-    assert fused["n_fixes_accepted"] > 10_000
+    assert fused["n_fixes_accepted"] > 2_000  # ~14 per matched frame, frames at 1 Hz
     assert fused["n_false_fixes_accepted"] < 0.02 * fused["n_fixes_accepted"]
 
 
@@ -242,3 +242,13 @@ def test_fixes_on_a_retired_landmark_are_refused():
     only_retired, outs = update_landmark_fixes(s, [fix(7, seen)], cov_map, 0.99)
     assert not outs[0].accepted and only_retired.landmark_ids == (8,)
     np.testing.assert_array_equal(only_retired.P, s.P)
+
+
+def test_mlla_rate_limits_the_matched_frames(paper, paper_results):
+    """Default ekf.mlla_rate_hz = 1: one 5 Hz frame in five is matched, a second apart."""
+    res, _ = paper_results[True]
+    t = np.unique([f.t_s for f in res.fixes if f.source == "mlla"])
+    assert np.all(np.diff(t) >= 1.0 - 1e-6)
+    assert 200 < len(t) <= 245
+    assert len(paper.dataset.frames) > 4 * len(t)
+    assert len(res.trajectory) == len(paper.dataset.frames)  # every frame still recorded

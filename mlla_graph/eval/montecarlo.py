@@ -19,10 +19,15 @@ from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics
 
 
-def _ekf(mlla: bool) -> Callable[[Dataset, Config], EstimatorResult]:
+def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
+    """``vo_calibration=False`` holds the VO calibration states at zero, as the paper's
+    VINS, which estimates no odometry scale or heading bias."""
+
     def run(ds: Dataset, cfg: Config) -> EstimatorResult:
         from mlla_graph.estimators.ekf import run_ekf
 
+        if not vo_calibration:
+            cfg = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update={"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0})})
         return run_ekf(ds, cfg, use_mlla=mlla)
 
     return run
@@ -38,6 +43,7 @@ def _graph(mode: str, batch: bool = False) -> Callable[[Dataset, Config], Estima
 
 
 ESTIMATORS: dict[str, Callable[[Dataset, Config], EstimatorResult]] = {
+    "ekf-nocal": _ekf(False, vo_calibration=False),
     "ekf": _ekf(False),
     "ekf+mlla": _ekf(True),
     "graph": _graph("off"),

@@ -91,6 +91,10 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     fix_log: list[FixRecord] = []
     match_counts: dict[str, int] = {}
     ecfg = cfg.ekf
+    # A frame is matched when at least 1 / mlla_rate_hz has passed since the last one
+    # (a microsecond of slack for frame times on a float grid).
+    min_gap_s = 0.0 if ecfg.mlla_rate_hz is None else 1.0 / ecfg.mlla_rate_hz - 1e-6
+    t_matched = -np.inf
     for t, kind, payload in _events(ds, cfg, use_mlla):
         if t > state.t_s:
             ts, f, w = imu_segment(ds.imu, state.t_s, t)
@@ -104,8 +108,9 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
             state, (out,) = update_position_fixes(state, [payload], ecfg.fix_gate_probability)
             fix_log.append(FixRecord(t, "external", -1, -1, out.accepted, out.nis))
         elif kind == _FRAME:
-            if payload is not None and matcher is not None:
+            if payload is not None and matcher is not None and t - t_matched >= min_gap_s:
                 state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
+                t_matched = t
             rec.add(state)
     runtime = time.perf_counter() - wall0
     traj = Trajectory(
