@@ -8,7 +8,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mlla_graph.estimators.ekf.propagation import ProcessNoise, imu_segment, propagate
+from mlla_graph.estimators.ekf.propagation import (
+    ProcessNoise,
+    imu_segment,
+    imu_segment_through,
+    propagate,
+    propagate_recording,
+)
 from mlla_graph.estimators.ekf.state import DIM, EkfState
 from mlla_graph.geometry import exp_so3, log_so3
 from mlla_graph.types import ImuSeries
@@ -96,3 +102,28 @@ def test_segment_end_points_interpolated():
     assert t[0] == 0.0025 and t[-1] == 0.5025
     np.testing.assert_allclose(f[0], 0.5 * (imu.accel_mps2[0] + imu.accel_mps2[1]))
     assert np.all(np.diff(t) > 0)
+
+
+def test_recorded_snapshots_equal_propagating_to_each_time():
+    """Snapshots read off one pass equal separate propagations to their times; the
+    record times become samples even between the IMU's."""
+    imu = _imu()
+    noise = ProcessNoise(1e-3, 2e-2, 1e-5, 1e-4)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(DIM, DIM)) * 1e-3
+    s0 = _state(P=A @ A.T + np.eye(DIM) * 1e-6)
+    times = np.array([0.0, 0.2, 0.4525, 0.8, 1.0])  # 0.4525 s falls between two samples
+    t, f, w, idx = imu_segment_through(imu, times)
+    np.testing.assert_array_equal(t[idx], times)
+    end, shots = propagate_recording(s0, t, f, w, noise, G, idx[1:-1])
+    direct = propagate(s0, *imu_segment(imu, 0.0, 1.0), noise, G)
+    # The inserted sample refines the trapezoid sums a little.
+    np.testing.assert_allclose(end.P, direct.P, rtol=1e-6, atol=1e-11)
+    np.testing.assert_allclose(end.p_BinG, direct.p_BinG, atol=1e-9)
+    assert [sh.t_s for sh in shots] == list(times[1:-1])
+    for sh in shots:
+        to_it = propagate(s0, *imu_segment(imu, 0.0, sh.t_s), noise, G)
+        np.testing.assert_allclose(sh.p_BinG, to_it.p_BinG, atol=1e-12)
+        np.testing.assert_allclose(sh.R_BtoG, to_it.R_BtoG, atol=1e-12)
+        np.testing.assert_allclose(sh.cov_pos, to_it.P[3:6, 3:6], rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(sh.cov_att, to_it.P[0:3, 0:3], rtol=1e-9, atol=1e-15)

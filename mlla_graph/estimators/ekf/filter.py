@@ -15,7 +15,7 @@ import numpy as np
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
-from mlla_graph.estimators.ekf.propagation import ProcessNoise, imu_segment, propagate
+from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate_recording
 from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
 from mlla_graph.estimators.ekf.updates import update_landmark_fixes, update_pose_fix, update_position_fixes, update_vo
@@ -41,15 +41,16 @@ class _Recorder:
     def empty(cls) -> "_Recorder":
         return cls([], [], [], [], [], [], [], [])
 
-    def add(self, s: EkfState) -> None:
-        self.t.append(s.t_s)
-        self.p.append(s.p_BinG)
-        self.R.append(s.R_BtoG)
-        self.v.append(s.v_BinG)
-        self.cov_pos.append(s.P[IP, IP])
-        self.cov_att.append(s.P[TH, TH])
-        self.bg.append(s.bias_gyro)
-        self.ba.append(s.bias_accel)
+    def extend(self, shots: list[Snapshot]) -> None:
+        for s in shots:
+            self.t.append(s.t_s)
+            self.p.append(s.p_BinG)
+            self.R.append(s.R_BtoG)
+            self.v.append(s.v_BinG)
+            self.cov_pos.append(s.cov_pos)
+            self.cov_att.append(s.cov_att)
+            self.bg.append(s.bias_gyro)
+            self.ba.append(s.bias_accel)
 
 
 def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
@@ -95,10 +96,23 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     # (a microsecond of slack for frame times on a float grid).
     min_gap_s = 0.0 if ecfg.mlla_rate_hz is None else 1.0 / ecfg.mlla_rate_hz - 1e-6
     t_matched = -np.inf
+    # Frames that only record the estimate wait for the next propagation, which records
+    # them from its own pass (propagate_recording) instead of stopping at each.
+    pending: list[float] = []
+
+    def advance(state: EkfState, t_end: float) -> EkfState:
+        ts, f, w, idx = imu_segment_through(ds.imu, np.array([state.t_s, *pending, t_end]))
+        state, shots = propagate_recording(state, ts, f, w, noise, gravity, idx[1 : 1 + len(pending)])
+        rec.extend(shots)
+        pending.clear()
+        return state
+
     for t, kind, payload in _events(ds, cfg, use_mlla):
+        if kind == _FRAME and t > state.t_s and not (payload is not None and matcher is not None and t - t_matched >= min_gap_s):
+            pending.append(t)
+            continue
         if t > state.t_s:
-            ts, f, w = imu_segment(ds.imu, state.t_s, t)
-            state = propagate(state, ts, f, w, noise, gravity)
+            state = advance(state, t)
         if kind == _VO:
             if abs(payload.t0_s - state.t_clone_s) < 1e-6:
                 state, _ = update_vo(state, payload, ecfg.vo_gate_probability, ecfg.vo_sigma_scale)
@@ -111,7 +125,10 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
             if payload is not None and matcher is not None and t - t_matched >= min_gap_s:
                 state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
                 t_matched = t
-            rec.add(state)
+            rec.extend([Snapshot.of(state)])
+    if pending:
+        state = advance(state, pending.pop())
+        rec.extend([Snapshot.of(state)])
     runtime = time.perf_counter() - wall0
     traj = Trajectory(
         t_s=np.array(rec.t), p_BinG_m=np.array(rec.p), q_BtoG=matrix_to_quat(np.array(rec.R)), v_BinG_mps=np.array(rec.v)

@@ -15,6 +15,7 @@ Python wrapper does not expose the bias Jacobians the transition needs.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -39,45 +40,137 @@ class ProcessNoise:
 def imu_segment(imu: ImuSeries, t_a: float, t_b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sample times in [t_a, t_b] with both ends, and the measurements there (linear
     interpolation at the ends when they fall between samples)."""
+    t, f, w, _ = imu_segment_through(imu, np.array([t_a, t_b]))
+    return t, f, w
+
+
+def imu_segment_through(imu: ImuSeries, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``imu_segment`` from ``times[0]`` to ``times[-1]`` (ascending) with every one of
+    ``times`` a sample (interpolated where it falls between two), and the index of each
+    of ``times`` in the returned sample times."""
+    t_a, t_b = float(times[0]), float(times[-1])
     i0 = int(np.searchsorted(imu.t_s, t_a, side="right"))
     i1 = int(np.searchsorted(imu.t_s, t_b, side="left"))
-    t = np.concatenate([[t_a], imu.t_s[i0:i1], [t_b]])
+    inner = imu.t_s[i0:i1]
+    t = np.union1d(inner, times)
     j0, j1 = max(i0 - 1, 0), min(i1 + 1, len(imu.t_s))
     tt = imu.t_s[j0:j1]
     f = np.column_stack([np.interp(t, tt, imu.accel_mps2[j0:j1, k]) for k in range(3)])
     w = np.column_stack([np.interp(t, tt, imu.gyro_radps[j0:j1, k]) for k in range(3)])
-    return t, f, w
+    return t, f, w, np.searchsorted(t, times)
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The recorded part of the state at one time: nominal values and the position and
+    attitude covariances."""
+
+    t_s: float
+    R_BtoG: np.ndarray
+    p_BinG: np.ndarray
+    v_BinG: np.ndarray
+    bias_gyro: np.ndarray
+    bias_accel: np.ndarray
+    cov_pos: np.ndarray
+    cov_att: np.ndarray
+
+    @classmethod
+    def of(cls, s: EkfState) -> "Snapshot":
+        return cls(s.t_s, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, s.P[P, P], s.P[TH, TH])
 
 
 def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ProcessNoise, gravity_G: np.ndarray) -> EkfState:
     """Propagate state and covariance over sample times ``t`` (from ``s.t_s``) with the
     specific forces ``f`` and angular rates ``w`` at those times."""
+    return propagate_recording(s, t, f, w, noise, gravity_G, ())[0]
+
+
+def propagate_recording(
+    s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ProcessNoise, gravity_G: np.ndarray,
+    record_at: tuple[int, ...] | np.ndarray,
+) -> tuple[EkfState, list[Snapshot]]:
+    """``propagate``, plus snapshots at the sample indices ``record_at`` inside the
+    segment, from the same pass: the transition to any sample is read off the cumulative
+    sums, so recording frames between updates costs no propagation of its own."""
     dt = np.diff(t)
     if len(dt) == 0 or dt.sum() <= 0:
-        return replace(s, t_s=float(t[-1]))
+        return replace(s, t_s=float(t[-1])), [replace(Snapshot.of(s), t_s=float(t[k])) for k in record_at]
     nom = integrate(t, w, f, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, gravity_G)
-    T = float(dt.sum())
+    cum = _cumulative(dt, nom)
+    P_core = s.P[CORE, CORE]
+    shots = []
+    for k in record_at:
+        Phi, Q = _transition(cum, int(k), noise)
+        Pk = Phi @ P_core @ Phi.T + Q
+        shots.append(
+            Snapshot(float(t[k]), nom.R_BtoG[k], nom.p_BinG_m[k], nom.v_BinG_mps[k], s.bias_gyro, s.bias_accel,
+                     Pk[P, P], Pk[TH, TH])
+        )
+    Phi, Q = _transition(cum, len(dt), noise)
+    T = cum.T[-1]
+    Pm = s.P.copy()
+    Pm[CORE, CORE] = Phi @ P_core @ Phi.T + Q
+    if noise.landmark_rw > 0 and len(Pm) > DIM:
+        idx = np.arange(DIM, len(Pm))
+        Pm[idx, idx] += noise.landmark_rw**2 * T
+    Pm[CORE, 15:] = Phi @ s.P[CORE, 15:]
+    Pm[15:, CORE] = Pm[CORE, 15:].T
+    state = replace(
+        s, t_s=float(t[-1]), R_BtoG=nom.R_BtoG[-1], v_BinG=nom.v_BinG_mps[-1], p_BinG=nom.p_BinG_m[-1],
+        P=0.5 * (Pm + Pm.T),
+    )
+    return state, shots
 
-    # Transition of the 15 core error states, trapezoidal sums over the segment's steps.
+
+class _Cumulative(NamedTuple):
+    """Sums over the segment's first k steps (index k, 0..n) of the transition's terms,
+    trapezoidal per step."""
+
+    T: np.ndarray  # elapsed time
+    S_R: np.ndarray  # int R dt
+    C_s: np.ndarray  # int s dt (s = R (f - b_a), specific force in G)
+    V_bg: np.ndarray  # velocity's bias-gyro term
+    P_th: np.ndarray  # position's attitude term (before the skew)
+    P_bg: np.ndarray  # position's bias-gyro term
+    P_ba: np.ndarray  # position's bias-accel term (before the sign)
+
+
+def _cumulative(dt: np.ndarray, nom) -> _Cumulative:
     dt3 = dt[:, None, None]
     Rdt = 0.5 * (nom.R_BtoG[:-1] + nom.R_BtoG[1:]) * dt3
     s_G = 0.5 * (nom.f_G_mps2[:-1] + nom.f_G_mps2[1:])
-    S_R = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(Rdt, axis=0)])  # int R dt up to each sample
-    S_R_mid = S_R[:-1] + 0.5 * Rdt
     sdt = s_G * dt[:, None]
-    C_s = np.vstack([np.zeros(3), np.cumsum(sdt, axis=0)])[:-1]
-    vbg_step = np.einsum("kij,kjl->kil", skew_batch(s_G), S_R_mid) * dt3
-    V_bg = np.concatenate([np.zeros((1, 3, 3)), np.cumsum(vbg_step, axis=0)])[:-1]
-    Phi = np.eye(15)
-    Phi[TH, BG] = -S_R[-1]
-    Phi[V, TH] = -skew(sdt.sum(axis=0))
-    Phi[V, BG] = V_bg[-1] + vbg_step[-1]
-    Phi[V, BA] = -S_R[-1]
-    Phi[P, V] = T * np.eye(3)
-    Phi[P, TH] = -skew((C_s * dt[:, None] + 0.5 * sdt * dt[:, None]).sum(axis=0))
-    Phi[P, BG] = (V_bg * dt3 + 0.5 * vbg_step * dt3).sum(axis=0)
-    Phi[P, BA] = -(S_R[:-1] * dt3 + 0.5 * Rdt * dt3).sum(axis=0)
+    S_R = _with_zero(np.cumsum(Rdt, axis=0))
+    C_s = _with_zero(np.cumsum(sdt, axis=0))
+    vbg_step = np.einsum("kij,kjl->kil", skew_batch(s_G), S_R[:-1] + 0.5 * Rdt) * dt3
+    V_bg = _with_zero(np.cumsum(vbg_step, axis=0))
+    return _Cumulative(
+        T=_with_zero(np.cumsum(dt)),
+        S_R=S_R,
+        C_s=C_s,
+        V_bg=V_bg,
+        P_th=_with_zero(np.cumsum(C_s[:-1] * dt[:, None] + 0.5 * sdt * dt[:, None], axis=0)),
+        P_bg=_with_zero(np.cumsum(V_bg[:-1] * dt3 + 0.5 * vbg_step * dt3, axis=0)),
+        P_ba=_with_zero(np.cumsum(S_R[:-1] * dt3 + 0.5 * Rdt * dt3, axis=0)),
+    )
 
+
+def _with_zero(a: np.ndarray) -> np.ndarray:
+    return np.concatenate([np.zeros((1,) + a.shape[1:]), a])
+
+
+def _transition(c: _Cumulative, k: int, noise: ProcessNoise) -> tuple[np.ndarray, np.ndarray]:
+    """Transition and process noise of the 15 core error states over the first k steps."""
+    T = float(c.T[k])
+    Phi = np.eye(15)
+    Phi[TH, BG] = -c.S_R[k]
+    Phi[V, TH] = -skew(c.C_s[k])
+    Phi[V, BG] = c.V_bg[k]
+    Phi[V, BA] = -c.S_R[k]
+    Phi[P, V] = T * np.eye(3)
+    Phi[P, TH] = -skew(c.P_th[k])
+    Phi[P, BG] = c.P_bg[k]
+    Phi[P, BA] = -c.P_ba[k]
     qa, qg = noise.accel**2, noise.gyro**2
     Q = np.zeros((15, 15))
     Q[TH, TH] = qg * T * np.eye(3)
@@ -86,15 +179,4 @@ def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: P
     Q[P, V] = Q[V, P] = qa * T**2 / 2.0 * np.eye(3)
     Q[BG, BG] = noise.gyro_bias_rw**2 * T * np.eye(3)
     Q[BA, BA] = noise.accel_bias_rw**2 * T * np.eye(3)
-
-    Pm = s.P.copy()
-    Pm[CORE, CORE] = Phi @ s.P[CORE, CORE] @ Phi.T + Q
-    if noise.landmark_rw > 0 and len(Pm) > DIM:
-        idx = np.arange(DIM, len(Pm))
-        Pm[idx, idx] += noise.landmark_rw**2 * T
-    Pm[CORE, 15:] = Phi @ s.P[CORE, 15:]
-    Pm[15:, CORE] = Pm[CORE, 15:].T
-    return replace(
-        s, t_s=float(t[-1]), R_BtoG=nom.R_BtoG[-1], v_BinG=nom.v_BinG_mps[-1], p_BinG=nom.p_BinG_m[-1],
-        P=0.5 * (Pm + Pm.T),
-    )
+    return Phi, Q
