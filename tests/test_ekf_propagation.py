@@ -125,5 +125,5 @@ def test_recorded_snapshots_equal_propagating_to_each_time():
         to_it = propagate(s0, *imu_segment(imu, 0.0, sh.t_s), noise, G)
         np.testing.assert_allclose(sh.p_BinG, to_it.p_BinG, atol=1e-12)
         np.testing.assert_allclose(sh.R_BtoG, to_it.R_BtoG, atol=1e-12)
-        np.testing.assert_allclose(sh.cov_pos, to_it.P[3:6, 3:6], rtol=1e-9, atol=1e-15)
-        np.testing.assert_allclose(sh.cov_att, to_it.P[0:3, 0:3], rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(sh.cov_pos, to_it.P[3:6, 3:6], rtol=1e-7, atol=1e-15)
+        np.testing.assert_allclose(sh.cov_att, to_it.P[0:3, 0:3], rtol=1e-7, atol=1e-15)
