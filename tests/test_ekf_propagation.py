@@ -8,18 +8,22 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from mlla_graph.estimators.ekf.propagation import (
-    ProcessNoise,
-    imu_segment,
-    imu_segment_through,
-    propagate,
-    propagate_recording,
-)
+from mlla_graph.estimators.ekf.propagation import ProcessNoise, imu_segment_through
+from mlla_graph.estimators.ekf.propagation import propagate as propagate_with_snapshots
 from mlla_graph.estimators.ekf.state import DIM, EkfState
 from mlla_graph.geometry import exp_so3, log_so3
 from mlla_graph.types import ImuSeries
 
 G = np.array([0.0, 0.0, -1.62])
+
+
+def imu_segment(imu, t_a, t_b):
+    return imu_segment_through(imu, np.array([t_a, t_b]))[:3]
+
+
+def propagate(*args):
+    """The propagated state alone."""
+    return propagate_with_snapshots(*args)[0]
 
 
 def _imu(n=201, rate=200.0, seed=1):
@@ -115,7 +119,7 @@ def test_recorded_snapshots_equal_propagating_to_each_time():
     times = np.array([0.0, 0.2, 0.4525, 0.8, 1.0])  # 0.4525 s falls between two samples
     t, f, w, idx = imu_segment_through(imu, times)
     np.testing.assert_array_equal(t[idx], times)
-    end, shots = propagate_recording(s0, t, f, w, noise, G, idx[1:-1])
+    end, shots = propagate_with_snapshots(s0, t, f, w, noise, G, idx[1:-1])
     direct = propagate(s0, *imu_segment(imu, 0.0, 1.0), noise, G)
     # The inserted sample refines the trapezoid sums a little.
     np.testing.assert_allclose(end.P, direct.P, rtol=1e-6, atol=1e-11)

@@ -15,7 +15,7 @@ import numpy as np
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
-from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate_recording
+from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
 from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
 from mlla_graph.estimators.ekf.updates import update_landmark_fixes, update_pose_fix, update_position_fixes, update_vo
@@ -97,12 +97,12 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     min_gap_s = 0.0 if ecfg.mlla_rate_hz is None else 1.0 / ecfg.mlla_rate_hz - 1e-6
     t_matched = -np.inf
     # Frames that only record the estimate wait for the next propagation, which records
-    # them from its own pass (propagate_recording) instead of stopping at each.
+    # them from its own pass (propagate's record_at) instead of stopping at each.
     pending: list[float] = []
 
     def advance(state: EkfState, t_end: float) -> EkfState:
         ts, f, w, idx = imu_segment_through(ds.imu, np.array([state.t_s, *pending, t_end]))
-        state, shots = propagate_recording(state, ts, f, w, noise, gravity, idx[1 : 1 + len(pending)])
+        state, shots = propagate(state, ts, f, w, noise, gravity, idx[1 : 1 + len(pending)])
         rec.extend(shots)
         pending.clear()
         return state

@@ -37,17 +37,10 @@ class ProcessNoise:
     landmark_rw: float = 0.0  # m/sqrt(s), on each landmark state
 
 
-def imu_segment(imu: ImuSeries, t_a: float, t_b: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Sample times in [t_a, t_b] with both ends, and the measurements there (linear
-    interpolation at the ends when they fall between samples)."""
-    t, f, w, _ = imu_segment_through(imu, np.array([t_a, t_b]))
-    return t, f, w
-
-
 def imu_segment_through(imu: ImuSeries, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``imu_segment`` from ``times[0]`` to ``times[-1]`` (ascending) with every one of
-    ``times`` a sample (interpolated where it falls between two), and the index of each
-    of ``times`` in the returned sample times."""
+    """IMU sample times from ``times[0]`` to ``times[-1]`` (ascending) with every one of
+    ``times`` a sample, the measurements there (linear interpolation where a time falls
+    between two samples), and the index of each of ``times`` in the sample times."""
     t_a, t_b = float(times[0]), float(times[-1])
     i0 = int(np.searchsorted(imu.t_s, t_a, side="right"))
     i1 = int(np.searchsorted(imu.t_s, t_b, side="left"))
@@ -79,19 +72,15 @@ class Snapshot:
         return cls(s.t_s, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, s.P[P, P], s.P[TH, TH])
 
 
-def propagate(s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ProcessNoise, gravity_G: np.ndarray) -> EkfState:
-    """Propagate state and covariance over sample times ``t`` (from ``s.t_s``) with the
-    specific forces ``f`` and angular rates ``w`` at those times."""
-    return propagate_recording(s, t, f, w, noise, gravity_G, ())[0]
-
-
-def propagate_recording(
+def propagate(
     s: EkfState, t: np.ndarray, f: np.ndarray, w: np.ndarray, noise: ProcessNoise, gravity_G: np.ndarray,
-    record_at: tuple[int, ...] | np.ndarray,
+    record_at: tuple[int, ...] | np.ndarray = (),
 ) -> tuple[EkfState, list[Snapshot]]:
-    """``propagate``, plus snapshots at the sample indices ``record_at`` inside the
-    segment, from the same pass: the transition to any sample is read off the cumulative
-    sums, so recording frames between updates costs no propagation of its own."""
+    """Propagate state and covariance over sample times ``t`` (from ``s.t_s``) with the
+    specific forces ``f`` and angular rates ``w`` at those times; also snapshots at the
+    sample indices ``record_at`` inside the segment, from the same pass: the transition to
+    any sample is read off the cumulative sums, so recording frames between updates costs
+    no propagation of its own."""
     dt = np.diff(t)
     if len(dt) == 0 or dt.sum() <= 0:
         return replace(s, t_s=float(t[-1])), [replace(Snapshot.of(s), t_s=float(t[k])) for k in record_at]
