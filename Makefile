@@ -20,8 +20,9 @@ $(STAMP): requirements.lock pyproject.toml
 
 RUN := runs/paper-seed0
 
-# The main job on the paper scenario: simulate, then the VINS baseline, the EKF with MLLA
-# and the factor graph with MLLA (results under $(RUN)-*/).
+# The main job on the paper scenario: simulate, then the EKF without MLLA (IMU + VO with
+# the VO calibration states), the EKF with MLLA and the factor graph with MLLA (results
+# under $(RUN)-*/).
 run: $(STAMP)
 	$(VENV)/bin/mlla simulate --config configs/paper.yaml --seed 0 --out $(RUN) --force
 	$(VENV)/bin/mlla ekf $(RUN) --config configs/paper.yaml --mlla off --out $(RUN)-ekf-vins --force

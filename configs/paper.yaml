@@ -113,14 +113,14 @@ ekf:  # Error-state EKF (paper §3.6.2).
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)
   use_pose_fixes: true  # fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice
-  mlla_rate_hz: 1.0  # most frames matched per second: a frame is matched when 1 / rate has passed since the last matched one (None: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; 20 seeds: RMSE 0.183 m, NEES 3.2 at 1 Hz, 0.175 m at every 5 Hz frame with fix_sigma_scale 2.5, at about five times the cost)
+  mlla_rate_hz: 1.0  # most frames matched per second: a frame is matched when 1 / rate has passed since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; every 5 Hz frame costs about four times as much and needs fix_sigma_scale 2.5)
   map_error_states: true  # carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)
-  landmark_window_s: 20.0  # a landmark state unseen this long is marginalised [s]
+  landmark_window_s: 60.0  # a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)
   max_landmarks: 60  # most landmark states kept; the longest unseen go first [-]
   landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)
   fix_sigma_scale: 1.0  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (1 at the default mlla_rate_hz; matching every 5 Hz frame needs 2.5 for a consistent NEES (20 seeds: 2.77), as sightings 0.2 s apart share their errors)
   imu_noise_scale: 1.0  # inflation of the IMU noise densities in the filter model [-]
-  vo_sigma_scale: 4.0  # inflation of the VO sigmas in the filter [-] (chosen: the simulated VO's systematic errors are not in its stated covariance; as graph.vo_sigma_scale)
+  vo_sigma_scale: 1.0  # inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4, as graph.vo_sigma_scale; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)
   vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]
   vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]
 graph:  # GTSAM factor graph (paper §3.6.1).

@@ -155,8 +155,8 @@ class Detection:
     """One detector output in one frame, with stereo range and size.
 
     ``bbox_px`` is (u_min, v_min, u_max, v_max) in pixels. ``range_m`` is the raw stereo
-    range to the box centre (not bias-corrected; see ``stereo.correct_range``), measured
-    along the bearing. ``true_id`` is the id of the true landmark (-1 for a false positive);
+    range to the landmark (not bias-corrected; see ``stereo.correct_depth``), measured along
+    its bearing (``PinholeCamera.box_centre_px``: the bisector of the box's edge rays). ``true_id`` is the id of the true landmark (-1 for a false positive);
     it is for evaluation only and never read by the matcher or the estimators.
     """
 
@@ -167,11 +167,6 @@ class Detection:
     size_m: float
     partial: bool
     true_id: int = -1
-
-    @property
-    def center_px(self) -> tuple[float, float]:
-        u0, v0, u1, v1 = self.bbox_px
-        return 0.5 * (u0 + u1), 0.5 * (v0 + v1)
 
 
 @dataclass(frozen=True, eq=False)

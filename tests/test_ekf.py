@@ -21,6 +21,7 @@ from mlla_graph.estimators.ekf.updates import (
     vo_model,
 )
 from mlla_graph.eval.metrics import position_errors, result_metrics
+from mlla_graph.eval.montecarlo import ESTIMATORS
 from mlla_graph.geometry import exp_so3, matrix_to_quat
 from mlla_graph.sim.scenario import simulate
 from mlla_graph.types import PositionFix, VoMeasurement
@@ -154,9 +155,9 @@ def test_noise_free_filter_stays_on_the_truth(noise_free):
 def paper_results(paper):
     ds = paper.dataset
     out = {}
-    uncalibrated = Config(ekf={"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0})
-    for key, cfg, mlla_on in (("vins", uncalibrated, False), (False, Config(), False), (True, Config(), True)):
-        res = run_ekf(ds, cfg, use_mlla=mlla_on)
+    runs = (("vins", ESTIMATORS["ekf-nocal"]), (False, ESTIMATORS["ekf"]), (True, ESTIMATORS["ekf+mlla"]))
+    for key, run in runs:
+        res = run(ds, Config())
         out[key] = (res, result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S))
     return out
 
@@ -177,19 +178,21 @@ def test_paper_scenario_mlla_removes_the_drift(paper_results):
 
 def test_paper_scenario_biases_converge(paper, paper_results):
     res, m = paper_results[True]
-    # Initial bias sigmas are the repeatabilities, 1 deg/h and 1 mg; both end well inside.
-    assert m["final_bias_accel_err_mg"] < 0.3
-    assert m["final_bias_gyro_err_dph"] < 1.0
+    # Initial bias sigmas are the repeatabilities, 1 deg/h and 1 mg per axis; seed 0 starts
+    # 1.70 deg/h and 0.83 mg off (norms). The accelerometer bias converges to ~0.02 mg; the
+    # gyro's less (20 seeds, rms per axis: 1.05 / 0.85 / 0.87 -> 0.40 / 0.29 / 0.66 deg/h).
     nav = paper.dataset.groundtruth_nav
     bg0 = np.degrees(np.linalg.norm(nav[0, 4:7])) * 3600
-    assert m["final_bias_gyro_err_dph"] < bg0  # better than the zero initial estimate
+    ba0 = np.linalg.norm(nav[0, 7:10]) / 9.80665e-3
+    assert m["final_bias_accel_err_mg"] < 0.1 * ba0
+    assert m["final_bias_gyro_err_dph"] < 0.7 * bg0
 
 
 def test_paper_scenario_covariance_is_reported(paper_results):
     res, m = paper_results[True]
     assert res.cov_pos.shape == (len(res.trajectory), 3, 3)
     assert np.all(np.linalg.eigvalsh(res.cov_pos) > 0)
-    assert 0.5 < m["nees_pos_mean"] < 6.0  # seed 0: ~1.9; the 20-seed check is scripts/mc_compare.py
+    assert 0.5 < m["nees_pos_mean"] < 6.0  # seed 0: ~2.2; the 20-seed check is scripts/mc_compare.py
 
 
 def test_false_detections_do_not_make_it_diverge(paper_results):
@@ -252,3 +255,20 @@ def test_mlla_rate_limits_the_matched_frames(paper, paper_results):
     assert 200 < len(t) <= 245
     assert len(paper.dataset.frames) > 4 * len(t)
     assert len(res.trajectory) == len(paper.dataset.frames)  # every frame still recorded
+
+
+def test_recorded_frames_equal_stopping_at_each_frame(paper):
+    """Frames that only record are read off the next propagation's pass; forcing the
+    filter to stop at every frame (a no-information external fix there) records the same
+    estimates and covariances."""
+    ds = replace(paper.dataset, frames=paper.dataset.frames[:203])  # ends between VO keyframes
+    lazy = run_ekf(ds, Config(), use_mlla=False)
+    stops = [PositionFix(f.t_s, np.zeros(3), np.eye(3) * 1e12) for f in ds.frames]
+    forced = run_ekf(replace(ds, fixes=stops), Config(ekf={"fix_gate_probability": 0.999999}), use_mlla=False)
+    assert len(lazy.trajectory) == len(forced.trajectory) == len(ds.frames)
+    np.testing.assert_array_equal(lazy.trajectory.t_s, [f.t_s for f in ds.frames])
+    # Q of a longer segment leaves out a few second-order couplings: ~1e-5 m.
+    np.testing.assert_allclose(lazy.trajectory.p_BinG_m, forced.trajectory.p_BinG_m, atol=1e-4)
+    for a, b in ((lazy.cov_pos, forced.cov_pos), (lazy.cov_att, forced.cov_att)):
+        trace = np.einsum("nii->n", b)[:, None, None]
+        assert np.all(np.abs(a - b) <= 1e-3 * trace)

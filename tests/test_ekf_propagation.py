@@ -17,6 +17,7 @@ from mlla_graph.types import ImuSeries
 G = np.array([0.0, 0.0, -1.62])
 
 
+# Test adapters: a plain segment and the propagated state alone.
 def imu_segment(imu, t_a, t_b):
     return imu_segment_through(imu, np.array([t_a, t_b]))[:3]
 
@@ -131,3 +132,8 @@ def test_recorded_snapshots_equal_propagating_to_each_time():
         np.testing.assert_allclose(sh.R_BtoG, to_it.R_BtoG, atol=1e-12)
         np.testing.assert_allclose(sh.cov_pos, to_it.P[3:6, 3:6], rtol=1e-7, atol=1e-15)
         np.testing.assert_allclose(sh.cov_att, to_it.P[0:3, 0:3], rtol=1e-7, atol=1e-15)
+    # A zero-length segment moves nothing; its snapshot is the state itself.
+    same, (shot,) = propagate_with_snapshots(s0, np.array([0.0, 0.0]), f[:2], w[:2], noise, G, [1])
+    np.testing.assert_array_equal(same.P, s0.P)
+    np.testing.assert_array_equal(shot.p_BinG, s0.p_BinG)
+    np.testing.assert_array_equal(shot.cov_pos, s0.P[3:6, 3:6])

@@ -35,6 +35,8 @@ def _detection_at(uv, range_m, cls=LandmarkClass.CRATER_FLAT, half_px=5.0, true_
 
 
 def _observations(dets, cam, st):
+    """Observations with the bearing through each box's pixel midpoint (the tests place
+    the landmark there; the matcher reads the edge-ray bisector, box_centre_px)."""
     box, range_raw, *_ = detection_arrays(dets)
     return stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), range_raw, cam, st)
 
@@ -46,7 +48,6 @@ def test_detection_arrays_read_every_field():
     ]
     box, range_raw, size, partial, cls = detection_arrays(dets)
     np.testing.assert_array_equal(box, [d.bbox_px for d in dets])
-    np.testing.assert_array_equal(0.5 * (box[:, :2] + box[:, 2:]), [d.center_px for d in dets])
     np.testing.assert_array_equal(range_raw, [12.5, np.nan])
     np.testing.assert_array_equal(size, [0.7, 3.0])
     np.testing.assert_array_equal(partial, [True, False])

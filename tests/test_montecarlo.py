@@ -1,5 +1,5 @@
 """Monte Carlo helpers: the NEES consistency test against chi-square, the summary table,
-and the estimator registry (the paper's VINS without VO calibration)."""
+and the estimator registry."""
 
 from __future__ import annotations
 
@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from mlla_graph.config import Config
-from mlla_graph.eval.metrics import position_errors
-from mlla_graph.eval.montecarlo import ESTIMATORS, RunOutcome, consistency, run_monte_carlo, summarize
+from mlla_graph.eval.montecarlo import RunOutcome, consistency, run_monte_carlo, summarize
 
 
 def test_consistency_of_honest_and_overconfident_nees():
@@ -35,11 +34,7 @@ def test_summary_table():
     assert table["b"]["rmse_pos_m_std"] == 0.0 and table["a"]["false_fixes_accepted_mean"] == 0.5
 
 
-def test_vo_calibration_is_what_separates_the_two_vins(paper):
-    """ekf-nocal holds the VO calibration at zero: the paper's drifting VINS; ekf estimates it."""
-    ds, cfg = paper.dataset, Config()
-    nocal, cal = ESTIMATORS["ekf-nocal"](ds, cfg), ESTIMATORS["ekf"](ds, cfg)
-    err = [np.sqrt(np.mean(np.sum(position_errors(r, ds.groundtruth) ** 2, axis=1))) for r in (nocal, cal)]
-    assert err[0] > 8.0 and err[1] < 0.5 * err[0]
+def test_unknown_estimator_is_refused():
+    """(ekf-nocal against ekf: tests/test_ekf.py, test_paper_scenario_mlla_removes_the_drift.)"""
     with pytest.raises(ValueError, match="unknown estimator"):
-        run_monte_carlo(cfg, [0], ["ekf-magic"])
+        run_monte_carlo(Config(), [0], ["ekf-magic"])

@@ -185,3 +185,4 @@ def test_inward_normals_of_several_polygons_are_each_polygons_in_turn():
     assert np.allclose(np.hypot(normal[:, 0], normal[:, 1]), 1.0)
     centre = Q.mean(axis=0)  # inside Q: on the inner side of each of its edges
     assert np.all(np.einsum("ij,ij->i", parts[1][0], centre - parts[1][1]) > 0)
+    assert np.all(np.einsum("ij,ij->i", parts[0][0], -parts[0][1]) > 0)  # P is centred on the origin

@@ -19,6 +19,11 @@ from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics
 
 
+# VO sigma inflation of the filter without calibration states, whose VO errs beyond its
+# stated covariance (as graph.vo_sigma_scale).
+_UNCALIBRATED_VO_SIGMA_SCALE = 4.0
+
+
 def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
     """``vo_calibration=False`` holds the VO calibration states at zero, as the paper's
     VINS, which estimates no odometry scale or heading bias."""
@@ -27,7 +32,8 @@ def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config],
         from mlla_graph.estimators.ekf import run_ekf
 
         if not vo_calibration:
-            cfg = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update={"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0})})
+            nocal = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": _UNCALIBRATED_VO_SIGMA_SCALE}
+            cfg = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update=nocal)})
         return run_ekf(ds, cfg, use_mlla=mlla)
 
     return run

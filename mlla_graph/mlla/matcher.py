@@ -412,11 +412,11 @@ class Matcher:
         range rejections, landmark vectors (eq. 6-12), measurement covariances, sizes and
         the size's terms of the 4x4 covariance (module docstring, step 4)."""
         dets = frame.detections
-        box, range_raw, size_raw, partial, cls = detection_arrays(dets)
+        box, range_raw, size_raw, is_partial, cls = detection_arrays(dets)
         obs = stereo_observations(self.camera.box_centre_px(box), range_raw, self.camera, self.stereo)
-        partial |= self.camera.touches_border(box)
+        is_partial |= self.camera.touches_border(box)
         reason = np.where(obs.valid, _NO_REASON, _CODE[RejectReason.RANGE])
-        reason = np.where(partial, _CODE[RejectReason.PARTIAL], reason)
+        reason = np.where(is_partial, _CODE[RejectReason.PARTIAL], reason)
         live = reason == _NO_REASON
         w_B = landmark_in_B(self.camera, obs.p_LinC_m)
         v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T

@@ -2,7 +2,9 @@
 
 Events at one time are handled in a fixed order: visual odometry (which closes the
 interval ending at its t1), cloning for the next interval, external fixes, then the
-frame's MLLA matches; the estimate is recorded after the frame.
+frame's MLLA matches; the estimate is recorded after the frame. Frames are matched at most
+``ekf.mlla_rate_hz`` times a second; a frame that is only recorded does not stop the
+propagation: the next propagation records it from its own pass.
 """
 
 from __future__ import annotations

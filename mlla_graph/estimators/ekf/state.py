@@ -3,8 +3,9 @@
 Error state: OpenVINS order [theta, p, v, b_g, b_a] (15), the clone [theta_c, p_c] (6),
 the visual odometry's calibration [scale error, heading bias] (2: the VO's translation is
 ``(1 + s) R_z(psi)`` times the true one, an odometer scale factor and boresight; constant,
-observable once absolute fixes pin the path), then 3 per map landmark held in the state (its position error, prior Sigma_map of eq. 9),
-as OpenVINS keeps SLAM features. A landmark's map error is the same at every sighting, so
+observable from the IMU in turns, and better once absolute fixes pin the path), then 3 per
+map landmark held in the state (its position error, prior Sigma_map of eq. 9), as OpenVINS
+keeps SLAM features. A landmark's map error is the same at every sighting, so
 repeated fixes on it are correlated; carrying it as a state counts it once instead of
 once per frame. Attitude errors are rotation vectors in G: R_BtoG = Exp(dtheta) R_hat
 (the same convention as the initial attitude sigmas); all other errors are additive.
