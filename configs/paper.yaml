@@ -126,6 +126,7 @@ ekf:  # Error-state EKF (paper §3.6.2).
 graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
+  mlla_rate_hz: null  # most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (20 seeds, absolute mode: every frame 0.233 m RMSE, NEES 8.5; 1 Hz 0.299 m, NEES 5.9, about twice as fast)
   fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
   huber_k: 1.345  # Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)
   absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)

@@ -290,6 +290,11 @@ class GraphConfig(_Section):
         description="also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; "
         "at the paper's 1 m/s and 1 s VO keyframes time alone suffices)",
     )
+    mlla_rate_hz: float | None = Field(
+        None, gt=0,
+        description="most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (20 seeds, absolute "
+        "mode: every frame 0.233 m RMSE, NEES 8.5; 1 Hz 0.299 m, NEES 5.9, about twice as fast)",
+    )
     fix_batch_size: int = Field(
         5, ge=1,
         description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the "

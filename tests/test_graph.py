@@ -244,3 +244,15 @@ def test_absolute_forms_on_the_first_minute(paper):
     assert out["landmarks"][1] == out["landmarks"][2] > 20
     assert out["fixes"][1] == 0
     assert out["landmarks"][0] < 0.5 and out["fixes"][0] < 1.0
+
+
+def test_mlla_rate_limits_the_matched_frames(paper):
+    """graph.mlla_rate_hz = 1: one 5 Hz frame in five matched, a second apart; still anchored."""
+    ds = _head(paper.dataset, 30.0)
+    every = run_online(ds, _cfg(), "absolute")
+    slow = run_online(ds, _cfg(mlla_rate_hz=1.0), "absolute")
+    t_every = np.unique([f.t_s for f in every.fixes if f.source == "mlla"])
+    t_slow = np.unique([f.t_s for f in slow.fixes if f.source == "mlla"])
+    assert np.all(np.diff(t_slow) >= 1.0 - 1e-6) and 25 <= len(t_slow) <= 31
+    assert len(t_every) > 4 * len(t_slow)
+    assert compute_metrics(slow, ds.groundtruth).rmse_pos_m < 0.5

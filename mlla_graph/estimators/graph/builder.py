@@ -529,7 +529,11 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             batcher.add(AttachedFix(k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, lid, tid, source, ni))
             out.fixes.append(FixRecord(t, source, lid, tid, True, ni))
 
+    min_gap_s = 0.0 if g.mlla_rate_hz is None else 1.0 / g.mlla_rate_hz - 1e-6
+    t_matched = -np.inf
     for t, kind, payload in _events(ds, cfg, schedule, use_mlla):
+        if kind == _FRAME and t - t_matched < min_gap_s:
+            continue
         while (t_kf := integrate_to(t)) is not None:  # distance keyframes on the way
             new_keyframe(t_kf)
         if kind == _KEYFRAME:
@@ -544,6 +548,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             attach(t, p_fix[None], np.zeros((1, 3)), p, cov[None], cov[None], np.array([-1]), [-1], "external", nis)
         elif kind == _FRAME:
             frame: Frame = payload
+            t_matched = t
             R, p, P_pos, P_att, P_att_pos = predicted()
             t_m = time.perf_counter()
             fixes, p_maps, true_ids, counts = matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
