@@ -309,10 +309,12 @@ class GraphConfig(_Section):
     )
     use_vo: bool = Field(True, description="visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)")
     vo_sigma_scale: float = Field(
-        4.0, gt=0,
+        8.0, gt=0,
         description="inflation of the visual odometry's stated sigmas in its factors [-] (chosen: the paper scenario's "
         "VO states 2 cm/m per axis but errs ~10 cm/m horizontally through its scale and heading biases, the paper's "
-        "12 m drift; x4 makes one keyframe step consistent, long-term drift stays a bias; 1 trusts the front end)",
+        "12 m drift, a bias that grows with every step; 20 seeds, x4 / 8 / 16 / 32: relative mode 8.0 / 2.4 / 1.0 / "
+        "0.8 m at NEES 81 / 7.5 / 2.7 / 1.7, absolute 0.23 / 0.18 / 0.18 / 0.18 m, VO + IMU alone 11.4 / 10.7 / 10.1 / "
+        "9.9 m; from x16 a single 20 m false fix moves the relative mode over 1 m, so x8; 1 trusts the front end)",
     )
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(

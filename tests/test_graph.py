@@ -54,12 +54,13 @@ def _inject(ds, t_s: float, offset_m: np.ndarray):
 @pytest.mark.parametrize("runner", [run_online, run_batch])
 def test_noise_free_data_recover_the_truth(noise_free, runner):
     """Acceptance: exact IMU + VO from the true start: every keyframe within 1 cm of the truth
-    (measured: 1.0 mm online, 1.9 mm batch over the 244 s)."""
+    (measured: 2.4 mm online, 1.7 mm batch over the 244 s; the VO factors' sigmas x8 let the
+    inertial integration show)."""
     r = runner(noise_free, _cfg(), "off")
     err = np.linalg.norm(position_errors(r, noise_free.groundtruth), axis=1)
     assert len(r.trajectory) == 245
     assert err.max() < 0.01
-    assert err.max() < 2e-3  # the real margin
+    assert err.max() < 3e-3  # the real margin
     m = compute_metrics(r, noise_free.groundtruth, noise_free.groundtruth_nav)
     assert m.rmse_ori_deg < 1e-3
 
