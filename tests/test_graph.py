@@ -54,8 +54,8 @@ def _inject(ds, t_s: float, offset_m: np.ndarray):
 @pytest.mark.parametrize("runner", [run_online, run_batch])
 def test_noise_free_data_recover_the_truth(noise_free, runner):
     """Acceptance: exact IMU + VO from the true start: every keyframe within 1 cm of the truth
-    (measured: 2.4 mm online, 1.7 mm batch over the 244 s; the VO factors' sigmas x8 let the
-    inertial integration show)."""
+    (measured: 1.7 and 2.4 mm, online and batch, over the 244 s; the VO factors' sigmas x8
+    let the inertial integration show)."""
     r = runner(noise_free, _cfg(), "off")
     err = np.linalg.norm(position_errors(r, noise_free.groundtruth), axis=1)
     assert len(r.trajectory) == 245
