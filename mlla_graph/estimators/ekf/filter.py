@@ -10,7 +10,6 @@ propagation: the next propagation records it from its own pass.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,33 +25,6 @@ from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.types import Trajectory
 
 _VO, _CLONE, _FIX, _FRAME = range(4)
-
-
-@dataclass
-class _Recorder:
-    t: list
-    p: list
-    R: list
-    v: list
-    cov_pos: list
-    cov_att: list
-    bg: list
-    ba: list
-
-    @classmethod
-    def empty(cls) -> "_Recorder":
-        return cls([], [], [], [], [], [], [], [])
-
-    def extend(self, shots: list[Snapshot]) -> None:
-        for s in shots:
-            self.t.append(s.t_s)
-            self.p.append(s.p_BinG)
-            self.R.append(s.R_BtoG)
-            self.v.append(s.v_BinG)
-            self.cov_pos.append(s.cov_pos)
-            self.cov_att.append(s.cov_att)
-            self.bg.append(s.bias_gyro)
-            self.ba.append(s.bias_accel)
 
 
 def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
@@ -90,7 +62,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     gravity = ds.gravity_G
     matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
     state = initial_state(ds.initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
-    rec = _Recorder.empty()
+    rec: list[Snapshot] = []  # the recorded estimates, in time order
     fix_log: list[FixRecord] = []
     match_counts: dict[str, int] = {}
     ecfg = cfg.ekf
@@ -110,7 +82,8 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         return state
 
     for t, kind, payload in _events(ds, cfg, use_mlla):
-        if kind == _FRAME and t > state.t_s and not (payload is not None and matcher is not None and t - t_matched >= min_gap_s):
+        match = kind == _FRAME and payload is not None and matcher is not None and t - t_matched >= min_gap_s
+        if kind == _FRAME and t > state.t_s and not match:
             pending.append(t)
             continue
         if t > state.t_s:
@@ -124,22 +97,28 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
             state, (out,) = update_position_fixes(state, [payload], ecfg.fix_gate_probability)
             fix_log.append(FixRecord(t, "external", -1, -1, out.accepted, out.nis))
         elif kind == _FRAME:
-            if payload is not None and matcher is not None and t - t_matched >= min_gap_s:
+            if match:
                 state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
                 t_matched = t
-            rec.extend([Snapshot.of(state)])
+            rec.append(Snapshot.of(state))
     if pending:
         state = advance(state, pending.pop())
-        rec.extend([Snapshot.of(state)])
+        rec.append(Snapshot.of(state))
     runtime = time.perf_counter() - wall0
     traj = Trajectory(
-        t_s=np.array(rec.t), p_BinG_m=np.array(rec.p), q_BtoG=matrix_to_quat(np.array(rec.R)), v_BinG_mps=np.array(rec.v)
+        t_s=_column(rec, "t_s"), p_BinG_m=_column(rec, "p_BinG"), q_BtoG=matrix_to_quat(_column(rec, "R_BtoG")),
+        v_BinG_mps=_column(rec, "v_BinG"),
     )
     return EstimatorResult(
-        trajectory=traj, cov_pos=np.array(rec.cov_pos), cov_att=np.array(rec.cov_att),
-        bias_gyro=np.array(rec.bg), bias_accel=np.array(rec.ba), fixes=fix_log, runtime_s=runtime,
+        trajectory=traj, cov_pos=_column(rec, "cov_pos"), cov_att=_column(rec, "cov_att"),
+        bias_gyro=_column(rec, "bias_gyro"), bias_accel=_column(rec, "bias_accel"), fixes=fix_log, runtime_s=runtime,
         matches=match_counts,
     )
+
+
+def _column(shots: list[Snapshot], name: str) -> np.ndarray:
+    """One field of the recorded snapshots as an array, rows in time order."""
+    return np.array([getattr(sh, name) for sh in shots])
 
 
 def _prune_landmarks(state: EkfState, ecfg) -> EkfState:
