@@ -41,6 +41,7 @@ bench: $(STAMP)
 montecarlo: $(STAMP)
 	$(PY) scripts/mc_compare.py --seeds 20 --workers 2
 	$(PY) scripts/mc_map_error.py --seeds 3 --workers 2
+	$(PY) scripts/mc_matcher.py --seeds 5 --workers 2
 
 clean:
 	rm -rf runs .pytest_cache

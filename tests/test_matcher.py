@@ -5,14 +5,13 @@ The scene is a ``MatchScenario`` (map + frames with their true poses). ``synthet
 builds one here (true craters and rocks from the config's size-frequency laws around a
 straight path, the orbital map from ``world.orbital_map.build_orbital_map``, detections
 by projecting the true landmarks with box, stereo and size noise). Any other source
-plugs in through ``scenario_from_dataset`` (a simulated or recorded ``Dataset``);
-The scenario tests run on a synthetic scene and on the simulator's paper scenario.
+plugs in through ``eval.matching.scenario_from_dataset`` (a simulated or recorded
+``Dataset``). The scenario tests run on a synthetic scene and on the simulator's paper scenario.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
@@ -21,8 +20,9 @@ import pytest
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
-from mlla_graph.geometry import exp_so3, quat_to_matrix
-from mlla_graph.mlla import Matcher, RejectReason, match_statistics
+from mlla_graph.geometry import exp_so3
+from mlla_graph.eval.matching import MatchScenario, match_from_truth, match_statistics, range_table, scenario_from_dataset
+from mlla_graph.mlla import Matcher, RejectReason
 from mlla_graph.mlla import matcher as matcher_module
 from mlla_graph.mlla.consistency import (
     chi_square_test,
@@ -35,17 +35,6 @@ from mlla_graph.mlla.matcher import refined_position
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
 from mlla_graph.world.orbital_map import build_orbital_map
-
-
-@dataclass(frozen=True, eq=False)
-class MatchScenario:
-    """What the matcher tests need: config, orbital map, frames and their true poses."""
-
-    cfg: Config
-    landmarks_map: Landmarks
-    frames: list[Frame]
-    R_BtoG: list[np.ndarray]
-    p_BinG: list[np.ndarray]
 
 
 def _relief(x, y):
@@ -195,21 +184,6 @@ def synthetic_scenario(seed: int = 7, n_frames: int = 25) -> MatchScenario:
     return MatchScenario(cfg=cfg, landmarks_map=landmarks_map, frames=frames, R_BtoG=Rs, p_BinG=ps)
 
 
-def scenario_from_dataset(ds, every: int = 10) -> MatchScenario:
-    """Every ``every``-th frame of a simulated or recorded Dataset with its ground truth
-    (``Dataset.groundtruth`` sampled at the frame times)."""
-    t = np.asarray(ds.groundtruth.t_s)
-    idx = np.arange(0, len(ds.frames), every)
-    k = [int(np.argmin(np.abs(t - ds.frames[i].t_s))) for i in idx]
-    return MatchScenario(
-        cfg=ds.config,
-        landmarks_map=ds.map_landmarks,
-        frames=[ds.frames[i] for i in idx],
-        R_BtoG=[quat_to_matrix(ds.groundtruth.q_BtoG[j]) for j in k],
-        p_BinG=[np.asarray(ds.groundtruth.p_BinG_m[j], dtype=float) for j in k],
-    )
-
-
 @lru_cache(maxsize=1)
 def simulator_scenario() -> MatchScenario:
     from mlla_graph.sim.scenario import simulate
@@ -224,22 +198,6 @@ SCENARIOS = ["synthetic", "simulator"]
 @pytest.fixture(scope="module", params=SCENARIOS)
 def scenario(request) -> MatchScenario:
     return synthetic_scenario() if request.param == "synthetic" else simulator_scenario()
-
-
-def run_scenario(sc: MatchScenario, sigma_pos_m: float, sigma_att_rad: np.ndarray | None, seed: int, **cfg_mlla):
-    """Match every frame from a pose estimate drawn around the truth with the stated
-    covariance (honest prior); returns the FrameMatchResults."""
-    cfg = sc.cfg.model_copy(update={"mlla": sc.cfg.mlla.model_copy(update=cfg_mlla)}) if cfg_mlla else sc.cfg
-    matcher = Matcher(sc.landmarks_map, cfg)
-    rng = np.random.default_rng(seed)
-    P_pos = sigma_pos_m**2 * np.eye(3)
-    P_att = None if sigma_att_rad is None else np.diag(np.asarray(sigma_att_rad) ** 2)
-    out = []
-    for frame, R, p in zip(sc.frames, sc.R_BtoG, sc.p_BinG):
-        p_est = p + rng.normal(0.0, sigma_pos_m, 3)
-        R_est = R if P_att is None else exp_so3(rng.normal(0.0, np.asarray(sigma_att_rad))) @ R
-        out.append(matcher.match_frame(frame, R_est, p_est, P_pos, P_att))
-    return out
 
 
 def test_scenario_size(scenario):
@@ -258,12 +216,13 @@ def _report(name, results, sc):
 
 
 def test_true_pose_tight_covariance_matches_nearly_all(scenario):
-    """The brief asks >= 99 %. Reached within 50 m on the simulator (99.4 %), not overall:
-    beyond ~50 m the stereo range sigma (2.3 m at 50 m, 9 m at 100 m) makes same-class
-    neighbours ambiguous and a mapped crater or rock near the map's size limit no likelier
-    than an unmapped look-alike (RejectReason.AMBIGUITY / UNMAPPED). Synthetic scene seeds
-    7-11: 93.9-99.2 % overall, 96.9-100 % within 50 m; the simulator 89.3 % / 99.4 %."""
-    stats, near = _report("true pose", run_scenario(scenario, 0.01, None, seed=1), scenario)
+    """The brief asks >= 99 %. Not reached: beyond ~50 m the stereo range sigma (2.3 m at
+    50 m, 9 m at 100 m) makes same-class neighbours ambiguous and a mapped crater or rock
+    near the map's size limit no likelier than an unmapped look-alike (RejectReason.AMBIGUITY /
+    UNMAPPED). Simulator seeds 0-4 (scripts/mc_matcher.py, RESULTS.md "Matcher accuracy"):
+    91.0 % overall, 98.1 % within 50 m, precision 98.7 %; seed 0 89.2 % / 99.5 %. Synthetic
+    scene seeds 7-11: 93.9-99.2 % overall, 96.9-100 % within 50 m."""
+    stats, near = _report("true pose", match_from_truth(scenario, 0.01, None, seed=1), scenario)
     assert near.recall >= 0.96
     assert stats.recall >= 0.85
     assert stats.precision >= 0.98
@@ -271,7 +230,7 @@ def test_true_pose_tight_covariance_matches_nearly_all(scenario):
 
 def test_loose_prior_precision_and_recall(scenario):
     att = np.radians([0.05, 0.05, 0.2])
-    results = run_scenario(scenario, 10.0 / 3.0, att, seed=2)
+    results = match_from_truth(scenario, 10.0 / 3.0, att, seed=2)
     stats, _ = _report("3-sigma 10 m", results, scenario)
     assert stats.precision >= 0.95
     assert stats.recall >= 0.60
@@ -281,15 +240,15 @@ def test_loose_prior_precision_and_recall(scenario):
 def test_refine_pass_recovers_matches(scenario):
     """Without the second pass (the paper's single pass) a 10 m prior loses most matches."""
     att = np.radians([0.05, 0.05, 0.2])
-    single, _ = _report("3-sigma 10 m, single pass", run_scenario(scenario, 10.0 / 3.0, att, seed=2, refine_pass=False), scenario)
-    double = match_statistics(run_scenario(scenario, 10.0 / 3.0, att, seed=2), scenario.landmarks_map.id)
+    single, _ = _report("3-sigma 10 m, single pass", match_from_truth(scenario, 10.0 / 3.0, att, seed=2, refine_pass=False), scenario)
+    double = match_statistics(match_from_truth(scenario, 10.0 / 3.0, att, seed=2), scenario.landmarks_map.id)
     assert single.precision >= 0.95
     assert double.recall >= single.recall + 0.05
 
 
 def test_absent_landmarks_are_mostly_rejected(scenario):
     for sigma, att, name in ((0.01, None, "true pose"), (10.0 / 3.0, np.radians([0.05, 0.05, 0.2]), "3-sigma 10 m")):
-        stats = match_statistics(run_scenario(scenario, sigma, att, seed=3), scenario.landmarks_map.id)
+        stats = match_statistics(match_from_truth(scenario, sigma, att, seed=3), scenario.landmarks_map.id)
         print(f"\n{name}: {stats.n_absent} full-view detections of absent landmarks, "
               f"rejected {stats.absent_rejection_rate:.4f}")
         assert stats.n_absent >= 500
@@ -323,7 +282,7 @@ def test_every_detection_has_an_outcome(scenario):
 
 
 def test_independent_assignment_runs_and_reports(scenario):
-    stats = match_statistics(run_scenario(scenario, 0.01, None, seed=1, joint_assignment=False), scenario.landmarks_map.id)
+    stats = match_statistics(match_from_truth(scenario, 0.01, None, seed=1, joint_assignment=False), scenario.landmarks_map.id)
     print(f"\nindependent assignment, true pose: recall {stats.recall:.4f} precision {stats.precision:.4f}")
     assert stats.recall >= 0.85 and stats.precision >= 0.97
     assert "assignment" not in stats.reasons
@@ -341,9 +300,9 @@ def test_tree_pairing_equals_the_dense_one(scenario, monkeypatch):
     """Large regions pair detections and candidates with a k-d tree instead of a dense
     distance matrix: the same outcomes."""
     att = np.radians([0.05, 0.05, 0.2])
-    dense = run_scenario(scenario, 10.0 / 3.0, att, seed=2)
+    dense = match_from_truth(scenario, 10.0 / 3.0, att, seed=2)
     monkeypatch.setattr(matcher_module, "_DENSE_PAIRS", 0)
-    tree = run_scenario(scenario, 10.0 / 3.0, att, seed=2)
+    tree = match_from_truth(scenario, 10.0 / 3.0, att, seed=2)
     for a, b in zip(dense, tree):
         fa, fb = _outcome_fields(a), _outcome_fields(b)
         assert [f[:4] for f in fa] == [f[:4] for f in fb]
@@ -514,12 +473,20 @@ def test_unmapped_look_alike_is_rejected():
 
 
 def test_match_statistics_by_range(scenario):
-    results = run_scenario(scenario, 0.01, None, seed=1)
+    results = match_from_truth(scenario, 0.01, None, seed=1)
     all_ = match_statistics(results, scenario.landmarks_map.id)
     near = match_statistics(results, scenario.landmarks_map.id, max_range_m=50.0)
     assert near.n_detections < all_.n_detections
     assert near.n_mapped + near.n_absent <= near.n_detections
     assert sum(all_.reasons.values()) + all_.n_matched == all_.n_detections
+    # The bins of range_table split the detections without overlap or loss.
+    rows = range_table(results, scenario.landmarks_map.id, [0.0, 20.0, 50.0, 100.0, math.inf])
+    assert sum(st.n_detections for *_, st in rows) == all_.n_detections
+    assert sum(st.n_correct for *_, st in rows) == all_.n_correct
+    assert [(lo, hi) for lo, hi, _ in rows] == [(0.0, 20.0), (20.0, 50.0), (50.0, 100.0), (100.0, math.inf)]
+    assert rows[0][2].recall >= rows[-1][2].recall
+    with pytest.raises(ValueError, match="increasing"):
+        range_table(results, scenario.landmarks_map.id, [0.0, 50.0, 20.0])
 
 
 # ---- stage-1 consistency (mlla/consistency.py)

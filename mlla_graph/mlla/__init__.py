@@ -9,9 +9,7 @@ from mlla_graph.mlla.matcher import (
     DetectionOutcome,
     FrameMatchResult,
     Matcher,
-    MatchStats,
     RejectReason,
-    match_statistics,
 )
 from mlla_graph.mlla.pnp import PoseFix
 from mlla_graph.mlla.search_region import SearchRegion
@@ -19,10 +17,8 @@ from mlla_graph.mlla.search_region import SearchRegion
 __all__ = [
     "DetectionOutcome",
     "FrameMatchResult",
-    "MatchStats",
     "Matcher",
     "PoseFix",
     "RejectReason",
     "SearchRegion",
-    "match_statistics",
 ]

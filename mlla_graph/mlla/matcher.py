@@ -52,8 +52,7 @@ Every detection ends matched or rejected with a ``RejectReason``.
 from __future__ import annotations
 
 import math
-from collections import Counter
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property, partial
@@ -881,52 +880,3 @@ class _Pairs:
     has: np.ndarray  # detections that have pairs (ascending)
     start: np.ndarray  # first pair of each of them
     logdet_S: np.ndarray  # log det S of each of them
-
-
-@dataclass(frozen=True)
-class MatchStats:
-    """True/false match counts over frames, by ``Detection.true_id`` (evaluation only; map
-    ids equal the true landmark ids). "Full view" means not rejected as partial."""
-
-    n_detections: int
-    n_mapped: int  # full-view detections of landmarks present in the map
-    n_absent: int  # full-view detections of landmarks absent from the map (or false positives)
-    n_matched: int
-    n_correct: int  # matched to the landmark it shows
-    n_absent_matched: int
-    reasons: dict[str, int]  # rejections by reason value
-
-    @property
-    def precision(self) -> float:
-        return self.n_correct / self.n_matched if self.n_matched else math.nan
-
-    @property
-    def recall(self) -> float:
-        """Share of full-view detections of mapped landmarks matched to the right one."""
-        return self.n_correct / self.n_mapped if self.n_mapped else math.nan
-
-    @property
-    def absent_rejection_rate(self) -> float:
-        return 1.0 - self.n_absent_matched / self.n_absent if self.n_absent else math.nan
-
-
-def match_statistics(
-    results: Iterable[FrameMatchResult], map_ids: np.ndarray, max_range_m: float | None = None
-) -> MatchStats:
-    """Count true and false matches of ``results`` against the map's ids, optionally only
-    over detections whose raw stereo range is at most ``max_range_m``."""
-    ids = np.asarray(map_ids)
-    outcomes = [o for r in results for o in r.outcomes if max_range_m is None or o.detection.range_m <= max_range_m]
-    in_map = np.isin(np.array([o.detection.true_id for o in outcomes], dtype=np.int64), ids)
-    full = np.array([o.reason is not RejectReason.PARTIAL for o in outcomes], dtype=bool)
-    matched = np.array([o.matched for o in outcomes], dtype=bool)
-    correct = np.array([o.matched and o.landmark_id == o.detection.true_id for o in outcomes], dtype=bool)
-    return MatchStats(
-        n_detections=len(outcomes),
-        n_mapped=int(np.sum(full & in_map)),
-        n_absent=int(np.sum(full & ~in_map)),
-        n_matched=int(matched.sum()),
-        n_correct=int(correct.sum()),
-        n_absent_matched=int(np.sum(matched & ~in_map)),
-        reasons=dict(Counter(o.reason.value for o in outcomes if o.reason is not None)),
-    )
