@@ -10,10 +10,11 @@ from scipy.stats import chi2
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
+from mlla_graph.eval.matching import match_from_truth
 from mlla_graph.geometry import exp_so3, log_so3
 from mlla_graph.world.orbital_map import map_covariance
 from mlla_graph.mlla.pnp import _residuals, solve_pose_pnp
-from tests.test_matcher import run_scenario, synthetic_scenario
+from tests.test_matcher import synthetic_scenario
 
 CFG = Config()
 CAM = PinholeCamera.from_config(CFG.camera)
@@ -115,7 +116,7 @@ def test_bad_shapes_raise():
 
 def test_matcher_pose_fixes_on_the_scenario():
     sc = synthetic_scenario()
-    results = run_scenario(sc, 10.0 / 3.0, np.radians([0.05, 0.05, 0.2]), seed=4)
+    results = match_from_truth(sc, 10.0 / 3.0, np.radians([0.05, 0.05, 0.2]), seed=4)
     nees = []
     for res, R, p in zip(results, sc.R_BtoG, sc.p_BinG):
         if res.pose_fix is not None:
