@@ -273,7 +273,7 @@ class EkfConfig(_Section):
     landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)")
     fix_sigma_scale: float = Field(1.0, gt=0, description="inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (1 at the default mlla_rate_hz; matching every 5 Hz frame needs 2.5 for a consistent NEES (20 seeds: 2.77), as sightings 0.2 s apart share their errors)")
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
-    vo_sigma_scale: float = Field(1.0, gt=0, description="inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4, as graph.vo_sigma_scale; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)")
+    vo_sigma_scale: float = Field(1.0, gt=0, description="inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)")
     vo_scale_sigma: float = Field(0.1, ge=0, description="prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]")
     vo_heading_sigma_deg: float = Field(5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]")
 
@@ -291,9 +291,10 @@ class GraphConfig(_Section):
         "at the paper's 1 m/s and 1 s VO keyframes time alone suffices)",
     )
     mlla_rate_hz: float | None = Field(
-        None, gt=0,
-        description="most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (20 seeds, absolute "
-        "mode: every frame 0.233 m RMSE, NEES 8.5; 1 Hz 0.299 m, NEES 5.9, about twice as fast)",
+        1.0, gt=0,
+        description="most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings "
+        "0.2 s apart share their errors; 2 seeds, absolute mode with the VO calibration: 1 Hz 0.120 m RMSE at NEES "
+        "3.1, every frame 0.215 m at NEES 10, at half the speed)",
     )
     fix_batch_size: int = Field(
         5, ge=1,
@@ -309,12 +310,20 @@ class GraphConfig(_Section):
     )
     use_vo: bool = Field(True, description="visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)")
     vo_sigma_scale: float = Field(
-        8.0, gt=0,
-        description="inflation of the visual odometry's stated sigmas in its factors [-] (chosen: the paper scenario's "
-        "VO states 2 cm/m per axis but errs ~10 cm/m horizontally through its scale and heading biases, the paper's "
-        "12 m drift, a bias that grows with every step; 20 seeds, x4 / 8 / 16 / 32: relative mode 8.0 / 2.4 / 1.0 / "
-        "0.8 m at NEES 81 / 7.5 / 2.7 / 1.7, absolute 0.23 / 0.18 / 0.18 / 0.18 m, VO + IMU alone 11.4 / 10.7 / 10.1 / "
-        "9.9 m; from x16 a single 20 m false fix moves the relative mode over 1 m, so x8; 1 trusts the front end)",
+        1.0, gt=0,
+        description="inflation of the visual odometry's stated sigmas in its factors [-] (1 with the VO calibration, "
+        "which takes up the VO's scale and heading biases; without it the VO states 2 cm/m per axis but errs ~10 cm/m "
+        "horizontally, a bias that grows with every step, and x8 was best: 20 seeds relative mode 2.4 m, "
+        "absolute 0.18 m, VO + IMU 10.7 m; the Monte Carlo's graph-nocal estimators)",
+    )
+    vo_scale_sigma: float = Field(
+        0.1, ge=0,
+        description="prior sigma of the VO translation scale error, one graph variable shared by every VO factor as "
+        "ekf.vo_scale_sigma (beyond the paper; 0 with vo_heading_sigma_deg 0: plain BetweenFactorPose3, the SLAM "
+        "baseline) [-]",
+    )
+    vo_heading_sigma_deg: float = Field(
+        5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, beside vo_scale_sigma [deg]"
     )
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(
@@ -341,6 +350,16 @@ class GraphConfig(_Section):
         description="largest gap between IMU samples inside the traverse [s]; longer gaps make velocity unobservable, "
         "so the run is refused (20 samples at 200 Hz)",
     )
+
+    @model_validator(mode="after")
+    def _vo_calibration(self) -> "GraphConfig":
+        if (self.vo_scale_sigma > 0) != (self.vo_heading_sigma_deg > 0):
+            raise ValueError("vo_scale_sigma and vo_heading_sigma_deg must be both positive (VO calibration) or both 0")
+        return self
+
+    @property
+    def vo_calibrated(self) -> bool:
+        return self.use_vo and self.vo_scale_sigma > 0
 
 
 class Config(_Section):

@@ -2,7 +2,7 @@
 consistency against the 95 % chi-square interval.
 
     .venv/bin/python scripts/mc_compare.py [--seeds 20] [--first-seed 0] [--workers 2]
-        [--estimators ekf ekf+mlla graph graph+mlla-relative graph+mlla-absolute]
+        [--estimators ekf-nocal ekf ekf+mlla graph-nocal graph-nocal+mlla-relative graph ...]
         [--config C] [--title T]
 
 Prints a markdown table and replaces the section "## T" of RESULTS.md.
@@ -22,8 +22,8 @@ from benchlib import RESULTS, machine_line, replace_section  # noqa: E402
 from mlla_graph.config import load_config  # noqa: E402
 from mlla_graph.eval.montecarlo import ESTIMATORS, run_monte_carlo, summarize  # noqa: E402
 
-# The paper's VINS estimates no odometry calibration: its row is ekf-nocal.
-PAPER = {"ekf-nocal": 12.01, "ekf+mlla": 0.41, "graph": 6.06, "graph+mlla-relative": 3.53}
+# The paper's VINS and SLAM estimate no odometry calibration: their rows are the -nocal ones.
+PAPER = {"ekf-nocal": 12.01, "ekf+mlla": 0.41, "graph-nocal": 6.06, "graph-nocal+mlla-relative": 3.53}
 
 
 def main() -> None:
@@ -31,7 +31,8 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--estimators", nargs="+", default=["ekf-nocal", "ekf", "ekf+mlla", "graph", "graph+mlla-relative", "graph+mlla-absolute"],
+    ap.add_argument("--estimators", nargs="+", default=["ekf-nocal", "ekf", "ekf+mlla", "graph-nocal", "graph-nocal+mlla-relative", "graph",
+                             "graph+mlla-relative", "graph+mlla-absolute"],
                     choices=sorted(ESTIMATORS))
     ap.add_argument("--config")
     ap.add_argument("--title", default="Table 3: VINS/SLAM vs. + MLLA")

@@ -54,13 +54,14 @@ def _inject(ds, t_s: float, offset_m: np.ndarray):
 @pytest.mark.parametrize("runner", [run_online, run_batch])
 def test_noise_free_data_recover_the_truth(noise_free, runner):
     """Acceptance: exact IMU + VO from the true start: every keyframe within 1 cm of the truth
-    (measured: 1.7 and 2.4 mm, online and batch, over the 244 s; the VO factors' sigmas x8
-    let the inertial integration show)."""
+    (measured: 4.9 and 4.0 mm, online and batch, over the 244 s, with the VO calibration
+    variable and the VO at its stated sigmas)."""
     r = runner(noise_free, _cfg(), "off")
     err = np.linalg.norm(position_errors(r, noise_free.groundtruth), axis=1)
     assert len(r.trajectory) == 245
     assert err.max() < 0.01
-    assert err.max() < 3e-3  # the real margin
+    print(f"\nnoise-free max error {err.max() * 1e3:.2f} mm")
+    assert err.max() < 6e-3  # the real margin
     m = compute_metrics(r, noise_free.groundtruth, noise_free.groundtruth_nav)
     assert m.rmse_ori_deg < 1e-3
 
@@ -111,14 +112,13 @@ def test_online_and_batch_agree_at_the_last_keyframe(with_fixes, mode):
 
 
 def test_external_fixes_anchor_the_graph(with_fixes, paper):
-    """Absolute fixes (sigma 0.3 m every 2 s) bound the drift the graph alone has (> 5 m).
-    Measured: 11.5 m alone, 0.62 m with the fixes (NEES 8.7): the VO's 4.3 deg bias of its
-    translation direction, in the body frame, now turns the estimated heading instead."""
+    """Absolute fixes (sigma 0.3 m every 2 s) bound the drift the graph alone has. Measured:
+    1.20 m alone (NEES 3.8; 10.9 m without the VO calibration), 0.15 m with the fixes (NEES 1.5)."""
     alone = compute_metrics(run_online(replace(paper.dataset, frames=None), _cfg(), "off"), paper.dataset.groundtruth)
     fixed = compute_metrics(run_online(with_fixes, _cfg(), "absolute"), with_fixes.groundtruth)
-    assert alone.rmse_pos_m > 5.0
-    assert fixed.rmse_pos_m < 1.0 and fixed.rmse_pos_m < 0.1 * alone.rmse_pos_m
-    assert 0.5 < fixed.nees_pos_mean < 15.0
+    assert alone.rmse_pos_m > 0.8
+    assert fixed.rmse_pos_m < 0.25 and fixed.rmse_pos_m < 0.2 * alone.rmse_pos_m
+    assert 0.5 < fixed.nees_pos_mean < 6.0
 
 
 # --- robustness -----------------------------------------------------------------------------
@@ -187,17 +187,16 @@ def paper_results(paper):
 
 def test_paper_scenario_mlla_beats_the_graph_alone(paper, paper_results):
     """Acceptance (seed 0): relative MLLA RMSE below the graph alone, absolute below 1 m,
-    position NEES reported. Measured (online): off 11.5 m, relative 9.2 m, absolute 0.17 m
-    (position NEES 108, 94, 6.3; the scenario's VO is biased, so the graph alone is
-    overconfident, and the relative form, unanchored, loses the matches as it drifts)."""
+    position NEES reported. Measured (online, VO calibration on): off 1.20 m, relative 1.07 m,
+    absolute 0.097 m (position NEES 3.8, 3.9, 2.0; without the calibration the scenario's
+    biased VO gave 11.5 / 9.2 / 0.17 m at NEES 108 / 94 / 6.3)."""
     ds = paper.dataset
     m = {k: compute_metrics(r, ds.groundtruth, ds.groundtruth_nav) for k, r in paper_results.items()}
     assert m["relative"].rmse_pos_m < m["off"].rmse_pos_m
-    assert m["absolute"].rmse_pos_m < 1.0
-    assert m["absolute"].rmse_pos_m < 0.1 * m["off"].rmse_pos_m
+    assert m["absolute"].rmse_pos_m < 0.2
+    assert m["absolute"].rmse_pos_m < 0.15 * m["off"].rmse_pos_m
     for k in m:
-        assert np.isfinite(m[k].nees_pos_mean)
-    assert m["absolute"].nees_pos_mean < 30.0
+        assert np.isfinite(m[k].nees_pos_mean) and m[k].nees_pos_mean < 8.0
     # no bias blow-up (initial sigmas 1 deg/h, 1 mg): anchored, the biases are estimated well
     assert m["absolute"].final_bias_gyro_err_dph < 2.0
     assert m["absolute"].final_bias_accel_err_mg < 1.0
@@ -248,10 +247,11 @@ def test_absolute_forms_on_the_first_minute(paper):
 
 
 def test_mlla_rate_limits_the_matched_frames(paper):
-    """graph.mlla_rate_hz = 1: one 5 Hz frame in five matched, a second apart; still anchored."""
+    """graph.mlla_rate_hz = 1 (the default): one 5 Hz frame in five matched, a second apart
+    (null: every frame); still anchored."""
     ds = _head(paper.dataset, 30.0)
-    every = run_online(ds, _cfg(), "absolute")
-    slow = run_online(ds, _cfg(mlla_rate_hz=1.0), "absolute")
+    every = run_online(ds, _cfg(mlla_rate_hz=None), "absolute")
+    slow = run_online(ds, _cfg(), "absolute")
     t_every = np.unique([f.t_s for f in every.fixes if f.source == "mlla"])
     t_slow = np.unique([f.t_s for f in slow.fixes if f.source == "mlla"])
     assert np.all(np.diff(t_slow) >= 1.0 - 1e-6) and 25 <= len(t_slow) <= 31

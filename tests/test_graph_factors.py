@@ -16,7 +16,7 @@ from mlla_graph.config import Config, ImuConfig, TrajectoryConfig
 from mlla_graph.data.dataset import Dataset, calibration_from_config
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.builder import check_observable, keyframe_schedule
-from mlla_graph.estimators.graph.keys import L, X
+from mlla_graph.estimators.graph.keys import C, L, X
 from mlla_graph.sim.imu import simulate_imu
 from mlla_graph.sim.trajectory import commanded_motion
 from mlla_graph.types import ImuSeries, InitialState, NavState, VoMeasurement
@@ -91,6 +91,50 @@ def test_relative_translation_factor_jacobians_match_numerical(m_i, m_j):
     A = lin.jacobian()[0]
     Wh = np.linalg.cholesky(np.linalg.inv(F.relative_pair_covariance(small_i, small_j, cov_map))).T
     np.testing.assert_allclose(np.abs(A), np.abs(Wh @ np.hstack([H_i, H_j])), rtol=1e-6, atol=1e-9)
+
+
+def test_calibrated_vo_factor_error_and_jacobians():
+    """With zero calibration the error equals BetweenFactorPose3's to first order near the
+    measurement; its Jacobians (both poses, the calibration) equal central differences."""
+    rng = np.random.default_rng(21)
+    pose_i = _random_pose(rng)
+    rel = gtsam.Pose3(gtsam.Rot3(Rotation.from_rotvec([0.01, -0.02, 0.1]).as_matrix()), np.array([1.0, 0.1, 0.02]))
+    pose_j = pose_i.compose(rel).retract(rng.normal(0, 1e-4, 6))
+    cov = np.diag([1e-4] * 3 + [4e-4] * 3)
+    R_m, p_m = rel.rotation().matrix(), rel.translation()
+    factor = F.calibrated_vo_factor(R_m, p_m, cov, X(0), X(1), C(0))
+    between = gtsam.BetweenFactorPose3(X(0), X(1), rel, F.gaussian(cov))
+
+    def values(pi, pj, c):
+        v = gtsam.Values()
+        v.insert(X(0), pi)
+        v.insert(X(1), pj)
+        v.insert(C(0), np.asarray(c, dtype=float))
+        return v
+
+    v0 = values(pose_i, pose_j, np.zeros(2))
+    np.testing.assert_allclose(factor.unwhitenedError(v0), between.unwhitenedError(v0), atol=1e-7)
+    # A scale error s and heading bias psi: the measurement of a calibrated VO is (1 + s) R_z(psi) t.
+    s, psi = 0.05, np.radians(3.0)
+    Rz = Rotation.from_rotvec([0.0, 0.0, psi]).as_matrix()
+    p_true = pose_i.rotation().matrix().T @ (pose_j.translation() - pose_i.translation())
+    e, *_ = F.calibrated_vo_residual(R_m, (1 + s) * Rz @ p_true, pose_i, pose_j, np.array([s, psi]))
+    np.testing.assert_allclose(e[3:], 0.0, atol=1e-12)
+
+    c = np.array([0.03, -0.04])
+    e, H_i, H_j, H_c = F.calibrated_vo_residual(R_m, p_m, pose_i, pose_j, c)
+    np.testing.assert_allclose(factor.unwhitenedError(values(pose_i, pose_j, c)), e, atol=1e-12)
+    num_i = _numerical_jacobian(lambda p: F.calibrated_vo_residual(R_m, p_m, p, pose_j, c)[0], pose_i)
+    num_j = _numerical_jacobian(lambda p: F.calibrated_vo_residual(R_m, p_m, pose_i, p, c)[0], pose_j)
+    h = 1e-6
+    num_c = np.column_stack([
+        (F.calibrated_vo_residual(R_m, p_m, pose_i, pose_j, c + h * d)[0]
+         - F.calibrated_vo_residual(R_m, p_m, pose_i, pose_j, c - h * d)[0]) / (2 * h)
+        for d in np.eye(2)
+    ])
+    for H, num in ((H_i, num_i), (H_j, num_j), (H_c, num_c)):
+        np.testing.assert_allclose(H, num, atol=1e-6 * max(1.0, np.abs(num).max()))
+    assert np.abs(H_c).max() > 0.5
 
 
 def test_relative_residual_is_eq14_and_gauge_free():

@@ -20,7 +20,7 @@ from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, resu
 
 
 # VO sigma inflation of the filter without calibration states, whose VO errs beyond its
-# stated covariance (as graph.vo_sigma_scale).
+# stated covariance (as _NOCAL_GRAPH below).
 _UNCALIBRATED_VO_SIGMA_SCALE = 4.0
 
 
@@ -39,10 +39,17 @@ def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config],
     return run
 
 
-def _graph(mode: str, batch: bool = False) -> Callable[[Dataset, Config], EstimatorResult]:
+# The graph without VO calibration (the paper's SLAM): plain BetweenFactorPose3 VO factors
+# with the inflation that served it best, every frame matched (graph.vo_sigma_scale doc).
+_NOCAL_GRAPH = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": 8.0, "mlla_rate_hz": None}
+
+
+def _graph(mode: str, batch: bool = False, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
     def run(ds: Dataset, cfg: Config) -> EstimatorResult:
         from mlla_graph.estimators.graph import run_batch, run_online
 
+        if not vo_calibration:
+            cfg = cfg.model_copy(update={"graph": cfg.graph.model_copy(update=_NOCAL_GRAPH)})
         return (run_batch if batch else run_online)(ds, cfg, mode)
 
     return run
@@ -52,6 +59,8 @@ ESTIMATORS: dict[str, Callable[[Dataset, Config], EstimatorResult]] = {
     "ekf-nocal": _ekf(False, vo_calibration=False),
     "ekf": _ekf(False),
     "ekf+mlla": _ekf(True),
+    "graph-nocal": _graph("off", vo_calibration=False),
+    "graph-nocal+mlla-relative": _graph("relative", vo_calibration=False),
     "graph": _graph("off"),
     "graph+mlla-relative": _graph("relative"),
     "graph+mlla-absolute": _graph("absolute"),

@@ -48,11 +48,11 @@ import gtsam
 import numpy as np
 
 from mlla_graph import MllaError
-from mlla_graph.config import Config
+from mlla_graph.config import Config, GraphConfig
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
-from mlla_graph.estimators.graph.keys import B, L, V, X
+from mlla_graph.estimators.graph.keys import B, C, L, V, X
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
 from mlla_graph.types import Frame, PositionFix, Trajectory
 
@@ -359,7 +359,7 @@ class ForwardPass:
     n_fix_factors: int = 0
 
 
-def _prior_factors(ds: Dataset) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+def _prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     s = ds.initial
     x0 = s.state
     R0 = quat_to_matrix(x0.q_BtoG)
@@ -375,12 +375,19 @@ def _prior_factors(ds: Dataset) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Value
     values.insert(X(0), pose0)
     values.insert(V(0), np.asarray(x0.v_BinG_mps, float))
     values.insert(B(0), bias0)
+    if g.vo_calibrated:
+        sig = np.array([g.vo_scale_sigma, math.radians(g.vo_heading_sigma_deg)])
+        graph.add(gtsam.PriorFactorVector(C(0), np.zeros(2), F.gaussian(np.diag(sig**2))))
+        values.insert(C(0), np.zeros(2))
     return graph, values
 
 
-def _vo_factor(m, i: int, j: int, sigma_scale: float) -> gtsam.NonlinearFactor:
-    rel = gtsam.Pose3(gtsam.Rot3(quat_to_matrix(m.q_B1toB0)), np.asarray(m.p_B1inB0_m, dtype=float))
-    return gtsam.BetweenFactorPose3(X(i), X(j), rel, F.gaussian(sigma_scale**2 * np.asarray(m.cov, dtype=float)))
+def _vo_factor(m, i: int, j: int, sigma_scale: float, calibrated: bool) -> gtsam.NonlinearFactor:
+    R_rel, p_rel = quat_to_matrix(m.q_B1toB0), np.asarray(m.p_B1inB0_m, dtype=float)
+    cov = sigma_scale**2 * np.asarray(m.cov, dtype=float)
+    if calibrated:
+        return F.calibrated_vo_factor(R_rel, p_rel, cov, X(i), X(j), C(0))
+    return gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(gtsam.Rot3(R_rel), p_rel), F.gaussian(cov))
 
 
 def _events(ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool) -> list[tuple[float, int, object]]:
@@ -434,7 +441,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
         return KeyframeRecord(out.keyframe_t[k], pose, v, bias, solver.cov_xv(k))
 
     # Keyframe 0.
-    graph, values = _prior_factors(ds)
+    graph, values = _prior_factors(ds, g)
     out.keyframe_t.append(float(schedule[0]))
     update(graph, values)
     cur = record(0)
@@ -478,7 +485,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
         for m in vo_by_t1.get(round(t, 6), []):
             i = keyframe_ids.get(round(m.t0_s, 6))
             if i is not None:
-                graph.add(_vo_factor(m, i, j, g.vo_sigma_scale))
+                graph.add(_vo_factor(m, i, j, g.vo_sigma_scale, g.vo_calibrated))
                 out.n_vo += 1
         if batcher.ready:
             fgraph, fvalues = batcher.take()

@@ -25,6 +25,12 @@ the attitude dependence is in the model, not in the covariance).
   same landmark seen on both sides (or twice on one side) are correlated and handled
   exactly: they cancel in the difference. One ``CustomFactor`` per fixed keyframe (not
   per fix) keeps the Python callbacks few.
+
+Visual odometry: a ``BetweenFactorPose3`` between its keyframes, or, with the VO
+calibration on, ``calibrated_vo_factor``: the same error with the predicted translation
+``A R_i^T (p_j - p_i)``, ``A = (1 + s) R_z(psi)`` (the EKF's odometer scale error s and
+heading bias psi, ``ekf.updates.vo_model``), from one ``Vector2`` variable ``C(0) = (s, psi)``
+shared by all VO factors.
 """
 
 from __future__ import annotations
@@ -52,6 +58,52 @@ def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
 def robust(cov: np.ndarray, huber_k: float) -> gtsam.noiseModel.Base:
     """Gaussian under a Huber kernel with threshold ``huber_k`` on the whitened residual (eq. 15)."""
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), gaussian(cov))
+
+
+def calibrated_vo_residual(
+    R_meas: np.ndarray, p_meas: np.ndarray, pose_i: gtsam.Pose3, pose_j: gtsam.Pose3, calib: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Error of a VO measurement (R_meas, p_meas) = (R_B1toB0, p_B1inB0) between poses i and j
+    under the calibration ``calib = (s, psi)``, in the tangent order of ``BetweenFactorPose3``
+    (to first order its error): ``[Log(R_meas^T R_i^T R_j), R_meas^T (A R_i^T (p_j - p_i) - p_meas)]``;
+    with its Jacobians w.r.t. the tangents of pose i, pose j (6x6 each) and calib (6x2)."""
+    R_i, R_j = pose_i.rotation().matrix(), pose_j.rotation().matrix()
+    s, psi = float(calib[0]), float(calib[1])
+    c, n = np.cos(psi), np.sin(psi)
+    Rz = np.array([[c, -n, 0.0], [n, c, 0.0], [0.0, 0.0, 1.0]])
+    A = (1.0 + s) * Rz
+    u = R_i.T @ (pose_j.translation() - pose_i.translation())
+    e_r = gtsam.Rot3.Logmap(gtsam.Rot3(R_meas.T @ R_i.T @ R_j))
+    Au = A @ u
+    e_t = R_meas.T @ (Au - p_meas)
+    Jl = gtsam.Rot3.LogmapDerivative(e_r)  # d Log(R Exp(d)) / dd at R = Exp(e_r)
+    H_i, H_j, H_c = np.zeros((6, 6)), np.zeros((6, 6)), np.zeros((6, 2))
+    H_i[:3, :3] = -Jl @ R_j.T @ R_i
+    H_j[:3, :3] = Jl
+    H_i[3:, :3] = R_meas.T @ A @ skew(u)  # R_i^T -> Exp(-dtheta) R_i^T
+    H_i[3:, 3:] = -R_meas.T @ A
+    H_j[3:, 3:] = R_meas.T @ A @ R_i.T @ R_j
+    H_c[3:, 0] = R_meas.T @ Rz @ u
+    H_c[3:, 1] = R_meas.T @ np.array([-Au[1], Au[0], 0.0])  # [e_z]x A u
+    return np.concatenate([e_r, e_t]), H_i, H_j, H_c
+
+
+def calibrated_vo_factor(
+    R_meas: np.ndarray, p_meas: np.ndarray, cov: np.ndarray, key_i: int, key_j: int, key_c: int
+) -> gtsam.CustomFactor:
+    """VO factor between poses ``key_i``, ``key_j`` with the calibration ``key_c`` (module doc)."""
+    R_meas, p_meas = np.asarray(R_meas, dtype=float), np.asarray(p_meas, dtype=float)
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        keys = this.keys()
+        e, H_i, H_j, H_c = calibrated_vo_residual(
+            R_meas, p_meas, values.atPose3(keys[0]), values.atPose3(keys[1]), values.atVector(keys[2])
+        )
+        if H is not None:
+            H[0], H[1], H[2] = H_i, H_j, H_c
+        return e
+
+    return gtsam.CustomFactor(gaussian(cov), [key_i, key_j, key_c], error)
 
 
 # ---------------------------------------------------------------- frames
