@@ -318,12 +318,24 @@ class GraphConfig(_Section):
     )
     vo_scale_sigma: float = Field(
         0.1, ge=0,
-        description="prior sigma of the VO translation scale error, one graph variable shared by every VO factor as "
-        "ekf.vo_scale_sigma (beyond the paper; 0 with vo_heading_sigma_deg 0: plain BetweenFactorPose3, the SLAM "
-        "baseline) [-]",
+        description="prior sigma of the VO translation scale error, as ekf.vo_scale_sigma, on the first keyframe's "
+        "VO calibration variable C(0) (beyond the paper; 0 with vo_heading_sigma_deg 0: plain BetweenFactorPose3, "
+        "the SLAM baseline) [-]",
     )
     vo_heading_sigma_deg: float = Field(
         5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, beside vo_scale_sigma [deg]"
+    )
+    vo_scale_random_walk: float = Field(
+        2e-4, gt=0,
+        description="random walk of the VO scale error between keyframes, one calibration variable C(k) per keyframe "
+        "[1/sqrt(s)] (chosen: a chain keeps iSAM2's updates local, as the IMU bias chain does; 8 seeds, graph alone / "
+        "relative / absolute: 2e-4 gives 1.12 / 0.82 / 0.130 m, 5e-5 the same, 1e-3 1.23 / 0.87 / 0.134 m, 5e-3 "
+        "1.98 / 1.18 / 0.152 m; 0.3 % over the paper's 244 s)",
+    )
+    vo_heading_random_walk_deg: float = Field(
+        0.005, gt=0,
+        description="random walk of the VO heading bias between keyframes [deg/sqrt(s)] (with vo_scale_random_walk; "
+        "0.08 deg over 244 s)",
     )
     imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(
@@ -339,8 +351,16 @@ class GraphConfig(_Section):
     )
     isam2_relinearize_threshold: float = Field(
         0.1, gt=0,
-        description="iSAM2 relinearises a variable whose delta exceeds this [rad or m] (GTSAM's default; with the "
-        "partial check, only cliques whose variables moved that much)",
+        description="iSAM2 relinearises a variable whose delta exceeds this [rad, m/s, bias units, VO calibration "
+        "units] (GTSAM's default; with the partial check, only cliques whose variables moved that much); positions "
+        "have their own threshold",
+    )
+    isam2_relinearize_threshold_position_m: float = Field(
+        0.5, gt=0,
+        description="the same for keyframe and landmark positions [m] (chosen: with the calibrated VO a better "
+        "calibration moves the whole trajectory by decimetres, and at 0.1 m iSAM2 relinearised and re-eliminated "
+        "all of it, p99 keyframe latency 30-45 ms on seed 0, against 2-10 ms at 0.5 m; 8 seeds at 0.1 / 0.3 / 0.5 m: "
+        "graph alone 1.02 / 1.12 / 1.12 m, relative 0.81 / 0.82 / 0.82 m, absolute 0.133 / 0.130 / 0.130 m)",
     )
     isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
     lm_max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iteration limit of the batch smoother [-]")

@@ -14,9 +14,11 @@ import numpy as np
 import pytest
 
 from mlla_graph import MllaError
-from mlla_graph.config import Config
+from mlla_graph.config import Config, ConfigError, config_from_dict
 from mlla_graph.estimators.graph import run_batch, run_online, smooth
-from mlla_graph.estimators.graph.online import online_pass, online_result
+from mlla_graph.estimators.graph import keys
+from mlla_graph.estimators.graph.keys import C
+from mlla_graph.estimators.graph.online import online_pass, online_result, relinearize_thresholds
 from mlla_graph.eval.metrics import compute_metrics, position_errors, truth_at
 from mlla_graph.types import PositionFix
 
@@ -109,6 +111,29 @@ def test_online_and_batch_agree_at_the_last_keyframe(with_fixes, mode):
     on = run_online(with_fixes, _cfg(), mode)
     rmse = lambda r: np.sqrt(np.mean(np.sum(position_errors(r, with_fixes.groundtruth) ** 2, axis=1)))
     assert rmse(ba) <= rmse(on) * 1.05
+
+
+def test_vo_calibration_converges_to_the_simulated_vo_biases(paper):
+    """The graph alone (IMU + VO) estimates the VO's 7 % scale error and 4.3 deg heading
+    bias (the scenario's vo.scale_error, vo.heading_error_deg). Measured: 0.068, 3.96 deg at
+    the last keyframe; without the calibration variables no C(k) exists."""
+    cfg = Config()
+    fp, solver = online_pass(replace(paper.dataset, frames=None), cfg, "off")
+    scale, heading = solver.vector(C(len(fp.keyframe_t) - 1))
+    assert scale == pytest.approx(cfg.vo.scale_error, abs=0.01)
+    assert np.degrees(heading) == pytest.approx(cfg.vo.heading_error_deg, abs=0.6)
+    assert solver.vector(C(0))[0] > 0.05  # smoothed back to the start
+    nocal = _cfg(vo_scale_sigma=0.0, vo_heading_sigma_deg=0.0)
+    _, plain = online_pass(replace(_head(paper.dataset, 10.0), frames=None), nocal, "off")
+    assert not plain.isam.calculateEstimate().exists(C(0))
+
+
+def test_vo_calibration_config_and_relinearisation_thresholds():
+    with pytest.raises(ConfigError, match="vo_scale_sigma and vo_heading_sigma_deg"):
+        config_from_dict({"graph": {"vo_scale_sigma": 0.1, "vo_heading_sigma_deg": 0.0}}, "test")
+    assert not _cfg(use_vo=False).graph.vo_calibrated and Config().graph.vo_calibrated
+    # One threshold vector per kind of key (iSAM2 looks every variable's letter up).
+    assert relinearize_thresholds(Config().graph).size() == len(keys.__all__)
 
 
 def test_external_fixes_anchor_the_graph(with_fixes, paper):

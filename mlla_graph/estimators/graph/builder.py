@@ -3,10 +3,12 @@
 Both modes run this pass; it adds exactly the same factors in the same order:
 
 * keyframe 0: priors on ``X(0)``, ``V(0)``, ``B(0)`` from the run's initial state and
-  sigmas (the attitude sigma, about G axes, turned into the Pose3 body tangent);
+  sigmas (the attitude sigma, about G axes, turned into the Pose3 body tangent), and with
+  the VO calibration (``GraphConfig.vo_calibrated``) on ``C(0) = 0``;
 * each later keyframe: a ``CombinedImuFactor`` from the previous one (IMU fed second
   order, ``factors.second_order_inputs``), visual odometry ending there
-  (``BetweenFactorPose3``), and the pending MLLA/external fixes once at least
+  (``BetweenFactorPose3``, or ``factors.calibrated_vo_factor`` on ``C(j)``, tied to
+  ``C(k)`` by the calibration's random walk), and the pending MLLA/external fixes once at least
   ``fix_batch_size`` of them have gathered (``FixBatcher``); initial values predicted
   from the previous keyframe's current estimate (never from ground truth);
 * after the last keyframe, the fixes still pending.
@@ -332,6 +334,10 @@ class Solver(Protocol):
         """9x9 joint marginal of X(k) (body tangent) and V(k) (G)."""
         ...
 
+    def vector(self, key: int) -> np.ndarray:
+        """Current estimate of a vector variable (the VO calibration ``C(k)``)."""
+        ...
+
 
 @dataclass
 class KeyframeRecord:
@@ -383,10 +389,11 @@ def _prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGr
 
 
 def _vo_factor(m, i: int, j: int, sigma_scale: float, calibrated: bool) -> gtsam.NonlinearFactor:
+    """VO from keyframe i to j; calibrated: with the calibration of keyframe j, ``C(j)``."""
     R_rel, p_rel = quat_to_matrix(m.q_B1toB0), np.asarray(m.p_B1inB0_m, dtype=float)
     cov = sigma_scale**2 * np.asarray(m.cov, dtype=float)
     if calibrated:
-        return F.calibrated_vo_factor(R_rel, p_rel, cov, X(i), X(j), C(0))
+        return F.calibrated_vo_factor(R_rel, p_rel, cov, X(i), X(j), C(j))
     return gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(gtsam.Rot3(R_rel), p_rel), F.gaussian(cov))
 
 
@@ -420,6 +427,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
     )
 
     schedule = keyframe_schedule(ds, cfg)
+    calib_rw_cov = np.diag(np.square([g.vo_scale_random_walk, math.radians(g.vo_heading_random_walk_deg)]))
     vo_by_t1: dict[float, list] = {}
     if g.use_vo and ds.vo:
         for m in ds.vo:
@@ -482,6 +490,9 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
         values.insert(X(j), pred.pose())
         values.insert(V(j), pred.velocity())
         values.insert(B(j), cur.bias)
+        if g.vo_calibrated:  # the calibration's random walk from keyframe k to j
+            values.insert(C(j), solver.vector(C(k)))
+            graph.add(gtsam.BetweenFactorVector(C(k), C(j), np.zeros(2), F.gaussian(calib_rw_cov * (t - cur.t_s))))
         for m in vo_by_t1.get(round(t, 6), []):
             i = keyframe_ids.get(round(m.t0_s, 6))
             if i is not None:

@@ -29,8 +29,8 @@ the attitude dependence is in the model, not in the covariance).
 Visual odometry: a ``BetweenFactorPose3`` between its keyframes, or, with the VO
 calibration on, ``calibrated_vo_factor``: the same error with the predicted translation
 ``A R_i^T (p_j - p_i)``, ``A = (1 + s) R_z(psi)`` (the EKF's odometer scale error s and
-heading bias psi, ``ekf.updates.vo_model``), from one ``Vector2`` variable ``C(0) = (s, psi)``
-shared by all VO factors.
+heading bias psi, ``ekf.updates.vo_model``), from the ``Vector2`` variable ``C(j) = (s, psi)``
+of the measurement's last keyframe j; the C(k) form a random-walk chain, as the IMU biases.
 """
 
 from __future__ import annotations

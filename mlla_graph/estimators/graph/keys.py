@@ -3,7 +3,7 @@
 Keyframe k has a pose ``X(k)`` (``Pose3``: R_BtoG, p_BinG), a velocity ``V(k)`` (v_BinG, in
 G) and an IMU bias ``B(k)`` (``imuBias.ConstantBias``: accelerometer, gyroscope). In the
 absolute mode's landmark form, map landmark ``id`` is a ``Point3`` ``L(id)`` (in G). With
-the VO calibration, ``C(0)`` is a ``Vector2`` (scale error, heading bias [rad]).
+the VO calibration, ``C(k)`` is a ``Vector2`` (the VO's scale error, heading bias [rad]).
 """
 
 from gtsam.symbol_shorthand import B, C, L, V, X

@@ -24,6 +24,16 @@ from mlla_graph.estimators.graph.keys import B, V, X
 log = logging.getLogger(__name__)
 
 
+def relinearize_thresholds(g: GraphConfig) -> gtsam.ISAM2ThresholdMap:
+    """Per variable kind (the key's letter, keys.py): positions at
+    ``isam2_relinearize_threshold_position_m``, everything else at ``isam2_relinearize_threshold``."""
+    th, th_p = g.isam2_relinearize_threshold, g.isam2_relinearize_threshold_position_m
+    out = gtsam.ISAM2ThresholdMap()
+    for letter, dims in (("x", [th] * 3 + [th_p] * 3), ("v", [th] * 3), ("b", [th] * 6), ("c", [th] * 2), ("l", [th_p] * 3)):
+        out.insert((letter, np.array(dims, dtype=float)))
+    return out
+
+
 class Isam2Solver:
     """The builder's solver protocol over ``gtsam.ISAM2``.
 
@@ -41,7 +51,7 @@ class Isam2Solver:
 
     def _make(self, factorization: str) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.g.isam2_relinearize_threshold)
+        params.setRelinearizeThreshold(relinearize_thresholds(self.g))
         params.relinearizeSkip = self.g.isam2_relinearize_skip
         params.enablePartialRelinearizationCheck = True
         params.setFactorization(factorization)
@@ -75,6 +85,9 @@ class Isam2Solver:
             np.asarray(isam.calculateEstimateVector(V(k)), dtype=float),
             isam.calculateEstimateConstantBias(B(k)),
         )
+
+    def vector(self, key: int) -> np.ndarray:
+        return np.asarray(self.isam.calculateEstimateVector(key), dtype=float)
 
     def cov_xv(self, k: int) -> np.ndarray:
         keys = gtsam.KeyVector([X(k), V(k)])
