@@ -126,7 +126,7 @@ ekf:  # Error-state EKF (paper §3.6.2).
 graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
-  mlla_rate_hz: 1.0  # most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings 0.2 s apart share their errors; 2 seeds, absolute mode with the VO calibration: 1 Hz 0.120 m RMSE at NEES 3.1, every frame 0.215 m at NEES 10, at half the speed)
+  mlla_rate_hz: 1.0  # most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings 0.2 s apart share their errors; 8 seeds, absolute mode: 1 Hz 0.130 m RMSE at NEES 2.2, every frame 0.166 m at NEES 5.2, at half the speed)
   fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
   huber_k: 1.345  # Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)
   absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)

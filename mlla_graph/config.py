@@ -293,8 +293,8 @@ class GraphConfig(_Section):
     mlla_rate_hz: float | None = Field(
         1.0, gt=0,
         description="most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings "
-        "0.2 s apart share their errors; 2 seeds, absolute mode with the VO calibration: 1 Hz 0.120 m RMSE at NEES "
-        "3.1, every frame 0.215 m at NEES 10, at half the speed)",
+        "0.2 s apart share their errors; 8 seeds, absolute mode: 1 Hz 0.130 m RMSE at NEES 2.2, every frame 0.166 m "
+        "at NEES 5.2, at half the speed)",
     )
     fix_batch_size: int = Field(
         5, ge=1,
