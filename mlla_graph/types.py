@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
@@ -211,3 +212,20 @@ class PositionFix:
     source: str = "external"
     landmark_id: int = -1
     p_LinB_m: np.ndarray | None = None
+
+
+class MatchRow(NamedTuple):
+    """One detection's outcome as a flat record (a line of an estimator's matches.csv)."""
+
+    t_s: float
+    index: int  # position in Frame.detections
+    cls: str  # LandmarkClass label
+    confidence: float
+    range_m: float  # raw stereo range
+    outcome: str  # "matched" or a RejectReason value
+    landmark_id: int  # matched map id, -1 when rejected
+    n_candidates: int
+    mahalanobis: float
+    likelihood_ratio: float
+    reprojection_px: float
+    true_id: int  # Detection.true_id (-1: false positive or unknown)

@@ -3,7 +3,9 @@ without MLLA, robustness to false detections, and the CLI."""
 
 from __future__ import annotations
 
+import csv
 import json
+from collections import Counter
 from dataclasses import replace
 
 import numpy as np
@@ -23,6 +25,7 @@ from mlla_graph.estimators.ekf.updates import (
 from mlla_graph.eval.metrics import position_errors, result_metrics
 from mlla_graph.eval.montecarlo import ESTIMATORS
 from mlla_graph.geometry import exp_so3, matrix_to_quat
+from mlla_graph.mlla import RejectReason
 from mlla_graph.sim.scenario import simulate
 from mlla_graph.types import PositionFix, VoMeasurement
 from tests.test_cli import mlla
@@ -220,6 +223,30 @@ def test_cli_ekf_writes_the_outputs(paper, tmp_path):
     assert traj.shape == (200, 8)
     cov = np.loadtxt(tmp_path / "out" / "covariance.csv", delimiter=",", skiprows=1)
     assert cov.shape == (200, 13)
+
+
+def test_cli_ekf_writes_the_match_log(paper, tmp_path):
+    """With MLLA, matches.csv holds every detection of each matched frame (1 Hz) with its
+    outcome; its counts are metrics.json's matcher counts. Without MLLA there is none."""
+    frames = paper.dataset.frames[:100]
+    run = write_dataset(replace(paper.dataset, frames=frames), tmp_path / "run")
+    res = mlla("ekf", str(run), "--out", str(tmp_path / "out"))
+    assert res.returncode == 0, res.stderr
+    with open(tmp_path / "out" / "matches.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    by_t = {round(f.t_s, 6): len(f.detections) for f in frames}
+    t_matched = sorted({round(float(r["t_s"]), 6) for r in rows})
+    assert 15 <= len(t_matched) <= 21 and np.all(np.diff(t_matched) >= 1.0 - 1e-6)
+    assert len(rows) == sum(by_t[t] for t in t_matched)
+    outcomes = Counter(r["outcome"] for r in rows)
+    assert outcomes == json.loads((tmp_path / "out" / "metrics.json").read_text())["matcher"]
+    assert set(outcomes) <= {"matched"} | {r.value for r in RejectReason} and outcomes["matched"] > 100
+    matched = [r for r in rows if r["outcome"] == "matched"]
+    assert all(int(r["landmark_id"]) >= 0 and float(r["likelihood_ratio"]) >= 3.0 for r in matched)
+    assert sum(r["landmark_id"] == r["true_id"] for r in matched) >= 0.95 * len(matched)
+    assert all(r["landmark_id"] == "-1" for r in rows if r["outcome"] != "matched")
+    off = mlla("ekf", str(run), "--out", str(tmp_path / "off"), "--mlla", "off")
+    assert off.returncode == 0 and not (tmp_path / "off" / "matches.csv").exists()
 
 
 def test_fixes_on_a_retired_landmark_are_refused():

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from mlla_graph.types import Trajectory
+from mlla_graph.types import MatchRow, Trajectory
 
 
 @dataclass(frozen=True)
@@ -41,5 +42,10 @@ class EstimatorResult:
     fixes: list[FixRecord] = field(default_factory=list)
     runtime_s: float = 0.0
     latency_ms: np.ndarray | None = None  # per-update latencies (online modes)
-    matches: dict[str, int] = field(default_factory=dict)  # matcher outcome counts
+    match_rows: list[MatchRow] = field(default_factory=list)  # every matched frame's detections
+
+    @property
+    def matches(self) -> dict[str, int]:
+        """Matcher outcome counts: "matched" or a reject reason -> detections."""
+        return dict(Counter(r.outcome for r in self.match_rows))
 

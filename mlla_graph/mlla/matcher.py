@@ -78,7 +78,7 @@ from mlla_graph.mlla.measurement import (
 from mlla_graph.mlla.pnp import PoseFix, solve_pose_pnp
 from mlla_graph.mlla.search_region import SearchRegion, search_region
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks, PositionFix
+from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks, MatchRow, PositionFix
 from mlla_graph.world.orbital_map import map_covariance
 
 # The second pass runs only when the refined horizontal covariance plus the map's has at
@@ -176,6 +176,17 @@ class FrameMatchResult:
     @property
     def matched(self) -> list[DetectionOutcome]:
         return self._columns.outcomes(self._columns.matched)
+
+    def rows(self) -> list[MatchRow]:
+        """Every outcome as a ``MatchRow``."""
+        return [
+            MatchRow(
+                self.t_s, o.index, o.detection.cls.label, o.detection.confidence, o.detection.range_m,
+                "matched" if o.matched else o.reason.value, o.landmark_id, o.n_candidates, o.mahalanobis,
+                o.likelihood_ratio, o.reprojection_px, o.detection.true_id,
+            )
+            for o in self.outcomes
+        ]
 
     def reason_counts(self) -> dict[str, int]:
         """Outcomes by reason: ``"matched"`` or a ``RejectReason`` value -> count, for the

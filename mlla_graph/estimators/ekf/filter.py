@@ -22,7 +22,7 @@ from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_st
 from mlla_graph.estimators.ekf.updates import update_landmark_fixes, update_pose_fix, update_position_fixes, update_vo
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
-from mlla_graph.types import Trajectory
+from mlla_graph.types import MatchRow, Trajectory
 
 _VO, _CLONE, _FIX, _FRAME = range(4)
 
@@ -64,7 +64,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     state = initial_state(ds.initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
     rec: list[Snapshot] = []  # the recorded estimates, in time order
     fix_log: list[FixRecord] = []
-    match_counts: dict[str, int] = {}
+    match_rows: list[MatchRow] = []
     ecfg = cfg.ekf
     # A frame is matched when at least 1 / mlla_rate_hz has passed since the last one
     # (a microsecond of slack for frame times on a float grid).
@@ -98,7 +98,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
             fix_log.append(FixRecord(t, "external", -1, -1, out.accepted, out.nis))
         elif kind == _FRAME:
             if match:
-                state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_counts)
+                state = _mlla_update(state, payload, matcher, ecfg, fix_log, match_rows)
                 t_matched = t
             rec.append(Snapshot.of(state))
     if pending:
@@ -112,7 +112,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     return EstimatorResult(
         trajectory=traj, cov_pos=_column(rec, "cov_pos"), cov_att=_column(rec, "cov_att"),
         bias_gyro=_column(rec, "bias_gyro"), bias_accel=_column(rec, "bias_accel"), fixes=fix_log, runtime_s=runtime,
-        matches=match_counts,
+        match_rows=match_rows,
     )
 
 
@@ -130,13 +130,12 @@ def _prune_landmarks(state: EkfState, ecfg) -> EkfState:
     return keep_landmarks(state, keep, retire=True)
 
 
-def _mlla_update(state, frame, matcher, ecfg, fix_log, match_counts) -> EkfState:
+def _mlla_update(state, frame, matcher, ecfg, fix_log, match_rows) -> EkfState:
     """Match the frame with the filter's own estimate and covariance, then update."""
     res = matcher.match_frame(
         frame, state.R_BtoG, state.p_BinG, state.P[IP, IP], P_att=state.P[TH, TH], P_att_pos=state.P[TH, IP]
     )
-    for key, n in res.reason_counts().items():
-        match_counts[key] = match_counts.get(key, 0) + n
+    match_rows.extend(res.rows())
     matched = res.matched
     if ecfg.map_error_states:
         state, outs = update_landmark_fixes(

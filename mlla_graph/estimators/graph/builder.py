@@ -56,7 +56,7 @@ from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
-from mlla_graph.types import Frame, PositionFix, Trajectory
+from mlla_graph.types import Frame, MatchRow, PositionFix, Trajectory
 
 log = logging.getLogger(__name__)
 
@@ -308,12 +308,12 @@ class MatcherAdapter:
         self._pos = {int(i): np.asarray(p, dtype=float) for i, p in zip(lm.id, lm.position_m)}
 
     def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos):
-        """(fixes with their map points, true ids, outcome counts)."""
+        """(fixes with their map points, true ids, every detection's MatchRow)."""
         res = self.matcher.match_frame(frame, R_BtoG, p_BinG, P_pos, P_att=P_att, P_att_pos=P_att_pos)
         matched = res.matched
         fixes = [o.fix for o in matched]
         p_maps = [self.map_point(f, R_BtoG) for f in fixes]
-        return fixes, p_maps, [o.detection.true_id for o in matched], res.reason_counts()
+        return fixes, p_maps, [o.detection.true_id for o in matched], res.rows()
 
     def map_point(self, fix: PositionFix, R_BtoG: np.ndarray) -> np.ndarray:
         """The map landmark of a fix: ``p_fix + R p_LinB`` (or the map entry of its id)."""
@@ -356,7 +356,7 @@ class ForwardPass:
     keyframe_t: list[float] = field(default_factory=list)
     records: list[KeyframeRecord] = field(default_factory=list)
     fixes: list[FixRecord] = field(default_factory=list)
-    matches: dict[str, int] = field(default_factory=dict)
+    match_rows: list[MatchRow] = field(default_factory=list)
     latency_ms: list[float] = field(default_factory=list)  # per keyframe: its factors, update, marginals
     update_ms: list[float] = field(default_factory=list)  # per keyframe: the solver update alone
     match_ms: list[float] = field(default_factory=list)  # per matched frame: the MLLA matcher call
@@ -569,10 +569,9 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             t_matched = t
             R, p, P_pos, P_att, P_att_pos = predicted()
             t_m = time.perf_counter()
-            fixes, p_maps, true_ids, counts = matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
+            fixes, p_maps, true_ids, rows = matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
             out.match_ms.append(1e3 * (time.perf_counter() - t_m))
-            for reason, n in counts.items():
-                out.matches[reason] = out.matches.get(reason, 0) + n
+            out.match_rows.extend(rows)
             if not fixes:
                 continue
             p_fix = np.array([f.p_BinG_m for f in fixes], dtype=float)
@@ -628,5 +627,5 @@ def result_from_states(
         fixes=list(fp.fixes),
         runtime_s=runtime_s,
         latency_ms=latency_ms,
-        matches=dict(fp.matches),
+        match_rows=list(fp.match_rows),
     )
