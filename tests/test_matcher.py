@@ -281,6 +281,18 @@ def test_every_detection_has_an_outcome(scenario):
                 assert o.reason is RejectReason.PARTIAL
 
 
+def test_rows_are_the_outcomes_flat(scenario):
+    """FrameMatchResult.rows (built from the columns, for matches.csv) says what the outcomes say."""
+    for res in match_from_truth(scenario, 0.5, None, seed=4)[:6]:
+        rows = res.rows()
+        assert len(rows) == len(res.outcomes)
+        for row, o in zip(rows, res.outcomes):
+            ref = (res.t_s, o.index, o.detection.cls.label, o.detection.confidence, o.detection.range_m,
+                   "matched" if o.matched else o.reason.value, o.landmark_id, o.n_candidates, o.mahalanobis,
+                   o.likelihood_ratio, o.reprojection_px, o.detection.true_id)
+            np.testing.assert_equal(tuple(row), ref)
+
+
 def test_independent_assignment_runs_and_reports(scenario):
     stats = match_statistics(match_from_truth(scenario, 0.01, None, seed=1, joint_assignment=False), scenario.landmarks_map.id)
     print(f"\nindependent assignment, true pose: recall {stats.recall:.4f} precision {stats.precision:.4f}")

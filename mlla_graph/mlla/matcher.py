@@ -56,6 +56,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property, partial
+from itertools import repeat
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
@@ -178,15 +179,8 @@ class FrameMatchResult:
         return self._columns.outcomes(self._columns.matched)
 
     def rows(self) -> list[MatchRow]:
-        """Every outcome as a ``MatchRow``."""
-        return [
-            MatchRow(
-                self.t_s, o.index, o.detection.cls.label, o.detection.confidence, o.detection.range_m,
-                "matched" if o.matched else o.reason.value, o.landmark_id, o.n_candidates, o.mahalanobis,
-                o.likelihood_ratio, o.reprojection_px, o.detection.true_id,
-            )
-            for o in self.outcomes
-        ]
+        """Every outcome as a ``MatchRow`` (from the columns, without building outcomes)."""
+        return self._columns.rows(self.t_s)
 
     def reason_counts(self) -> dict[str, int]:
         """Outcomes by reason: ``"matched"`` or a ``RejectReason`` value -> count, for the
@@ -230,6 +224,21 @@ class _OutcomeColumns:
             for i, o in zip(todo, built):
                 self._built[i] = o
         return [self._built[i] for i in index]
+
+
+    def rows(self, t_s: float) -> list[MatchRow]:
+        dets = self._detections
+        n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
+        return list(map(
+            MatchRow, repeat(t_s), range(len(dets)), [_LABELS[d.cls] for d in dets], [d.confidence for d in dets],
+            [d.range_m for d in dets], [_OUTCOMES[k + 1] for k in self.codes.tolist()], self._landmark_id.tolist(),
+            n_cand, maha, ratio, reproj, [d.true_id for d in dets],
+        ))
+
+
+# MatchRow labels: a class's, and an outcome's by reason code + 1 (0: matched).
+_LABELS = {c: c.label for c in LandmarkClass}
+_OUTCOMES = ["matched"] + [r.value for r in _REASONS]
 
 
 def _checked(a, shape: tuple[int, ...], name: str, covariance: bool = False) -> np.ndarray:
