@@ -22,12 +22,13 @@ RUN := runs/paper-seed0
 
 # The main job on the paper scenario: simulate, then the EKF without MLLA (IMU + VO with
 # the VO calibration states), the EKF with MLLA and the factor graph with MLLA (results
-# under $(RUN)-*/).
+# under $(RUN)-*/), and their figures against the ground truth ($(RUN)-figures/).
 run: $(STAMP)
 	$(VENV)/bin/mlla simulate --config configs/paper.yaml --seed 0 --out $(RUN) --force
 	$(VENV)/bin/mlla ekf $(RUN) --config configs/paper.yaml --mlla off --out $(RUN)-ekf-vins --force
 	$(VENV)/bin/mlla ekf $(RUN) --config configs/paper.yaml --mlla on --out $(RUN)-ekf-mlla --force
 	$(VENV)/bin/mlla online $(RUN) --config configs/paper.yaml --mlla absolute --out $(RUN)-graph-mlla --force
+	$(VENV)/bin/mlla plot $(RUN) $(RUN)-ekf-vins $(RUN)-ekf-mlla $(RUN)-graph-mlla --out $(RUN)-figures --force
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -74,10 +74,24 @@ def _cmd_smooth(args: argparse.Namespace) -> None:
     _run_estimator(args, lambda ds, cfg: run_batch(ds, cfg, args.mlla))
 
 
+def _cmd_plot(args: argparse.Namespace) -> None:
+    from pathlib import Path
+
+    from mlla_graph import data_error
+    from mlla_graph.data.tum import read_tum
+    from mlla_graph.eval.plots import plot_estimates, read_estimate
+
+    gt_path = Path(args.dataset) / "groundtruth.tum"
+    if not gt_path.exists():
+        raise data_error(gt_path, "missing: the figures compare the estimates with the run's ground truth")
+    paths = plot_estimates(read_tum(gt_path), [read_estimate(d) for d in args.estimates], args.out, force=args.force)
+    print(f"figures written to {args.out}: {', '.join(p.name for p in paths)}")
+
+
 def _estimator_parser(sub, name: str, help_text: str, mlla_choices: list[str], default: str):
     p = sub.add_parser(name, help=help_text)
     p.add_argument("dataset", help="run directory (see docs/dataset.md)")
-    p.add_argument("--out", required=True, help="output directory: trajectory.tum, covariance.csv, metrics.json")
+    p.add_argument("--out", required=True, help="output directory: trajectory.tum, covariance.csv, metrics.json, matches.csv")
     p.add_argument("--mlla", choices=mlla_choices, default=default, help=f"MLLA fixes (default {default})")
     p.add_argument("--config", help="YAML config file (default: the paper values)")
     p.add_argument("--force", action="store_true", help="replace an existing output directory")
@@ -110,6 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
     online.set_defaults(func=_cmd_online)
     smooth = _estimator_parser(sub, "smooth", "GTSAM factor graph, batch smoother over the whole traverse", graph_modes, "absolute")
     smooth.set_defaults(func=_cmd_smooth)
+
+    plot = sub.add_parser("plot", help="figures of estimator outputs against the run's ground truth")
+    plot.add_argument("dataset", help="run directory with groundtruth.tum")
+    plot.add_argument("estimates", nargs="+", help="estimator output directories (from ekf / online / smooth)")
+    plot.add_argument("--out", required=True, help="directory to write: trajectory.png, position_error.png, nees.png")
+    plot.add_argument("--force", action="store_true", help="replace an existing output directory")
+    plot.set_defaults(func=_cmd_plot)
 
     info = sub.add_parser("info", help="validate a run directory and print its summary")
     info.add_argument("dataset", help="run directory")
