@@ -69,7 +69,11 @@ stereo:  # Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py).
   min_range_m: 1.6  # nearest usable stereo range [m] (paper §3.1.1)
   max_range_m: 150.0  # farthest usable stereo range [m] (paper §3.1.1)
   bearing_cone_deg: 1.0  # full angle of the bearing uncertainty cone, 3-sigma [deg] (paper eq. 8)
-detector:  # Detector error injection on the semantic camera (omission, commission, confusion).
+detector:  # The detector: the semantic camera with error injection, or YOLO26n on rendered images.
+  source: semantic  # 'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark
+  yolo_weights: null  # YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)
+  yolo_confidence: 0.25  # smallest YOLO confidence kept [-] (ultralytics' default)
+  truth_iou: 0.5  # a YOLO box names the true landmark of the semantic box it overlaps best at this IoU or more (evaluation only) [-]
   omission_rate: 0.0  # probability a visible landmark is missed [-]
   commission_rate: 0.0  # false positives per frame, Poisson mean [-]
   class_confusion: 0.0  # probability a detection gets a wrong class [-]
@@ -77,6 +81,21 @@ detector:  # Detector error injection on the semantic camera (omission, commissi
   bbox_noise_px: 0.5  # sigma of each box edge [px]
   min_box_px: 3.0  # boxes narrower than this are not detected [px]
   min_crater_view_elevation_deg: 0.5  # a crater is seen only above this elevation of the line of sight over its rim plane [deg]
+render:  # Rendered camera images for the image detector (mlla_graph/sim/render.py).
+  sun_elevation_deg: 7.5  # solar elevation [deg] (paper §3.1: a high-latitude site)
+  sun_azimuth_deg: 135.0  # solar azimuth, clockwise from north [deg] (chosen: the paper fixes it but does not give it)
+  albedo: 0.12  # mean normal albedo of the regolith [-] (lunar maria ~0.07-0.12)
+  albedo_variation: 0.15  # relative RMS of the albedo texture [-]
+  albedo_corr_length_m: 1.0  # correlation length of the albedo texture [m]
+  shade_spacing_m: 0.25  # spacing of the shading raster (normals, shadows, albedo) [m]
+  shadow_step_m: 0.5  # step of the march towards the sun for terrain shadows [m]
+  shadow_length_m: 60.0  # longest terrain shadow looked for [m] (8 m of relief at 7.5 deg)
+  min_distance_m: 0.5  # first step of the terrain march from the camera [m]
+  max_distance_m: 160.0  # last step of the terrain march [m] (beyond the 150 m stereo range)
+  step_growth: 0.01  # relative growth of the terrain march steps [-] (1 % of the distance)
+  margin_px: 200  # border of the virtual level camera's image, for roll and pitch up to ~20 deg [px]
+  exposure: 9.0  # radiance to 8-bit scale [-] (chosen: level ground in sunlight 70-200 DN from near to far)
+  noise_dn: 2.0  # sensor noise sigma [DN]
 vo:  # Simulated visual odometry standing in for the VINS/SLAM front end.
   keyframe_interval_s: 1.0  # time between visual-odometry keyframes [s]
   trans_sigma_per_m: 0.02  # translation sigma per axis per metre travelled [-] (calibrated later)

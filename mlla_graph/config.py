@@ -161,8 +161,38 @@ class StereoConfig(_Section):
         return self
 
 
+class RenderConfig(_Section):
+    """Rendered camera images for the image detector (mlla_graph/sim/render.py)."""
+    sun_elevation_deg: float = Field(7.5, gt=0, lt=90, description="solar elevation [deg] (paper §3.1: a high-latitude site)")
+    sun_azimuth_deg: float = Field(
+        135.0, ge=0, lt=360, description="solar azimuth, clockwise from north [deg] (chosen: the paper fixes it but does not give it)"
+    )
+    albedo: float = Field(0.12, gt=0, le=1, description="mean normal albedo of the regolith [-] (lunar maria ~0.07-0.12)")
+    albedo_variation: float = Field(0.15, ge=0, description="relative RMS of the albedo texture [-]")
+    albedo_corr_length_m: float = Field(1.0, gt=0, description="correlation length of the albedo texture [m]")
+    shade_spacing_m: float = Field(0.25, gt=0, description="spacing of the shading raster (normals, shadows, albedo) [m]")
+    shadow_step_m: float = Field(0.5, gt=0, description="step of the march towards the sun for terrain shadows [m]")
+    shadow_length_m: float = Field(60.0, gt=0, description="longest terrain shadow looked for [m] (8 m of relief at 7.5 deg)")
+    min_distance_m: float = Field(0.5, gt=0, description="first step of the terrain march from the camera [m]")
+    max_distance_m: float = Field(160.0, gt=0, description="last step of the terrain march [m] (beyond the 150 m stereo range)")
+    step_growth: float = Field(0.01, gt=0, description="relative growth of the terrain march steps [-] (1 % of the distance)")
+    margin_px: int = Field(200, ge=0, description="border of the virtual level camera's image, for roll and pitch up to ~20 deg [px]")
+    exposure: float = Field(9.0, gt=0, description="radiance to 8-bit scale [-] (chosen: level ground in sunlight 70-200 DN from near to far)")
+    noise_dn: float = Field(2.0, ge=0, description="sensor noise sigma [DN]")
+
+
 class DetectorConfig(_Section):
-    """Detector error injection on the semantic camera (omission, commission, confusion)."""
+    """The detector: the semantic camera with error injection, or YOLO26n on rendered images."""
+    source: Literal["semantic", "yolo"] = Field(
+        "semantic",
+        description="'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames "
+        "rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark",
+    )
+    yolo_weights: str | None = Field(None, description="YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)")
+    yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")
+    truth_iou: float = Field(
+        0.5, gt=0, le=1, description="a YOLO box names the true landmark of the semantic box it overlaps best at this IoU or more (evaluation only) [-]"
+    )
     omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
     commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")
     class_confusion: float = Field(0.0, ge=0, le=1, description="probability a detection gets a wrong class [-]")
@@ -393,6 +423,7 @@ class Config(_Section):
     camera: CameraConfig = CameraConfig()
     stereo: StereoConfig = StereoConfig()
     detector: DetectorConfig = DetectorConfig()
+    render: RenderConfig = RenderConfig()
     vo: VoConfig = VoConfig()
     initial: InitialConfig = InitialConfig()
     mlla: MllaConfig = MllaConfig()

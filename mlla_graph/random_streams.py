@@ -19,6 +19,7 @@ STREAMS = (
     "detector",
     "vo",
     "initial",
+    "render",
 )
 
 

@@ -52,6 +52,10 @@ def simulate(cfg: Config, seed: int) -> Simulation:
     frames = simulate_frames(
         scene, t_frames, R_BtoG, truth.p_BinG_m, camera, stereo, cfg.detector, rngs["stereo"], rngs["detector"]
     )
+    if cfg.detector.source == "yolo":
+        from mlla_graph.detect.images import detect_rendered  # torch and ultralytics only for this source
+
+        frames = detect_rendered(scene, frames, R_BtoG, truth.p_BinG_m, camera, stereo, cfg, rngs["render"], rngs["stereo"])
     vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, cfg.vo), cfg.vo, rngs["vo"])
 
     x0 = motion.nav_state(motion.t_start)

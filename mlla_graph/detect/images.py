@@ -1,0 +1,62 @@
+"""Detections from rendered images: each frame rendered (``sim.render``) at its true pose
+and run through the YOLO detector (``detect.yolo``); for evaluation, each YOLO box takes the
+true landmark id of the semantic-camera box it overlaps best, at ``truth_iou`` or more
+(one semantic box names at most one YOLO box; -1 otherwise)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from mlla_graph.camera import PinholeCamera
+from mlla_graph.config import Config
+from mlla_graph.detect.yolo import WEIGHTS, YoloDetector
+from mlla_graph.sim.render import Renderer
+from mlla_graph.stereo import StereoModel
+from mlla_graph.types import Frame
+from mlla_graph.world.scene import Scene
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of boxes a (n, 4) against b (m, 4), (x0, y0, x1, y1) [px]: (n, m)."""
+    a, b = np.asarray(a, float).reshape(-1, 4), np.asarray(b, float).reshape(-1, 4)
+    w = np.clip(np.minimum(a[:, None, 2], b[None, :, 2]) - np.maximum(a[:, None, 0], b[None, :, 0]), 0, None)
+    h = np.clip(np.minimum(a[:, None, 3], b[None, :, 3]) - np.maximum(a[:, None, 1], b[None, :, 1]), 0, None)
+    inter = w * h
+    area = lambda x: (x[:, 2] - x[:, 0]) * (x[:, 3] - x[:, 1])  # noqa: E731
+    union = area(a)[:, None] + area(b)[None, :] - inter
+    return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
+def with_true_ids(detected: Frame, semantic: Frame, min_iou: float) -> Frame:
+    """``detected`` with true ids from ``semantic`` (module doc), best overlaps first."""
+    truth = [d for d in semantic.detections if d.true_id >= 0]
+    if not detected.detections or not truth:
+        return detected
+    iou = box_iou([d.bbox_px for d in detected.detections], [d.bbox_px for d in truth])
+    ids = np.full(len(detected.detections), -1)
+    taken = np.zeros(len(truth), dtype=bool)
+    for flat in np.argsort(-iou, axis=None):
+        i, j = divmod(int(flat), len(truth))
+        if iou[i, j] < min_iou:
+            break
+        if ids[i] < 0 and not taken[j]:
+            ids[i], taken[j] = truth[j].true_id, True
+    return replace(detected, detections=tuple(replace(d, true_id=int(t)) for d, t in zip(detected.detections, ids)))
+
+
+def detect_rendered(
+    scene: Scene, semantic: list[Frame], R_BtoG: np.ndarray, p_BinG: np.ndarray, camera: PinholeCamera,
+    stereo: StereoModel, cfg: Config, rng_render: np.random.Generator, rng_stereo: np.random.Generator,
+) -> list[Frame]:
+    """One YOLO frame per semantic frame, at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
+    d = cfg.detector
+    renderer = Renderer(scene, camera, cfg.render, rng_render)
+    detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence)
+    out = []
+    for sem, R, p in zip(semantic, R_BtoG, p_BinG):
+        img = renderer.render(R, p, rng_render)
+        out.append(with_true_ids(detector.detect(sem.t_s, img.image, img.depth_m, rng_stereo), sem, d.truth_iou))
+    return out

@@ -1,0 +1,85 @@
+"""The YOLO26n image detector (paper §3.1, via ultralytics): the only module that imports
+ultralytics.
+
+``YoloDetector.detect`` turns a rendered (or real) image and its stereo depth into a
+``Frame``: each box keeps its class and confidence, gets the stereo range of its centre
+(the depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``, measured
+through the disparity noise of ``StereoModel.measure_depth`` and scaled to the range along
+the bearing, as the semantic camera does) and the size ``w r / f``; a box touching the
+image border is partial. ``true_id`` is -1: an image detector does not know the landmark.
+
+Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
+its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
+``YOLO_OFFLINE``; the weights ship in the package (``scripts/train_detector.py`` makes them).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from mlla_graph import MllaError
+from mlla_graph.camera import PinholeCamera
+from mlla_graph.stereo import StereoModel
+from mlla_graph.types import Detection, Frame, LandmarkClass
+
+WEIGHTS = Path(__file__).resolve().parent / "weights" / "yolo26n_lunar.pt"
+
+
+def offline_ultralytics(settings_dir: str | Path) -> None:
+    """Make ultralytics work without network: settings (and its font) in ``settings_dir``,
+    unless YOLO_CONFIG_DIR is already set."""
+    settings = Path(os.environ.setdefault("YOLO_CONFIG_DIR", str(settings_dir)))
+    settings.mkdir(parents=True, exist_ok=True)
+    font = settings / "Arial.ttf"
+    if not font.exists():
+        import matplotlib
+
+        shutil.copyfile(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf", font)
+    os.environ["YOLO_OFFLINE"] = "1"
+
+
+class YoloDetector:
+    """Boxes, classes and confidences from ``weights`` (YOLO format), at ``conf`` and above."""
+
+    def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
+                 settings_dir: str | Path | None = None):
+        weights = Path(weights)
+        if not weights.is_file():
+            raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
+        offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
+        from ultralytics import YOLO
+
+        self.model = YOLO(str(weights))
+        self.camera, self.stereo, self.conf = camera, stereo, conf
+
+    def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator) -> Frame:
+        """Detections of one grey (H, W) uint8 image with its depth map [m] (NaN: none)."""
+        cam = self.camera
+        if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
+            raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
+        res = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=max(image.shape), conf=self.conf,
+                                 device="cpu", verbose=False)[0]
+        box = res.boxes.xyxy.cpu().numpy().astype(float).reshape(-1, 4)
+        cls = res.boxes.cls.cpu().numpy().astype(int)
+        conf = res.boxes.conf.cpu().numpy().astype(float)
+        centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
+        iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
+        iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)
+        depth = depth_m[iv, iu].astype(float)
+        v = cam.bearing_C(centre) if len(box) else np.zeros((0, 3))
+        ok = np.isfinite(depth) & (depth > 0)
+        measured = np.full(len(box), np.nan)
+        measured[ok] = self.stereo.measure_depth(depth[ok], rng)
+        rng_m = measured / np.where(len(v), v[:, 2], 1.0) if len(box) else measured
+        partial = cam.touches_border(box) if len(box) else np.zeros(0, dtype=bool)
+        dets = [
+            Detection(cls=LandmarkClass(int(c)), bbox_px=tuple(b), confidence=float(p), range_m=float(r),
+                      size_m=float((b[2] - b[0]) * r / cam.focal_px), partial=bool(pa), true_id=-1)
+            for c, b, p, r, pa in zip(cls, box.tolist(), conf, rng_m, partial)
+            if np.isfinite(r)
+        ]
+        return Frame(t_s=float(t_s), detections=tuple(dets))
