@@ -1,4 +1,5 @@
-"""Benchmark: wall time and peak memory to simulate the paper traverse, and to write it.
+"""Benchmark: wall time and peak memory to simulate the paper traverse, and to write it;
+the time to render its camera images (the image detector's input).
 
     .venv/bin/python scripts/bench_sim.py [--config C] [--seed S] [--repeat N]
 
@@ -19,9 +20,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import machine_line, replace_section  # noqa: E402
 
+import numpy as np  # noqa: E402
+
 from mlla_graph.config import load_config  # noqa: E402
 from mlla_graph.data.dataset import write_dataset  # noqa: E402
 from mlla_graph.data.summary import summarize  # noqa: E402
+from mlla_graph.geometry import quat_to_matrix  # noqa: E402
+from mlla_graph.sim.render import Renderer  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
 
 
@@ -48,7 +53,17 @@ def main() -> None:
     peak_mb = tracemalloc.get_traced_memory()[1] / 1e6
     tracemalloc.stop()
 
-    s = summarize(sim.dataset)
+    ds = sim.dataset
+    t0 = time.perf_counter()
+    renderer = Renderer(sim.scene, ds.camera, cfg.render, np.random.default_rng(0))
+    t_raster = time.perf_counter() - t0
+    frame_s = []
+    for k in np.linspace(0, len(ds.groundtruth) - 1, 10).astype(int):
+        t0 = time.perf_counter()
+        renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[k]), ds.groundtruth.p_BinG_m[k], np.random.default_rng(k))
+        frame_s.append(time.perf_counter() - t0)
+
+    s = summarize(ds)
     table = "\n".join(
         [
             "| quantity | value |",
@@ -60,6 +75,8 @@ def main() -> None:
             f"| traverse | {s.path_length_m:.1f} m in {s.duration_s:.1f} s, {s.imu_samples} IMU samples |",
             f"| landmarks | {s.true_craters} craters, {s.true_rocks} rocks; map {s.map_craters} + {s.map_rocks} |",
             f"| frames | {s.frames}, {s.detections_per_frame:.1f} detections/frame ({s.full_view_detections_per_frame:.1f} full view) |",
+            f"| render: shading raster of the scene | {t_raster:.1f} s |",
+            f"| render: one {ds.camera.width_px} x {ds.camera.height_px} frame, median of 10 along the traverse | {np.median(frame_s):.2f} s |",
             "| target | simulate < 10 s |",
         ]
     )

@@ -53,8 +53,8 @@ def detect_rendered(
 ) -> list[Frame]:
     """One YOLO frame per semantic frame, at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
     d = cfg.detector
-    renderer = Renderer(scene, camera, cfg.render, rng_render)
     detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence)
+    renderer = Renderer(scene, camera, cfg.render, rng_render)
     out = []
     for sem, R, p in zip(semantic, R_BtoG, p_BinG):
         img = renderer.render(R, p, rng_render)

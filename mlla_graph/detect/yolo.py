@@ -43,7 +43,8 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
 
 
 class YoloDetector:
-    """Boxes, classes and confidences from ``weights`` (YOLO format), at ``conf`` and above."""
+    """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
+    names are the ``LandmarkClass`` labels), at ``conf`` and above."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
                  settings_dir: str | Path | None = None):
@@ -54,6 +55,11 @@ class YoloDetector:
         from ultralytics import YOLO
 
         self.model = YOLO(str(weights))
+        labels = {c.label: c for c in LandmarkClass}
+        names = dict(self.model.names)
+        if sorted(names.values()) != sorted(labels):
+            raise MllaError(f"{weights}: the model's classes {sorted(names.values())} are not {sorted(labels)}")
+        self._cls = np.array([int(labels[names[k]]) for k in sorted(names)])  # model class index -> LandmarkClass
         self.camera, self.stereo, self.conf = camera, stereo, conf
 
     def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator) -> Frame:
@@ -64,7 +70,7 @@ class YoloDetector:
         res = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=max(image.shape), conf=self.conf,
                                  device="cpu", verbose=False)[0]
         box = res.boxes.xyxy.cpu().numpy().astype(float).reshape(-1, 4)
-        cls = res.boxes.cls.cpu().numpy().astype(int)
+        cls = self._cls[res.boxes.cls.cpu().numpy().astype(int)]
         conf = res.boxes.conf.cpu().numpy().astype(float)
         centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
         iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
@@ -74,7 +80,7 @@ class YoloDetector:
         ok = np.isfinite(depth) & (depth > 0)
         measured = np.full(len(box), np.nan)
         measured[ok] = self.stereo.measure_depth(depth[ok], rng)
-        rng_m = measured / np.where(len(v), v[:, 2], 1.0) if len(box) else measured
+        rng_m = measured / v[:, 2] if len(box) else measured
         partial = cam.touches_border(box) if len(box) else np.zeros(0, dtype=bool)
         dets = [
             Detection(cls=LandmarkClass(int(c)), bbox_px=tuple(b), confidence=float(p), range_m=float(r),

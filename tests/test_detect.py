@@ -1,0 +1,92 @@
+"""The YOLO detector's plumbing (detect/yolo.py, detect/images.py): weights checks, boxes
+turned into Detections with stereo range and size, and the render + detect pipeline inside
+``simulate``. An untrained 3-class YOLO26n (saved here) stands in for trained weights: it
+proposes boxes at a tiny confidence, which is all the plumbing needs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mlla_graph import MllaError
+from mlla_graph.config import Config, config_from_dict
+from mlla_graph.geometry import quat_to_matrix
+from mlla_graph.sim.render import Renderer
+from mlla_graph.sim.scenario import simulate
+from mlla_graph.stereo import StereoModel
+from mlla_graph.types import LandmarkClass
+
+
+def _untrained(path, names):
+    import torch
+    from ultralytics.nn.tasks import DetectionModel
+
+    model = DetectionModel("yolo26n.yaml", nc=len(names), verbose=False)
+    model.names = dict(enumerate(names))
+    torch.save({"model": model.half(), "train_args": {}}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    return _untrained(tmp_path_factory.mktemp("yolo") / "untrained.pt", [c.label for c in LandmarkClass])
+
+
+def test_weights_are_checked(paper, tmp_path):
+    from mlla_graph.detect.yolo import YoloDetector
+
+    cam, stereo = paper.dataset.camera, paper.dataset.stereo
+    with pytest.raises(MllaError, match="no detector weights"):
+        YoloDetector(cam, stereo, tmp_path / "none.pt")
+    with pytest.raises(MllaError, match="classes"):
+        YoloDetector(cam, stereo, _untrained(tmp_path / "coco.pt", ["person", "car", "dog"]))
+
+
+def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
+    from mlla_graph.detect.yolo import YoloDetector
+
+    ds = paper.dataset
+    exact = StereoModel(**{**ds.stereo.__dict__, "disparity_sigma_px": 0.0})
+    det = YoloDetector(ds.camera, exact, weights, conf=0.001)
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100], np.random.default_rng(2))
+    frame = det.detect(12.5, img.image, img.depth_m, np.random.default_rng(0))
+    assert frame.t_s == 12.5 and len(frame.detections) > 10
+    cam = ds.camera
+    for d in frame.detections:
+        u0, v0, u1, v1 = d.bbox_px
+        assert 0 <= u0 < u1 <= cam.width_px and 0 <= v0 < v1 <= cam.height_px
+        assert d.confidence >= 0.001 and d.true_id == -1 and isinstance(d.cls, LandmarkClass)
+        c = cam.box_centre_px(np.array([d.bbox_px]))[0]
+        depth = img.depth_m[min(int(c[1]), cam.height_px - 1), min(int(c[0]), cam.width_px - 1)]
+        assert d.range_m == pytest.approx(depth / cam.bearing_C(c[None])[0, 2], rel=1e-5)  # no disparity noise
+        assert d.size_m == pytest.approx((u1 - u0) * d.range_m / cam.focal_px)
+        assert d.partial == bool(cam.touches_border(np.array([d.bbox_px]))[0])
+    with pytest.raises(ValueError, match="image and depth"):
+        det.detect(0.0, img.image[:10], img.depth_m, np.random.default_rng(0))
+
+
+def test_simulate_with_the_yolo_source(weights):
+    """A 12 m traverse at 1 Hz: every frame rendered and detected; true ids only where a box
+    overlaps a semantic box; the semantic source of the same seed is untouched by it."""
+    data = {"trajectory": {"length_m": 12.0}, "camera": {"frame_rate_hz": 1.0},
+            "detector": {"source": "yolo", "yolo_weights": str(weights), "yolo_confidence": 0.001}}
+    cfg = config_from_dict(data, "test")
+    yolo = simulate(cfg, 3).dataset
+    data["detector"] = {"source": "semantic"}
+    semantic = simulate(config_from_dict(data, "test"), 3).dataset
+    assert len(yolo.frames) == len(semantic.frames) >= 10
+    assert [f.t_s for f in yolo.frames] == [f.t_s for f in semantic.frames]
+    assert sum(len(f.detections) for f in yolo.frames) > 10 * len(yolo.frames)
+    np.testing.assert_array_equal(yolo.imu.accel_mps2, semantic.imu.accel_mps2)
+    ids = {d.true_id for f in semantic.frames for d in f.detections}
+    assert {d.true_id for f in yolo.frames for d in f.detections} <= ids | {-1}
+
+
+def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
+    from tests.test_cli import assert_one_line_error, mlla
+
+    cfg = tmp_path / "yolo.yaml"
+    cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {tmp_path / 'missing.pt'}\n")
+    assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "no detector weights")
+    assert not (tmp_path / "run").exists()
