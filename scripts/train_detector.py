@@ -2,7 +2,7 @@
 (``yolo26n.yaml``: no pretrained weights can be downloaded), and ship its weights.
 
     .venv/bin/python scripts/train_detector.py [--train-seeds 1 2 3 4 5] [--val-seeds 6]
-        [--every 30] [--epochs 30] [--imgsz 512] [--batch 8] [--device cpu] [--work DIR]
+        [--every 30] [--epochs 30] [--imgsz 512] [--batch 8] [--device cpu] [--tile PX] [--work DIR]
 
 Renders every ``every``-th frame of each seed's paper traverse with its semantic-camera
 labels (``mlla_graph.detect.training``), trains on ``device`` ("cpu", or a CUDA index such
@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--imgsz", type=int, default=512)
     ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--tile", type=int, default=None, help="train on square tiles of this size [px] at full resolution")
     ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
     ap.add_argument("--work", help="work directory (default: a temporary one)")
     args = ap.parse_args()
@@ -47,7 +48,8 @@ def main() -> None:
     from ultralytics import YOLO
 
     t0 = time.perf_counter()
-    counts = write_training_set(Config(), {"train": args.train_seeds, "val": args.val_seeds}, args.every, work / "data")
+    counts = write_training_set(Config(), {"train": args.train_seeds, "val": args.val_seeds}, args.every, work / "data",
+                                tile_px=args.tile)
     t_data = time.perf_counter() - t0
     model = YOLO("yolo26n.yaml")
     t1 = time.perf_counter()
@@ -65,7 +67,7 @@ def main() -> None:
     per_class = " / ".join(f"{metrics.box.ap50[i]:.3f}" for i in range(len(metrics.box.ap50)))
     cmd = (f"python scripts/train_detector.py --train-seeds {' '.join(map(str, args.train_seeds))} --val-seeds "
            f"{' '.join(map(str, args.val_seeds))} --every {args.every} --epochs {args.epochs} --imgsz {args.imgsz} --batch "
-           f"{args.batch} --device {args.device}")
+           f"{args.batch} --device {args.device}" + (f" --tile {args.tile}" if args.tile else ""))
     body = (
         f"Command: `{cmd}`  \nMachine: {machine_line()}, training on {args.device}. Training images "
         f"{counts['train']}, validation {counts['val']} (rendered {t_data:.0f} s); training {t_train / 60:.1f} min; "

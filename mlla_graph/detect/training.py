@@ -29,24 +29,46 @@ from mlla_graph.sim.scenario import simulate
 from mlla_graph.types import Frame, LandmarkClass
 
 
+def label_boxes(frame: Frame, min_width_px: float, min_height_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Classes (n,) and boxes (n, 4) [px] of a semantic-camera frame's labels (module doc)."""
+    keep = [d for d in frame.detections
+            if d.true_id >= 0 and d.bbox_px[2] - d.bbox_px[0] >= min_width_px and d.bbox_px[3] - d.bbox_px[1] >= min_height_px]
+    return np.array([int(d.cls) for d in keep], dtype=int), np.array([d.bbox_px for d in keep], dtype=float).reshape(-1, 4)
+
+
+def _lines(cls: np.ndarray, box: np.ndarray, w: float, h: float) -> list[str]:
+    return [f"{c} {0.5 * (b[0] + b[2]) / w:.6f} {0.5 * (b[1] + b[3]) / h:.6f} {(b[2] - b[0]) / w:.6f} {(b[3] - b[1]) / h:.6f}"
+            for c, b in zip(cls.tolist(), box)]
+
+
 def yolo_labels(frame: Frame, camera: PinholeCamera, min_width_px: float, min_height_px: float) -> list[str]:
     """The label lines of a semantic-camera frame (module doc)."""
-    w, h = float(camera.width_px), float(camera.height_px)
-    lines = []
-    for d in frame.detections:
-        u0, v0, u1, v1 = d.bbox_px
-        if d.true_id < 0 or u1 - u0 < min_width_px or v1 - v0 < min_height_px:
-            continue
-        lines.append(f"{int(d.cls)} {0.5 * (u0 + u1) / w:.6f} {0.5 * (v0 + v1) / h:.6f} {(u1 - u0) / w:.6f} {(v1 - v0) / h:.6f}")
-    return lines
+    return _lines(*label_boxes(frame, min_width_px, min_height_px), float(camera.width_px), float(camera.height_px))
+
+
+def tiles(image: np.ndarray, cls: np.ndarray, box: np.ndarray, size: int, min_inside: float = 0.6):
+    """Square ``size`` tiles of an image at its own resolution, overlapping by a quarter,
+    with the boxes that lie at least ``min_inside`` of their area in them (clipped); tiles
+    without a box are left out. Yields (tile, label lines)."""
+    H, W = image.shape
+    step = max(1, (3 * size) // 4)
+    for y0 in sorted({*range(0, max(H - size, 0) + 1, step), max(H - size, 0)}):
+        for x0 in sorted({*range(0, max(W - size, 0) + 1, step), max(W - size, 0)}):
+            clipped = np.column_stack([np.clip(box[:, 0] - x0, 0, size), np.clip(box[:, 1] - y0, 0, size),
+                                       np.clip(box[:, 2] - x0, 0, size), np.clip(box[:, 3] - y0, 0, size)])
+            area = lambda b: (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])  # noqa: E731
+            inside = area(clipped) >= min_inside * area(box)
+            if inside.any():
+                yield image[y0:y0 + size, x0:x0 + size], _lines(cls[inside], clipped[inside], size, size)
 
 
 def write_training_set(
     cfg: Config, seeds: dict[str, Iterable[int]], every: int, out: str | Path,
-    min_width_px: float = 6.0, min_height_px: float = 3.0,
+    min_width_px: float = 6.0, min_height_px: float = 3.0, tile_px: int | None = None,
 ) -> dict[str, int]:
     """Render every ``every``-th frame of each seed's simulated traverse into split
-    ``seeds`` keys ("train", "val") under ``out``; returns the images per split."""
+    ``seeds`` keys ("train", "val") under ``out``; with ``tile_px``, the training split holds
+    tiles of that size (``tiles``) instead of whole frames. Returns the images per split."""
     out = Path(out)
     counts = {}
     for split, split_seeds in seeds.items():
@@ -62,11 +84,16 @@ def write_training_set(
                 frame = ds.frames[k]
                 j = int(np.argmin(np.abs(gt_t - frame.t_s)))
                 img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], rng).image
-                name = f"s{seed}_f{k:05d}"
-                cv2.imwrite(str(out / "images" / split / f"{name}.png"), img)
-                labels = yolo_labels(frame, ds.camera, min_width_px, min_height_px)
-                (out / "labels" / split / f"{name}.txt").write_text("".join(line + "\n" for line in labels))
-                n += 1
+                cls, box = label_boxes(frame, min_width_px, min_height_px)
+                if tile_px and split == "train":
+                    parts = list(tiles(img, cls, box, tile_px))
+                else:
+                    parts = [(img, _lines(cls, box, float(img.shape[1]), float(img.shape[0])))]
+                for t, (part, lines) in enumerate(parts):
+                    name = f"s{seed}_f{k:05d}_t{t}"
+                    cv2.imwrite(str(out / "images" / split / f"{name}.png"), part)
+                    (out / "labels" / split / f"{name}.txt").write_text("".join(line + "\n" for line in lines))
+                    n += 1
         counts[split] = n
     names = {int(c): c.label for c in LandmarkClass}
     (out / "data.yaml").write_text(yaml.safe_dump({"path": str(out.resolve()), "train": "images/train", "val": "images/val", "names": names}))
