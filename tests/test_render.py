@@ -127,3 +127,18 @@ def test_box_iou_and_true_ids():
     # The best overlap takes landmark 7; the second box overlaps only 7 (taken) and a false positive.
     assert [d.true_id for d in named.detections] == [7, -1, -1]
     assert named.detections[0].bbox_px == yolo.detections[0].bbox_px
+
+
+def test_tiles_keep_the_boxes_inside_them():
+    from mlla_graph.detect.training import tiles
+
+    img = np.arange(480 * 640, dtype=np.uint32).reshape(480, 640).astype(np.uint8)
+    cls = np.array([0, 1])
+    box = np.array([[10.0, 10.0, 50.0, 30.0], [300.0, 200.0, 330.0, 215.0]])
+    out = list(tiles(img, cls, box, 256))
+    assert [lines for _, lines in out] == [
+        ["0 0.117188 0.078125 0.156250 0.078125"], ["1 0.480469 0.810547 0.117188 0.058594"],
+        ["1 0.480469 0.060547 0.117188 0.058594"],
+    ]
+    np.testing.assert_array_equal(out[1][0], img[0:256, 192:448])  # the second tile starts 3/4 of a tile along
+    assert all(t.shape == (256, 256) for t, _ in out)
