@@ -90,3 +90,25 @@ def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
     cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {tmp_path / 'missing.pt'}\n")
     assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "no detector weights")
     assert not (tmp_path / "run").exists()
+
+
+def test_shipped_weights_find_near_craters(paper):
+    """The shipped CPU-trained weights (scripts/train_detector.py: mAP50 0.07 on seed 6) on
+    held-out seed-0 frames: some of their boxes are true landmarks, mostly near ones."""
+    from mlla_graph.detect.images import with_true_ids
+    from mlla_graph.detect.yolo import YoloDetector
+
+    ds = paper.dataset
+    det = YoloDetector(ds.camera, ds.stereo, conf=0.1)
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    found, boxes = [], 0
+    for k in range(0, len(ds.frames), 150):
+        f = ds.frames[k]
+        j = int(np.argmin(np.abs(ds.groundtruth.t_s - f.t_s)))
+        img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
+        named = with_true_ids(det.detect(f.t_s, img.image, img.depth_m, np.random.default_rng(k)), f, 0.5)
+        boxes += len(named.detections)
+        found += [d for d in named.detections if d.true_id >= 0]
+    print(f"\n{boxes} boxes, {len(found)} of true landmarks, ranges {sorted(round(d.range_m) for d in found)}")
+    assert len(found) >= 5 and len(found) >= 0.1 * boxes
+    assert np.median([d.range_m for d in found]) < 30.0

@@ -10,7 +10,8 @@ image border is partial. ``true_id`` is -1: an image detector does not know the 
 
 Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
 its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
-``YOLO_OFFLINE``; the weights ship in the package (``scripts/train_detector.py`` makes them).
+``YOLO_OFFLINE``. The weights ship in the package (``scripts/train_detector.py`` makes them; the
+shipped ones were trained from scratch on a 2-core CPU and are weak, mAP50 0.07).
 """
 
 from __future__ import annotations
