@@ -142,3 +142,20 @@ def test_tiles_keep_the_boxes_inside_them():
     ]
     np.testing.assert_array_equal(out[1][0], img[0:256, 192:448])  # the second tile starts 3/4 of a tile along
     assert all(t.shape == (256, 256) for t, _ in out)
+
+
+def test_write_training_set(tmp_path):
+    """One seed, three frames: whole frames for validation, tiles for training, each image
+    with its label file, and data.yaml naming the classes."""
+    import yaml
+
+    from mlla_graph.detect.training import write_training_set
+
+    counts = write_training_set(Config(), {"train": [0], "val": [0]}, 500, tmp_path, tile_px=256)
+    assert counts["val"] == 3 and counts["train"] >= 3
+    for split in ("train", "val"):
+        images = sorted(p.stem for p in (tmp_path / "images" / split).glob("*.png"))
+        assert images == sorted(p.stem for p in (tmp_path / "labels" / split).glob("*.txt")) and len(images) == counts[split]
+    rows = np.loadtxt(tmp_path / "labels" / "val" / "s0_f00000_t0.txt", ndmin=2)
+    assert rows.shape[1] == 5 and np.all((rows[:, 1:] >= 0) & (rows[:, 1:] <= 1)) and set(rows[:, 0]) <= {0, 1, 2}
+    assert yaml.safe_load((tmp_path / "data.yaml").read_text())["names"] == {0: "crater_rimmed", 1: "crater_flat", 2: "rock"}

@@ -84,11 +84,10 @@ def write_training_set(
                 frame = ds.frames[k]
                 j = int(np.argmin(np.abs(gt_t - frame.t_s)))
                 img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], rng).image
-                cls, box = label_boxes(frame, min_width_px, min_height_px)
                 if tile_px and split == "train":
-                    parts = list(tiles(img, cls, box, tile_px))
+                    parts = list(tiles(img, *label_boxes(frame, min_width_px, min_height_px), tile_px))
                 else:
-                    parts = [(img, _lines(cls, box, float(img.shape[1]), float(img.shape[0])))]
+                    parts = [(img, yolo_labels(frame, ds.camera, min_width_px, min_height_px))]
                 for t, (part, lines) in enumerate(parts):
                     name = f"s{seed}_f{k:05d}_t{t}"
                     cv2.imwrite(str(out / "images" / split / f"{name}.png"), part)
