@@ -180,6 +180,14 @@ class RenderConfig(_Section):
     exposure: float = Field(9.0, gt=0, description="radiance to 8-bit scale [-] (chosen: level ground in sunlight 70-200 DN from near to far)")
     noise_dn: float = Field(2.0, ge=0, description="sensor noise sigma [DN]")
 
+    @model_validator(mode="after")
+    def _ranges(self) -> "RenderConfig":
+        if self.min_distance_m >= self.max_distance_m:
+            raise ValueError("min_distance_m must be below max_distance_m")
+        if self.shadow_step_m > self.shadow_length_m:
+            raise ValueError("shadow_step_m must not exceed shadow_length_m")
+        return self
+
 
 class DetectorConfig(_Section):
     """The detector: the semantic camera with error injection, or YOLO26n on rendered images."""

@@ -38,6 +38,9 @@ def test_weights_are_checked(paper, tmp_path):
     cam, stereo = paper.dataset.camera, paper.dataset.stereo
     with pytest.raises(MllaError, match="no detector weights"):
         YoloDetector(cam, stereo, tmp_path / "none.pt")
+    (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(MllaError, match="garbage.pt: not a YOLO checkpoint"):
+        YoloDetector(cam, stereo, tmp_path / "garbage.pt")
     with pytest.raises(MllaError, match="classes"):
         YoloDetector(cam, stereo, _untrained(tmp_path / "coco.pt", ["person", "car", "dog"]))
 

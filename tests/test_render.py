@@ -28,6 +28,15 @@ def test_sun_direction():
     np.testing.assert_allclose(s, [np.cos(np.radians(7.5)), 0.0, np.sin(np.radians(7.5))], atol=1e-12)  # east
 
 
+def test_render_config_checks_its_ranges():
+    from mlla_graph.config import ConfigError, config_from_dict
+
+    with pytest.raises(ConfigError, match="min_distance_m"):
+        config_from_dict({"render": {"min_distance_m": 200.0}}, "test")
+    with pytest.raises(ConfigError, match="shadow_step_m"):
+        config_from_dict({"render": {"shadow_step_m": 100.0}}, "test")
+
+
 def test_ray_ellipsoid():
     t = _ray_ellipsoid(np.array([[-5.0, 0.0, 0.0], [-5.0, 3.0, 0.0]]), np.array([[1.0, 0.0, 0.0]] * 2),
                        np.zeros(3), np.array([2.0, 1.0, 0.5]))

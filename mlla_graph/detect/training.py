@@ -22,6 +22,7 @@ import yaml
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
+from mlla_graph.detect.images import box_area
 from mlla_graph.geometry import quat_to_matrix
 from mlla_graph.random_streams import spawn_streams
 from mlla_graph.sim.render import Renderer
@@ -56,8 +57,7 @@ def tiles(image: np.ndarray, cls: np.ndarray, box: np.ndarray, size: int, min_in
         for x0 in sorted({*range(0, max(W - size, 0) + 1, step), max(W - size, 0)}):
             clipped = np.column_stack([np.clip(box[:, 0] - x0, 0, size), np.clip(box[:, 1] - y0, 0, size),
                                        np.clip(box[:, 2] - x0, 0, size), np.clip(box[:, 3] - y0, 0, size)])
-            area = lambda b: (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])  # noqa: E731
-            inside = area(clipped) >= min_inside * area(box)
+            inside = box_area(clipped) >= min_inside * box_area(box)
             if inside.any():
                 yield image[y0:y0 + size, x0:x0 + size], _lines(cls[inside], clipped[inside], size, size)
 

@@ -55,7 +55,10 @@ class YoloDetector:
         offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
         from ultralytics import YOLO
 
-        self.model = YOLO(str(weights))
+        try:
+            self.model = YOLO(str(weights))
+        except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
+            raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
         labels = {c.label: c for c in LandmarkClass}
         names = dict(self.model.names)
         if sorted(names.values()) != sorted(labels):

@@ -87,6 +87,7 @@ class Renderer:
     def _rock_shadow(self, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
         """Raster cells whose sun ray meets a rock (each rock over its footprint's box)."""
         rocks, s, sp = self.scene.rocks, self.sun, self.cfg.shade_spacing_m
+        s_h = s[:2] / math.hypot(*s[:2])  # horizontal unit vector towards the sun
         shadow = np.zeros(X.shape, dtype=bool)
         z = self.scene.terrain.height(rocks.position_m[:, 0], rocks.position_m[:, 1])
         for c, a, zg in zip(rocks.position_m, 0.5 * rocks.size_m, z):
@@ -94,8 +95,8 @@ class Renderer:
             if top <= 0:
                 continue
             reach = top / math.tan(math.radians(self.cfg.sun_elevation_deg))  # shadow length on level ground
-            lo = np.array([c[0], c[1]]) - a[:2] - reach * np.maximum(s[:2], 0) / math.hypot(*s[:2]) - sp
-            hi = np.array([c[0], c[1]]) + a[:2] + reach * np.maximum(-s[:2], 0) / math.hypot(*s[:2]) + sp
+            lo = c[:2] - a[:2] - reach * np.maximum(s_h, 0) - sp
+            hi = c[:2] + a[:2] + reach * np.maximum(-s_h, 0) + sp
             i0, i1 = np.searchsorted(self._x, [lo[0], hi[0]])
             j0, j1 = np.searchsorted(self._y, [lo[1], hi[1]])
             if i1 <= i0 or j1 <= j0:
@@ -155,7 +156,7 @@ class Renderer:
         u_idx = np.broadcast_to(np.arange(W), (H, W))
         gx, gy = xs[k_c, u_idx], ys[k_c, u_idx]
         depth_v = np.where(ground, depth_k[k_c], np.nan)
-        p = np.stack([gx, gy, t.grid_height(np.clip(gx, *t.bounds[:2]), np.clip(gy, *t.bounds[2:]))], axis=-1)
+        p = np.stack([gx, gy, h[k_c, u_idx]], axis=-1)  # the march's own heights (NaN off the terrain: sky)
         rad = self._radiance(p, self._lookup(self._normal, gx, gy), self._lookup(self._mu0, gx, gy),
                              self._lookup(self._albedo, gx, gy), p_C)
         rad = np.where(ground, rad, 0.0).astype(np.float32)
