@@ -297,20 +297,116 @@ class MllaConfig(_Section):
     min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
 
 
+class ImuSourceConfig(_Section):
+    """The IMU as the estimators model it: its stated noise, and stretches it did not measure."""
+    noise_scale: float = Field(1.0, gt=0, description="inflation of the run's IMU noise densities in both estimators' process models [-]")
+    gap_intervals: float = Field(
+        4.0, gt=1,
+        description="a sample interval longer than this many median intervals is a gap: the IMU measured nothing there [-]",
+    )
+    filled_min_samples: int = Field(
+        10, ge=3,
+        description="this many or more consecutive samples lying exactly on a straight line in time in all six channels "
+        "are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a "
+        "line to 1e-9; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)",
+    )
+    gap_accel_sigma_mps2: float = Field(
+        1.0, gt=0,
+        description="sigma of the unknown specific force error over a gap [m/s^2] (chosen: a car's manoeuvres and road "
+        "vibration; the process noise of a gap of length T is that of white noise of density sigma * sqrt(T))",
+    )
+    gap_gyro_sigma_radps: float = Field(0.02, gt=0, description="sigma of the unknown angular rate error over a gap [rad/s] (chosen)")
+    max_gap_s: float = Field(
+        10.0, gt=0,
+        description="longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the "
+        "state after it would be a guess)",
+    )
+
+
+class FixSourceConfig(_Section):
+    """One kind of absolute position measurement: how both estimators judge and fuse it.
+
+    A residual is judged against what it should scatter by: the innovation covariance S
+    (the state's prediction + the measurement), not the measurement alone."""
+    gate_probability: float | None = Field(
+        0.99, gt=0, lt=1,
+        description="chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept "
+        "out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)",
+    )
+    kernel: Literal["huber", "none"] = Field("huber", description="robust kernel of the fix's graph factors (paper eq. 15)")
+    huber_k: float = Field(1.345, gt=0, description="Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)")
+    kernel_whitening: Literal["innovation", "measurement"] = Field(
+        "innovation",
+        description="what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only "
+        "when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not "
+        "turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is",
+    )
+    sigma_scale: float = Field(1.0, gt=0, description="inflation of the fix's stated sigmas [-]")
+    sigma_floor_m: float = Field(0.0, ge=0, description="the fix's stated covariance has no sigma below this, along any axis [m]")
+
+
+class MllaSourceConfig(FixSourceConfig):
+    """MLLA position fixes (paper §3.5): a FixSourceConfig with the matching rate and the graph's batches."""
+    rate_hz: float | None = Field(
+        1.0, gt=0,
+        description="most frames matched per second, by both estimators: a frame is matched when 1 / rate has passed "
+        "since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; "
+        "sightings 0.2 s apart share their errors)",
+    )
+    batch_size: int = Field(
+        5, ge=1,
+        description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the "
+        "first keyframe update at which at least this many are pending, so a keyframe's fixes enter together",
+    )
+
+
+class ExternalSourceConfig(FixSourceConfig):
+    """External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
+    FixSourceConfig that can re-acquire. They enter the graph when they arrive, each at a
+    keyframe of its own time."""
+    reacquire_after: int = Field(
+        4, ge=0,
+        description="refused fixes in a row that agree with one another (one offset, drift and acceleration explain them) make both "
+        "estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] "
+        "(0: never)",
+    )
+    reacquire_probability: float = Field(
+        0.999, gt=0, lt=1,
+        description="chi-square probability of the agreement test of the refused fixes about a fitted offset, drift and "
+        "acceleration, 3 (n - 3) dof [-]",
+    )
+
+    @model_validator(mode="after")
+    def _reacquire(self) -> "ExternalSourceConfig":
+        if 0 < self.reacquire_after < 4:
+            raise ValueError("reacquire_after must be 0 (never) or at least 4 (offset, drift and acceleration take 3 fixes)")
+        return self
+
+
+class PoseSourceConfig(_Section):
+    """PnP pose fixes (paper eq. 16) in the EKF."""
+    gate_probability: float | None = Field(0.99, gt=0, lt=1, description="chi-square gate, 6 dof [-] (null: no gate)")
+
+
+class SourcesConfig(_Section):
+    """Measurement sources shared by the EKF and the graph, each with its own options
+    (as OpenVINS gives each updater its own), so both estimators judge a kind of
+    measurement the same way."""
+    imu: ImuSourceConfig = ImuSourceConfig()
+    mlla: MllaSourceConfig = MllaSourceConfig()
+    pnp: PoseSourceConfig = PoseSourceConfig()
+    external: ExternalSourceConfig = ExternalSourceConfig()
+
+
 class EkfConfig(_Section):
     """Error-state EKF (paper §3.6.2)."""
-    fix_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)")
-    pose_gate_probability: float = Field(0.99, gt=0, lt=1, description="chi-square gate of PnP pose fixes, 6 dof [-]")
     vo_gate_probability: float = Field(0.9999, gt=0, lt=1, description="chi-square gate of visual-odometry updates, 6 dof [-]")
     use_vo: bool = Field(True, description="fuse visual odometry between keyframes (the VINS baseline)")
     use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice")
-    mlla_rate_hz: float | None = Field(1.0, gt=0, description="most frames matched per second: a frame is matched when 1 / rate has passed since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; every 5 Hz frame costs about four times as much and needs fix_sigma_scale 2.5)")
     map_error_states: bool = Field(True, description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)")
     landmark_window_s: float = Field(60.0, gt=0, description="a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)")
     max_landmarks: int = Field(60, ge=1, description="most landmark states kept; the longest unseen go first [-]")
     landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)")
-    fix_sigma_scale: float = Field(1.0, gt=0, description="inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (1 at the default mlla_rate_hz; matching every 5 Hz frame needs 2.5 for a consistent NEES (20 seeds: 2.77), as sightings 0.2 s apart share their errors)")
-    imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the filter model [-]")
     vo_sigma_scale: float = Field(1.0, gt=0, description="inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)")
     vo_scale_sigma: float = Field(0.1, ge=0, description="prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]")
     vo_heading_sigma_deg: float = Field(5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]")
@@ -328,18 +424,6 @@ class GraphConfig(_Section):
         description="also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; "
         "at the paper's 1 m/s and 1 s VO keyframes time alone suffices)",
     )
-    mlla_rate_hz: float | None = Field(
-        1.0, gt=0,
-        description="most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings "
-        "0.2 s apart share their errors; 8 seeds, absolute mode: 1 Hz 0.130 m RMSE at NEES 2.2, every frame 0.166 m "
-        "at NEES 5.2, at half the speed)",
-    )
-    fix_batch_size: int = Field(
-        5, ge=1,
-        description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the "
-        "first keyframe update at which at least this many are pending, so a keyframe's fixes enter together",
-    )
-    huber_k: float = Field(1.345, gt=0, description="Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)")
     absolute_form: Literal["landmarks", "fixes"] = Field(
         "landmarks",
         description="absolute mode: map landmarks as variables with the map position as prior (a landmark's map error "
@@ -375,7 +459,6 @@ class GraphConfig(_Section):
         description="random walk of the VO heading bias between keyframes [deg/sqrt(s)] (with vo_scale_random_walk; "
         "0.08 deg over 244 s)",
     )
-    imu_noise_scale: float = Field(1.0, gt=0, description="inflation of the IMU noise densities in the preintegration model [-]")
     integration_sigma: float = Field(
         1e-3, gt=0,
         description="position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe "
@@ -403,11 +486,6 @@ class GraphConfig(_Section):
     isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
     lm_max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iteration limit of the batch smoother [-]")
     lm_relative_error_tol: float = Field(1e-8, gt=0, description="batch smoother stops when the error falls by less than this fraction [-]")
-    max_imu_gap_s: float = Field(
-        0.1, gt=0,
-        description="largest gap between IMU samples inside the traverse [s]; longer gaps make velocity unobservable, "
-        "so the run is refused (20 samples at 200 Hz)",
-    )
 
     @model_validator(mode="after")
     def _vo_calibration(self) -> "GraphConfig":
@@ -435,6 +513,7 @@ class Config(_Section):
     vo: VoConfig = VoConfig()
     initial: InitialConfig = InitialConfig()
     mlla: MllaConfig = MllaConfig()
+    sources: SourcesConfig = SourcesConfig()
     ekf: EkfConfig = EkfConfig()
     graph: GraphConfig = GraphConfig()
 

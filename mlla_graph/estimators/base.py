@@ -43,6 +43,7 @@ class EstimatorResult:
     runtime_s: float = 0.0
     latency_ms: np.ndarray | None = None  # per-update latencies (online modes)
     match_rows: list[MatchRow] = field(default_factory=list)  # every matched frame's detections
+    health: dict = field(default_factory=dict)  # the sources' re-acquisitions and refusal streaks
 
     @property
     def matches(self) -> dict[str, int]:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from mlla_graph.estimators.ekf.state import CP, CTH, DIM, P, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
+from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, P, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.types import PositionFix, VoMeasurement
@@ -46,6 +46,39 @@ def kalman_update(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndar
     KHP = K @ PHt.T
     P_new = Pm - KHP - KHP.T + K @ S @ K.T
     return inject(state, K @ r, P_new)
+
+
+def inflation_to_admit(state: EkfState, r: np.ndarray, H: np.ndarray, R_meas: np.ndarray, dof: int = 3) -> float:
+    """The factor a >= 1 on the core covariance that puts a residual at the median of its
+    chi-square: r^T (a H_c P_c H_c^T + H P H^T - H_c P_c H_c^T + R)^-1 r = median, found by
+    bisection on log a (the NIS falls monotonically as a grows)."""
+    target = chi_square_threshold(0.5, dof)
+    Hc, Ho = H[:, CORE], H[:, 15:]
+    core = Hc @ state.P[CORE, CORE] @ Hc.T
+    other = Ho @ state.P[15:, 15:] @ Ho.T
+    cross = H @ state.P @ H.T - core - other  # scaled by sqrt(a) (inflate_core)
+
+    def nis_at(a: float) -> float:
+        S = a * core + math.sqrt(a) * cross + other + R_meas
+        return float(r @ np.linalg.solve(S, r))
+
+    if nis_at(1.0) <= target:
+        return 1.0
+    lo, hi = 0.0, 40.0  # log a
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if nis_at(math.exp(mid)) > target else (lo, mid)
+    return math.exp(hi)
+
+
+def inflate_core(state: EkfState, a: float) -> EkfState:
+    """Scale the core states' covariance by ``a`` (their cross terms by sqrt(a), which keeps
+    P positive definite): the filter's answer to evidence that its state ran away."""
+    if a == 1.0:
+        return state
+    d = np.ones(len(state.P))
+    d[CORE] = math.sqrt(a)
+    return replace(state, P=state.P * np.outer(d, d))
 
 
 def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -1,0 +1,255 @@
+"""Measurement sources shared by the EKF and the graph (DESIGN.md §6).
+
+A run becomes one time-ordered stream of events (``event_stream``): the ends of visual
+odometry intervals, IMU gaps, external fixes, and camera frames (each marked to be matched
+or only recorded, at the MLLA source's rate). Each kind of absolute measurement has its own
+options (``config.SourcesConfig``); ``FixJudge`` applies them to one source's fixes the same
+way in both estimators: the stated covariance scaled and floored, a chi-square gate on the
+innovation (prediction + measurement), the Huber threshold counted in innovation sigmas,
+and re-acquisition when refused fixes agree with one another.
+
+IMU gaps (``imu_gaps``) are the stretches the IMU did not measure: intervals far longer
+than its median, and runs of samples a logger filled by interpolation or hold (exactly
+collinear in time in all six channels). Over a gap both estimators model the inertial
+error with ``gap_densities`` instead of the data sheet's white noise.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from mlla_graph import MllaError
+from mlla_graph.config import Config, ExternalSourceConfig, FixSourceConfig, ImuSourceConfig
+from mlla_graph.mlla.consistency import chi_square_threshold
+from mlla_graph.types import ImuSeries
+
+log = logging.getLogger(__name__)
+
+_TOL_S = 1e-6  # times closer than this are the same instant
+_LINE_RTOL = 1e-9  # relative tolerance of "exactly on a line" (a real IMU's noise is ~1e-4 of its range)
+
+
+class Kind(IntEnum):
+    """Event kinds, in the order they are handled at one instant."""
+
+    VO_END = 0  # a VO interval closes (payload: VoMeasurement)
+    VO_START = 1  # a VO interval opens (EKF: clone the pose)
+    GAP_START = 2  # payload: the gap's end time
+    GAP_END = 3
+    FIX = 4  # external fix (payload: PositionFix)
+    FRAME = 5  # camera frame (payload: Frame; ``match`` says whether MLLA matches it)
+
+
+@dataclass(frozen=True)
+class Event:
+    t_s: float
+    kind: Kind
+    payload: object = None
+    match: bool = False
+
+
+# ---------------------------------------------------------------- IMU gaps
+
+
+def imu_gaps(imu: ImuSeries, cfg: ImuSourceConfig) -> list[tuple[float, float]]:
+    """Spans (t_start, t_end) the IMU did not measure, merged and in time order: intervals
+    longer than ``gap_intervals`` median intervals, and runs of at least
+    ``filled_min_samples`` samples on one straight line in all six channels."""
+    t = np.asarray(imu.t_s, dtype=float)
+    if len(t) < 3:
+        return []
+    dt = np.diff(t)
+    spans = [(t[i], t[i + 1]) for i in np.flatnonzero(dt > cfg.gap_intervals * np.median(dt))]
+    x = np.column_stack([imu.accel_mps2, imu.gyro_radps])
+    slope = np.diff(x, axis=0) / dt[:, None]
+    scale = np.abs(x).max(axis=0) + 1e-12
+    # Sample k (1..n-2) lies on the line through its neighbours when both slopes agree.
+    on_line = np.all(np.abs(slope[1:] - slope[:-1]) * dt[1:, None] <= _LINE_RTOL * scale, axis=1)
+    run_edges = np.diff(np.concatenate([[0], on_line.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(run_edges == 1), np.flatnonzero(run_edges == -1)):
+        # inner samples a+1 .. b lie on the line through samples a .. b+1
+        if b - a + 2 >= cfg.filled_min_samples:
+            spans.append((t[a], t[b + 1]))
+    spans.sort()
+    merged: list[tuple[float, float]] = []
+    join = 2.0 * float(np.median(dt))  # filled runs a single real sample apart are one gap
+    for s in spans:
+        if merged and s[0] <= merged[-1][1] + join:
+            merged[-1] = (merged[-1][0], max(merged[-1][1], s[1]))
+        else:
+            merged.append((float(s[0]), float(s[1])))
+    for a, b in merged:
+        if b - a > cfg.max_gap_s:
+            raise MllaError(
+                f"the IMU measured nothing from t = {a:.3f} s to {b:.3f} s ({b - a:.2f} s > sources.imu.max_gap_s = "
+                f"{cfg.max_gap_s} s): the state after it would be a guess"
+            )
+    return merged
+
+
+def gap_densities(accel_density: float, gyro_density: float, duration_s: float, cfg: ImuSourceConfig) -> tuple[float, float]:
+    """White-noise densities (accelerometer, gyro) that carry an unknown error of
+    ``gap_*_sigma`` over a gap of ``duration_s``: the velocity error then grows to
+    ``sigma * T`` (a constant error's), on top of the sensor's own noise."""
+    T = max(duration_s, 0.0)
+    return (
+        math.sqrt(accel_density**2 + cfg.gap_accel_sigma_mps2**2 * T),
+        math.sqrt(gyro_density**2 + cfg.gap_gyro_sigma_radps**2 * T),
+    )
+
+
+def gap_at(gaps: list[tuple[float, float]], t_s: float) -> tuple[float, float] | None:
+    """The gap whose span [start, end) holds ``t_s``, if any."""
+    for a, b in gaps:
+        if a - _TOL_S <= t_s < b - _TOL_S:
+            return a, b
+    return None
+
+
+# ---------------------------------------------------------------- the event stream
+
+
+def matched_frames(times: np.ndarray, rate_hz: float | None) -> np.ndarray:
+    """Which of the frame times (ascending) are matched at most ``rate_hz`` times a second:
+    a frame is matched when 1 / rate has passed since the last matched one (a microsecond
+    of slack for times on a float grid)."""
+    out = np.zeros(len(times), dtype=bool)
+    min_gap = 0.0 if rate_hz is None else 1.0 / rate_hz - 1e-6
+    last = -np.inf
+    for i, t in enumerate(times):
+        if t - last >= min_gap:
+            out[i], last = True, t
+    return out
+
+
+def event_stream(ds, cfg: Config, use_mlla: bool, use_vo: bool, t_start: float, t_end: float) -> list[Event]:
+    """The run's events in [t_start, t_end], in time order, ties in ``Kind`` order."""
+    ev: list[Event] = []
+    if use_vo and ds.vo:
+        for m in ds.vo:
+            ev.append(Event(m.t0_s, Kind.VO_START, m))
+            ev.append(Event(m.t1_s, Kind.VO_END, m))
+    for a, b in imu_gaps(ds.imu, cfg.sources.imu):
+        ev.append(Event(a, Kind.GAP_START, b))
+        ev.append(Event(b, Kind.GAP_END))
+    ev.extend(Event(f.t_s, Kind.FIX, f) for f in ds.fixes or [])
+    frames = ds.frames or []
+    match = matched_frames(np.array([f.t_s for f in frames]), cfg.sources.mlla.rate_hz)
+    ev.extend(Event(f.t_s, Kind.FRAME, f, bool(m) and use_mlla) for f, m in zip(frames, match))
+    inside = (e for e in ev if t_start - 1e-9 <= e.t_s <= t_end + 1e-9)
+    return sorted(inside, key=lambda e: (e.t_s, e.kind))
+
+
+# ---------------------------------------------------------------- judging fixes
+
+
+def stated_covariance(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
+    """A fix's covariance as the source models it: scaled by ``sigma_scale``, no sigma
+    below ``sigma_floor_m`` along any axis (eigenvalues floored)."""
+    cov = cfg.sigma_scale**2 * 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+    if cfg.sigma_floor_m <= 0:
+        return cov
+    w, V = np.linalg.eigh(cov)
+    return (V * np.maximum(w, cfg.sigma_floor_m**2)) @ V.T
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """What a source decided about one fix. ``huber_k`` is the Huber threshold of its graph
+    factor in measurement-whitened units (None: no kernel); ``reacquired`` lists the
+    earlier refused fixes (t, index in the source) that agree with this one and should be
+    taken in with it."""
+
+    accepted: bool
+    nis: float
+    huber_k: float | None
+    reacquire: bool = False
+    reacquired: tuple[int, ...] = ()
+
+
+@dataclass
+class _Refused:
+    index: int
+    t_s: float
+    residual: np.ndarray  # fix - prediction
+    cov: np.ndarray  # the fix's stated covariance
+
+
+@dataclass
+class FixJudge:
+    """One source's decisions over a run (state: the streak of refused fixes)."""
+
+    cfg: FixSourceConfig
+    n_reacquisitions: int = 0
+    longest_refusal_streak: int = 0
+    reacquisition_times: list[float] = field(default_factory=list)
+    _streak: list[_Refused] = field(default_factory=list)
+    _count: int = 0
+
+    def gate(self) -> float:
+        p = self.cfg.gate_probability
+        return np.inf if p is None else chi_square_threshold(p, 3)
+
+    def kernel_threshold(self, d2_meas: float, d2_innov: float) -> float | None:
+        """The Huber threshold in the fix's own sigma: ``huber_k``, or with innovation
+        whitening ``huber_k * d_R / d_S`` (the fix is on the kernel's quadratic part when its
+        innovation is within huber_k sigma of S)."""
+        c = self.cfg
+        if c.kernel == "none":
+            return None
+        if c.kernel_whitening == "measurement" or d2_innov <= 0:
+            return c.huber_k
+        return c.huber_k * max(1.0, math.sqrt(d2_meas / d2_innov))
+
+    def judge(self, t_s: float, residual: np.ndarray, cov: np.ndarray, S: np.ndarray) -> Verdict:
+        """Judge a fix with ``residual`` = fix - prediction, its stated covariance ``cov``
+        and the innovation covariance ``S`` (prediction + ``cov``)."""
+        index, self._count = self._count, self._count + 1
+        r = np.asarray(residual, dtype=float)
+        d2 = float(r @ np.linalg.solve(S, r))
+        d2_meas = float(r @ np.linalg.solve(cov, r))
+        if d2 <= self.gate():
+            self._streak.clear()
+            return Verdict(True, d2, self.kernel_threshold(d2_meas, d2))
+        self._streak.append(_Refused(index, t_s, r, cov))
+        self.longest_refusal_streak = max(self.longest_refusal_streak, len(self._streak))
+        n = getattr(self.cfg, "reacquire_after", 0)
+        if n and len(self._streak) >= n and self._agree(self._streak[-n:]):
+            earlier = tuple(x.index for x in self._streak[-n:-1])
+            self._streak.clear()
+            self.n_reacquisitions += 1
+            self.reacquisition_times.append(t_s)
+            log.info("source re-acquired at t = %.3f s after %d agreeing refused fixes", t_s, n)
+            # Quadratic at insertion: the kernel threshold covers this residual.
+            k = None if self.cfg.kernel == "none" else max(self.cfg.huber_k, math.sqrt(d2_meas))
+            return Verdict(True, d2, k, reacquire=True, reacquired=earlier)
+        return Verdict(False, d2, None)
+
+    def _agree(self, refused: list[_Refused]) -> bool:
+        """Whether one offset, drift rate and acceleration (a state that ran away: a
+        position, velocity and specific-force error) explain the residuals within their
+        stated covariances (weighted least squares, chi-square with 3 (n - 3) dof)."""
+        cfg: ExternalSourceConfig = self.cfg  # type: ignore[assignment]
+        t_ref = refused[-1].t_s
+        i3 = np.eye(3)
+        A = np.vstack([np.hstack([i3, (x.t_s - t_ref) * i3, 0.5 * (x.t_s - t_ref) ** 2 * i3]) for x in refused])
+        W = np.zeros((len(A), len(A)))
+        for i, x in enumerate(refused):
+            W[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = np.linalg.inv(x.cov)
+        y = np.concatenate([x.residual for x in refused])
+        beta = np.linalg.solve(A.T @ W @ A, A.T @ W @ y)
+        e = y - A @ beta
+        dof = 3 * (len(refused) - 3)
+        return bool(e @ W @ e <= chi_square_threshold(cfg.reacquire_probability, dof))
+
+    def health(self) -> dict:
+        return {
+            "n_reacquisitions": self.n_reacquisitions,
+            "longest_refusal_streak": self.longest_refusal_streak,
+            "refusing_at_end": len(self._streak),
+        }
