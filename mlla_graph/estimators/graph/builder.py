@@ -6,11 +6,12 @@ Both modes run this pass; it adds exactly the same factors in the same order:
   sigmas (the attitude sigma, about G axes, turned into the Pose3 body tangent), and with
   the VO calibration (``GraphConfig.vo_calibrated``) on ``C(0) = 0``;
 * each later keyframe: a ``CombinedImuFactor`` from the previous one (IMU fed second
-  order, ``factors.second_order_inputs``), visual odometry ending there
-  (``BetweenFactorPose3``, or ``factors.calibrated_vo_factor`` on ``C(j)``, tied to
-  ``C(k)`` by the calibration's random walk), and the pending MLLA/external fixes once at least
-  ``fix_batch_size`` of them have gathered (``FixBatcher``); initial values predicted
-  from the previous keyframe's current estimate (never from ground truth);
+  order, ``factors.second_order_inputs``; over an IMU gap with the gap's noise,
+  ``sources.gap_densities``), visual odometry ending there (``BetweenFactorPose3``, or
+  ``factors.calibrated_vo_factor`` on ``C(j)``, tied to ``C(k)`` by the calibration's
+  random walk), the external fixes of its time, and the pending MLLA fixes once at least
+  ``sources.mlla.batch_size`` of them have gathered (``FixBatcher``); initial values
+  predicted from the previous keyframe's current estimate (never from ground truth);
 * after the last keyframe, the fixes still pending.
 
 Frames are matched as they come, between keyframes: the MLLA matcher (the EKF's, with the
@@ -18,24 +19,26 @@ same call) gets the newest keyframe's estimate predicted to the frame time by th
 preintegration, and its joint marginal covariance of pose and velocity carried to the
 frame time (attitude in G, cross-covariance E[dtheta dp^T]); the matcher's own
 reprojection check is the geometric consistency test before insertion (it returns only
-fixes that passed). Each fix is tied to that keyframe by the lever arm from the keyframe's
+fixes that passed), then the MLLA source's gate on the innovation. Each fix is tied to that keyframe by the lever arm from the keyframe's
 body to the landmark, in the keyframe's body frame,
 ``lever_B = R_k^T ((p_hat(t) - p_k) + R(t) p_LinB)``: the measured body -> landmark vector
 plus the predicted motion from the keyframe to the frame (its error, ~ sigma_v dt over
-< 1 s, is ~1 cm against decimetre fixes). External fixes (``ds.fixes``) take the same path
-with a zero measured vector. In "off" mode external fixes still enter (as absolute
-factors), as the EKF's VINS baseline keeps them. A solver (iSAM2 online) provides the
-estimates; ``batch`` re-solves the collected graph with Levenberg-Marquardt.
+< 1 s, is ~1 cm against decimetre fixes). External fixes (``ds.fixes``) enter when they
+arrive, each as an absolute position factor on the keyframe of its own time (in every
+mode, as the EKF's VINS baseline keeps them), judged by their source (``sources.FixJudge``):
+gated on the innovation, the Huber threshold counted in innovation sigmas, and refused
+fixes that agree with one another taken in together when they re-acquire. A solver (iSAM2
+online) provides the estimates; ``batch`` re-solves the collected graph with
+Levenberg-Marquardt.
 
-Fix records: every fix offered is inserted (``accepted``: the Huber kernel, not a gate,
-deals with outliers in the graph); ``nis`` is its innovation against the estimate it was
-matched with, ``(p_fix - p_hat)^T S^-1 (p_fix - p_hat)``, S holding the fix covariance and
-the state's at the landmark.
+Fix records: ``accepted`` is the source's verdict (gate, or re-acquisition); ``nis`` is the
+innovation against the estimate it was judged with, ``(p_fix - p_hat)^T S^-1 (p_fix -
+p_hat)``, S holding the fix covariance and the state's at the landmark.
 
-Keyframe times: the visual-odometry keyframes when there is VO, gaps longer than
-``keyframe_interval_s`` filled at that interval; without VO, every ``keyframe_interval_s``;
-optionally also when the predicted distance since the last keyframe reaches
-``keyframe_distance_m``; and a last keyframe at the end of the IMU.
+Keyframe times: the visual-odometry keyframes when there is VO, the external fixes' times,
+the IMU gaps' ends, and gaps between these longer than ``keyframe_interval_s`` filled at
+that interval; optionally also when the predicted distance since the last keyframe reaches
+``keyframe_distance_m``; and a last keyframe at the last IMU sample (none later).
 """
 
 from __future__ import annotations
@@ -43,7 +46,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import gtsam
@@ -55,6 +58,7 @@ from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
+from mlla_graph.estimators.sources import FixJudge, Kind, event_stream, gap_at, gap_densities, imu_gaps, stated_covariance
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
 from mlla_graph.types import Frame, MatchRow, PositionFix, Trajectory
 
@@ -62,7 +66,7 @@ log = logging.getLogger(__name__)
 
 MODES = ("off", "relative", "absolute")
 _TOL_S = 1e-6  # times closer than this are the same instant
-_KEYFRAME, _FIX, _FRAME = range(3)  # event order at one time
+_FIX, _KEYFRAME, _FRAME = range(3)  # event order at one time: a fix enters with its keyframe
 
 
 def check_mode(mlla_mode: str) -> str:
@@ -74,14 +78,15 @@ def check_mode(mlla_mode: str) -> str:
 # ---------------------------------------------------------------- keyframes and IMU
 
 
-def keyframe_schedule(ds: Dataset, cfg: Config) -> np.ndarray:
-    """Time-based keyframe times (the distance rule adds more during the pass)."""
+def keyframe_schedule(ds: Dataset, cfg: Config, gaps: list[tuple[float, float]] = ()) -> np.ndarray:
+    """Time-based keyframe times (the distance rule adds more during the pass): VO
+    keyframes, external fix times, IMU gap boundaries, filled to ``keyframe_interval_s``."""
     g = cfg.graph
     t0, t_end = float(ds.initial.state.t_s), float(ds.imu.t_s[-1])
-    base = [t0]
+    times = [f.t_s for f in ds.fixes or []] + [t for gap in gaps for t in gap]
     if g.use_vo and ds.vo:
-        vt = np.unique(np.concatenate([[m.t0_s for m in ds.vo], [m.t1_s for m in ds.vo]]))
-        base.extend(float(t) for t in vt if t0 + _TOL_S < t <= t_end + _TOL_S)
+        times += [m.t0_s for m in ds.vo] + [m.t1_s for m in ds.vo]
+    base = [t0] + [float(t) for t in np.unique(times) if t0 + _TOL_S < t <= t_end + _TOL_S]
     base.append(t_end)
     out = [t0]
     for t in sorted(base)[1:]:
@@ -106,18 +111,10 @@ def check_observable(ds: Dataset, cfg: Config) -> None:
             f"graph: the initial state at t = {t0:.6f} s lies outside the IMU samples "
             f"[{t[0]:.6f}, {t[-1]:.6f}] s; the keyframes after it would have no inertial factor"
         )
-    gaps = np.diff(t)
-    if np.any(gaps <= 0):
-        i = int(np.flatnonzero(gaps <= 0)[0])
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        i = int(np.flatnonzero(steps <= 0)[0])
         raise MllaError(f"graph: IMU times must increase strictly (sample {i + 1} at t = {t[i + 1]:.6f} s)")
-    inside = t[1:] > t0
-    big = inside & (gaps > cfg.graph.max_imu_gap_s)
-    if np.any(big):
-        i = int(np.flatnonzero(big)[0])
-        raise MllaError(
-            f"graph: no IMU samples between t = {t[i]:.6f} s and {t[i + 1]:.6f} s (gap {gaps[i]:.3f} s > "
-            f"graph.max_imu_gap_s = {cfg.graph.max_imu_gap_s} s): velocity and attitude are unobservable there"
-        )
     c = ds.imu_calibration
     dens = (c.accel_noise_density, c.gyro_noise_density, c.accel_bias_random_walk, c.gyro_bias_random_walk)
     if min(dens) <= 0:
@@ -188,7 +185,8 @@ class AttachedFix:
 
     ``cov`` is the fix's covariance (G), ``cov_meas`` the part of it that is measurement
     error (without the map's; all of it for an external fix), ``R_k`` the keyframe's
-    attitude estimate when the fix was tied to it.
+    attitude estimate when the fix was tied to it, ``huber_k`` the Huber threshold its
+    source chose (``sources.FixJudge``; None: no kernel).
     """
 
     k: int
@@ -202,6 +200,7 @@ class AttachedFix:
     true_id: int
     source: str
     nis: float
+    huber_k: float | None
 
 
 class FixBatcher:
@@ -219,10 +218,14 @@ class FixBatcher:
       ``"landmarks"`` a bearing-range factor to the landmark as a variable ``L(id)`` that has
       the map position as prior (covariance Sigma_map), so a landmark's map error is shared
       by all its sightings, as it is in the data. External fixes: one position factor each.
+
+    Absolute factors take each fix's own Huber threshold (a fused group: their mean), the
+    relative chain ``huber_k``.
     """
 
     def __init__(
-        self, form: str, batch_size: int, huber_k: float, cov_map: np.ndarray | None, absolute_form: str = "landmarks"
+        self, form: str, batch_size: int, huber_k: float | None, cov_map: np.ndarray | None,
+        absolute_form: str = "landmarks",
     ):
         self.form = form
         self.absolute_form = absolute_form
@@ -241,10 +244,6 @@ class FixBatcher:
     @property
     def ready(self) -> bool:
         return len(self.pending) >= self.batch_size
-
-    @property
-    def n_landmarks(self) -> int:
-        return len(self._landmarks)
 
     def take(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
@@ -274,23 +273,25 @@ class FixBatcher:
         groups: dict[tuple[int, int], list[AttachedFix]] = {}
         for f in batch:
             if f.source != "mlla" or self.cov_map is None:
-                graph.add(F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, self.huber_k))
+                graph.add(F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, f.huber_k))
             else:
                 groups.setdefault((f.k, f.landmark_id), []).append(f)
         for (k, lid), group in groups.items():
             R_k = group[0].R_k
+            ks = [f.huber_k for f in group]
+            huber_k = None if None in ks else float(np.mean(ks))
             lever, cov_B = F.fuse_levers(
                 np.array([f.lever_B for f in group]), np.array([R_k.T @ f.cov_meas @ R_k for f in group])
             )
             if self.absolute_form == "fixes":
                 cov = F.symmetric(R_k @ cov_B @ R_k.T + self.cov_map)
-                graph.add(F.absolute_position_factor(X(k), group[0].p_map, lever, cov, self.huber_k))
+                graph.add(F.absolute_position_factor(X(k), group[0].p_map, lever, cov, huber_k))
                 continue
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
                 graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(self.cov_map)))
                 values.insert(L(lid), group[0].p_map)
-            graph.add(F.landmark_factor(X(k), L(lid), lever, cov_B, self.huber_k))
+            graph.add(F.landmark_factor(X(k), L(lid), lever, cov_B, huber_k))
 
 
 # ---------------------------------------------------------------- the matcher
@@ -361,8 +362,8 @@ class ForwardPass:
     update_ms: list[float] = field(default_factory=list)  # per keyframe: the solver update alone
     match_ms: list[float] = field(default_factory=list)  # per matched frame: the MLLA matcher call
     runtime_s: float = 0.0
-    n_vo: int = 0
     n_fix_factors: int = 0
+    health: dict = field(default_factory=dict)  # the external source's re-acquisitions and refusal streaks
 
 
 def _prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -398,11 +399,14 @@ def _vo_factor(m, i: int, j: int, sigma_scale: float, calibrated: bool) -> gtsam
 
 
 def _events(ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool) -> list[tuple[float, int, object]]:
-    t0, t_end = schedule[0], schedule[-1]
+    """Keyframes, external fixes and the frames to match, in time order (``_FIX`` first at
+    one time, so that a fix enters with the keyframe of its time)."""
     ev: list[tuple[float, int, object]] = [(float(t), _KEYFRAME, None) for t in schedule[1:]]
-    ev += [(f.t_s, _FIX, f) for f in ds.fixes or [] if t0 - _TOL_S <= f.t_s <= t_end + _TOL_S]
-    if use_mlla:
-        ev += [(fr.t_s, _FRAME, fr) for fr in ds.frames or [] if t0 - _TOL_S <= fr.t_s <= t_end + _TOL_S]
+    for e in event_stream(ds, cfg, use_mlla, False, schedule[0], schedule[-1]):
+        if e.kind == Kind.FIX:
+            ev.append((e.t_s, _FIX, e.payload))
+        elif e.kind == Kind.FRAME and e.match:
+            ev.append((e.t_s, _FRAME, e.payload))
     return sorted(ev, key=lambda e: (e[0], e[1]))
 
 
@@ -411,22 +415,40 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
     check_mode(mlla_mode)
     check_observable(ds, cfg)
     wall0 = time.perf_counter()
-    g = cfg.graph
+    g, src = cfg.graph, cfg.sources
     c = ds.imu_calibration
-    k_n = g.imu_noise_scale
-    params = F.imu_params(
-        ds.gravity_G, k_n * c.accel_noise_density, k_n * c.gyro_noise_density,
-        k_n * c.accel_bias_random_walk, k_n * c.gyro_bias_random_walk, g.integration_sigma,
-    )
+    k_n = src.imu.noise_scale
     gravity = np.asarray(ds.gravity_G, dtype=float)
+
+    def imu_params(accel: float, gyro: float) -> gtsam.PreintegrationCombinedParams:
+        return F.imu_params(
+            gravity, accel, gyro, k_n * c.accel_bias_random_walk, k_n * c.gyro_bias_random_walk, g.integration_sigma
+        )
+
+    params = imu_params(k_n * c.accel_noise_density, k_n * c.gyro_noise_density)
+    gaps = imu_gaps(ds.imu, src.imu)
+    gap_params = {
+        gap: imu_params(*gap_densities(k_n * c.accel_noise_density, k_n * c.gyro_noise_density, gap[1] - gap[0], src.imu))
+        for gap in gaps
+    }
+
+    def params_from(t: float) -> gtsam.PreintegrationCombinedParams:
+        """The preintegration noise of the segment that starts at t (keyframes bound the gaps)."""
+        gap = gap_at(gaps, t)
+        return params if gap is None else gap_params[gap]
+
     use_mlla = mlla_mode != "off" and ds.frames is not None and ds.map_landmarks is not None and len(ds.map_landmarks) > 0
     matcher = MatcherAdapter(ds, cfg) if use_mlla else None
     cov_map = matcher.cov_map if matcher is not None else None
     batcher = FixBatcher(
-        "relative" if mlla_mode == "relative" else "absolute", g.fix_batch_size, g.huber_k, cov_map, g.absolute_form
+        "relative" if mlla_mode == "relative" else "absolute", src.mlla.batch_size,
+        src.mlla.huber_k if src.mlla.kernel == "huber" else None, cov_map, g.absolute_form,
     )
+    ext_batcher = FixBatcher("absolute", 1, None, None)  # external fixes enter when they arrive
+    mlla_judge, ext_judge = FixJudge(src.mlla), FixJudge(src.external)
+    ext_judged: list[tuple[AttachedFix, int]] = []  # every external fix as judged, and its FixRecord's index
 
-    schedule = keyframe_schedule(ds, cfg)
+    schedule = keyframe_schedule(ds, cfg, gaps)
     calib_rw_cov = np.diag(np.square([g.vo_scale_random_walk, math.radians(g.vo_heading_random_walk_deg)]))
     vo_by_t1: dict[float, list] = {}
     if g.use_vo and ds.vo:
@@ -455,7 +477,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
     cur = record(0)
     out.records.append(cur)
     k = 0
-    pim = gtsam.PreintegratedCombinedMeasurements(params, cur.bias)
+    pim = gtsam.PreintegratedCombinedMeasurements(params_from(float(schedule[0])), cur.bias)
     t_cur = float(schedule[0])
     keyframe_ids = {round(float(schedule[0]), 6): 0}
 
@@ -497,18 +519,18 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             i = keyframe_ids.get(round(m.t0_s, 6))
             if i is not None:
                 graph.add(_vo_factor(m, i, j, g.vo_sigma_scale, g.vo_calibrated))
-                out.n_vo += 1
-        if batcher.ready:
-            fgraph, fvalues = batcher.take()
-            graph.push_back(fgraph)
-            values.insert(fvalues)
+        for b in (ext_batcher, batcher):
+            if b.ready:
+                fgraph, fvalues = b.take()
+                graph.push_back(fgraph)
+                values.insert(fvalues)
         out.keyframe_t.append(t)
         keyframe_ids[round(t, 6)] = j
         update(graph, values)
         k = j
         cur = record(k)
         out.records.append(cur)
-        pim = gtsam.PreintegratedCombinedMeasurements(params, cur.bias)
+        pim = gtsam.PreintegratedCombinedMeasurements(params_from(t), cur.bias)
         out.latency_ms.append(1e3 * (time.perf_counter() - cycle0))
 
     def predicted() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -536,37 +558,51 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
 
     def attach(
         t: float, p_map: np.ndarray, w_G: np.ndarray, p_pred: np.ndarray, cov: np.ndarray, cov_meas: np.ndarray,
-        lids: np.ndarray, true_ids: list[int], source: str, nis: np.ndarray,
+        lids: np.ndarray, true_ids: list[int], nis: np.ndarray, huber_k: list[float | None],
     ) -> None:
-        """Tie m fixes (rows) to keyframe k: the measured body -> landmark vectors ``w_G``
-        (G; zero for an external fix) plus the predicted motion from keyframe k to time t."""
+        """Tie m MLLA fixes (rows) to keyframe k: the measured body -> landmark vectors ``w_G``
+        (G) plus the predicted motion from keyframe k to time t."""
         R_k = cur.pose.rotation().matrix()
         levers = (p_pred - cur.pose.translation() + w_G) @ R_k  # rows R_k^T (...)
         for i in range(len(levers)):
             lid, tid, ni = int(lids[i]), int(true_ids[i]), float(nis[i])
-            batcher.add(AttachedFix(k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, lid, tid, source, ni))
-            out.fixes.append(FixRecord(t, source, lid, tid, True, ni))
+            batcher.add(AttachedFix(k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, lid, tid, "mlla", ni, huber_k[i]))
 
-    min_gap_s = 0.0 if g.mlla_rate_hz is None else 1.0 / g.mlla_rate_hz - 1e-6
-    t_matched = -np.inf
+    def external_fix(t: float, fix: PositionFix) -> None:
+        """Judge an external fix against the prediction at its time; accepted, it waits in
+        ``ext_batcher`` for the keyframe of its time (the next update); on re-acquisition
+        the agreeing refused fixes before it enter too, at their own keyframes."""
+        _, p, P_pos, _, _ = predicted()
+        p_fix = np.asarray(fix.p_BinG_m, dtype=float)
+        cov = stated_covariance(fix.cov_m2, src.external)
+        verdict = ext_judge.judge(t, p_fix - p, cov, cov + P_pos)
+        # The fix's keyframe: the next one when the schedule has one at t (always, but for a
+        # fix at the very first keyframe), its predicted motion from keyframe k otherwise.
+        at_next = round(t, 6) in scheduled and t > cur.t_s + _TOL_S
+        kf, lever = (k + 1, np.zeros(3)) if at_next else (k, (p - cur.pose.translation()) @ cur.pose.rotation().matrix())
+        af = AttachedFix(kf, t, p_fix, lever, cov, cov, cur.pose.rotation().matrix(), -1, -1, "external", verdict.nis,
+                         verdict.huber_k)
+        ext_judged.append((af, len(out.fixes)))
+        out.fixes.append(FixRecord(t, "external", -1, -1, verdict.accepted, verdict.nis))
+        if verdict.accepted:
+            ext_batcher.add(af)
+        for index in verdict.reacquired:  # quadratic at insertion, as the newest (FixJudge)
+            old, rec_index = ext_judged[index]
+            d_meas = math.sqrt(float((old.p_map - p) @ np.linalg.solve(old.cov, old.p_map - p)))
+            kernel = None if verdict.huber_k is None else max(src.external.huber_k, d_meas)
+            ext_batcher.add(replace(old, huber_k=kernel))
+            out.fixes[rec_index] = replace(out.fixes[rec_index], accepted=True)
+
+    scheduled = {round(float(t), 6) for t in schedule}
     for t, kind, payload in _events(ds, cfg, schedule, use_mlla):
-        if kind == _FRAME and t - t_matched < min_gap_s:
-            continue
         while (t_kf := integrate_to(t)) is not None:  # distance keyframes on the way
             new_keyframe(t_kf)
         if kind == _KEYFRAME:
             new_keyframe(t)
         elif kind == _FIX:
-            fix: PositionFix = payload
-            _, p, P_pos, _, _ = predicted()
-            p_fix = np.asarray(fix.p_BinG_m, dtype=float)
-            cov = F.symmetric(np.asarray(fix.cov_m2, dtype=float))
-            innov = p_fix - p
-            nis = np.array([innov @ np.linalg.solve(cov + P_pos, innov)])
-            attach(t, p_fix[None], np.zeros((1, 3)), p, cov[None], cov[None], np.array([-1]), [-1], "external", nis)
+            external_fix(t, payload)
         elif kind == _FRAME:
             frame: Frame = payload
-            t_matched = t
             R, p, P_pos, P_att, P_att_pos = predicted()
             t_m = time.perf_counter()
             fixes, p_maps, true_ids, rows = matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
@@ -576,21 +612,32 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
                 continue
             p_fix = np.array([f.p_BinG_m for f in fixes], dtype=float)
             p_map = np.array(p_maps, dtype=float)
-            cov = np.array([f.cov_m2 for f in fixes], dtype=float)
-            cov = 0.5 * (cov + cov.transpose(0, 2, 1))
+            cov = np.array([stated_covariance(f.cov_m2, src.mlla) for f in fixes], dtype=float)
             w_G = p_map - p_fix  # R p_LinB: the measurement itself
-            innov = p_fix - p
             S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
-            nis = np.einsum("ni,ni->n", innov, np.linalg.solve(S, innov[:, :, None])[:, :, 0])
+            verdicts = [mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i]) for i in range(len(fixes))]
             lids = np.array([f.landmark_id for f in fixes], dtype=np.int64)
-            attach(t, p_map, w_G, p, cov, cov - cov_map, lids, true_ids, "mlla", nis)
+            out.fixes.extend(
+                FixRecord(t, "mlla", int(lid), int(tid), v.accepted, v.nis) for lid, tid, v in zip(lids, true_ids, verdicts)
+            )
+            ok = np.array([v.accepted for v in verdicts])
+            if ok.any():
+                attach(t, p_map[ok], w_G[ok], p, cov[ok], cov[ok] - cov_map, lids[ok], [true_ids[i] for i in np.flatnonzero(ok)],
+                       np.array([v.nis for v in verdicts])[ok], [v.huber_k for v in verdicts if v.accepted])
 
-    if batcher.pending:  # the last, incomplete batch
+    if batcher.pending or ext_batcher.pending:  # the last, incomplete batch
         cycle0 = time.perf_counter()
-        update(*batcher.take())
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for b in (ext_batcher, batcher):
+            if b.pending:
+                fgraph, fvalues = b.take()
+                graph.push_back(fgraph)
+                values.insert(fvalues)
+        update(graph, values)
         out.records[-1] = record(k)
         out.latency_ms[-1] += 1e3 * (time.perf_counter() - cycle0)
-    out.n_fix_factors = batcher.n_factors
+    out.n_fix_factors = batcher.n_factors + ext_batcher.n_factors
+    out.health = ext_judge.health()
     out.runtime_s = time.perf_counter() - wall0
     return out
 
@@ -628,4 +675,5 @@ def result_from_states(
         runtime_s=runtime_s,
         latency_ms=latency_ms,
         match_rows=list(fp.match_rows),
+        health=dict(fp.health),
     )

@@ -55,8 +55,11 @@ def gaussian(cov: np.ndarray) -> gtsam.noiseModel.Base:
     return gtsam.noiseModel.Gaussian.Covariance(symmetric(cov))
 
 
-def robust(cov: np.ndarray, huber_k: float) -> gtsam.noiseModel.Base:
-    """Gaussian under a Huber kernel with threshold ``huber_k`` on the whitened residual (eq. 15)."""
+def robust(cov: np.ndarray, huber_k: float | None) -> gtsam.noiseModel.Base:
+    """Gaussian under a Huber kernel with threshold ``huber_k`` on the whitened residual
+    (eq. 15); None: the plain Gaussian."""
+    if huber_k is None:
+        return gaussian(cov)
     return gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(huber_k), gaussian(cov))
 
 
@@ -186,7 +189,7 @@ def second_order_inputs(
 
 
 def absolute_position_factor(
-    key: int, p_map_G: np.ndarray, lever_B: np.ndarray, cov: np.ndarray, huber_k: float
+    key: int, p_map_G: np.ndarray, lever_B: np.ndarray, cov: np.ndarray, huber_k: float | None
 ) -> gtsam.NonlinearFactor:
     """``e = p + R lever_B - p_map`` on one pose (GTSAM's GPSFactorArm) under a Huber kernel."""
     return gtsam.GPSFactorArm(
@@ -216,7 +219,7 @@ def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray) -> np.ndarray:
 
 
 def landmark_factor(
-    pose_key: int, landmark_key: int, lever_B: np.ndarray, cov_B: np.ndarray, huber_k: float
+    pose_key: int, landmark_key: int, lever_B: np.ndarray, cov_B: np.ndarray, huber_k: float | None
 ) -> gtsam.NonlinearFactor:
     """Landmark ``L`` measured at ``lever_B`` from the body (``p + R lever_B = L``), as GTSAM's
     BearingRangeFactor3D with the measurement covariance cov_B (body frame) mapped to
