@@ -48,10 +48,12 @@ def main() -> None:
     rows = ["| mode | runtime [s] (best of %d) | real-time factor | matcher [s] | filter without matcher: real-time factor "
             "| RMSE [m] | NEES pos |" % args.repeat, "|---|---|---|---|---|---|---|"]
     # Every frame, with the inflation the config's fix_sigma_scale documents for it.
-    every_frame = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update={"mlla_rate_hz": None, "fix_sigma_scale": 2.5})})
+    every_frame = cfg.model_copy(
+        update={"sources": cfg.sources.model_copy(update={"mlla": cfg.sources.mlla.model_copy(update={"rate_hz": None, "sigma_scale": 2.5})})}
+    )
     modes = (
         ("VINS (IMU + VO)", cfg, False),
-        (f"VINS + MLLA, default (frames matched at {cfg.ekf.mlla_rate_hz:g} Hz)", cfg, True),
+        (f"VINS + MLLA, default (frames matched at {cfg.sources.mlla.rate_hz:g} Hz)", cfg, True),
         (f"VINS + MLLA, every frame ({cfg.camera.frame_rate_hz:g} Hz, fix sigma x2.5)", every_frame, True),
     )
     for name, mode_cfg, mlla in modes:

@@ -275,7 +275,7 @@ def test_fixes_on_a_retired_landmark_are_refused():
 
 
 def test_mlla_rate_limits_the_matched_frames(paper, paper_results):
-    """Default ekf.mlla_rate_hz = 1: one 5 Hz frame in five is matched, a second apart."""
+    """Default sources.mlla.rate_hz = 1: one 5 Hz frame in five is matched, a second apart."""
     res, _ = paper_results[True]
     t = np.unique([f.t_s for f in res.fixes if f.source == "mlla"])
     assert np.all(np.diff(t) >= 1.0 - 1e-6)
@@ -291,7 +291,7 @@ def test_recorded_frames_equal_stopping_at_each_frame(paper):
     ds = replace(paper.dataset, frames=paper.dataset.frames[:203])  # ends between VO keyframes
     lazy = run_ekf(ds, Config(), use_mlla=False)
     stops = [PositionFix(f.t_s, np.zeros(3), np.eye(3) * 1e12) for f in ds.frames]
-    forced = run_ekf(replace(ds, fixes=stops), Config(ekf={"fix_gate_probability": 0.999999}), use_mlla=False)
+    forced = run_ekf(replace(ds, fixes=stops), Config(sources={"external": {"gate_probability": 0.999999}}), use_mlla=False)
     assert len(lazy.trajectory) == len(forced.trajectory) == len(ds.frames)
     np.testing.assert_array_equal(lazy.trajectory.t_s, [f.t_s for f in ds.frames])
     # Q of a longer segment leaves out a few second-order couplings: ~1e-5 m.

@@ -23,9 +23,8 @@ from mlla_graph.eval.metrics import compute_metrics, position_errors, truth_at
 from mlla_graph.types import PositionFix
 
 
-def _cfg(**graph) -> Config:
-    cfg = Config()
-    return cfg.model_copy(update={"graph": cfg.graph.model_copy(update=graph)}) if graph else cfg
+def _cfg(sources: dict | None = None, **graph) -> Config:
+    return config_from_dict({"graph": graph, "sources": sources or {}})
 
 
 @pytest.fixture(scope="module")
@@ -158,21 +157,22 @@ def test_a_20m_false_fix_barely_moves_the_estimate(with_fixes, mode):
     ref = run_online(with_fixes, cfg, mode).trajectory.p_BinG_m
     moved = np.linalg.norm(run_online(bad, cfg, mode).trajectory.p_BinG_m - ref, axis=1).max()
     assert moved < 0.5
-    gauss = _cfg(huber_k=1e4)
+    gauss = _cfg({"external": {"kernel": "none", "gate_probability": None, "reacquire_after": 0}})
     ref_g = run_online(with_fixes, gauss, mode).trajectory.p_BinG_m
     moved_g = np.linalg.norm(run_online(bad, gauss, mode).trajectory.p_BinG_m - ref_g, axis=1).max()
     assert moved_g > 2.0 * moved and moved_g > 0.5
 
 
 def test_fix_batches_and_factor_counts(with_fixes):
-    """Fixes wait for a batch of n; absolute: one factor per external fix; relative: one per
-    consecutive pair of fixed keyframes."""
+    """External fixes enter when they arrive, one absolute factor each in every mode (the
+    relative chain is MLLA's); the gate at p = 0.99 refuses about 1 % of good ones."""
     n_fix = len(with_fixes.fixes)
-    fp_abs, _ = online_pass(with_fixes, _cfg(fix_batch_size=5), "absolute")
-    assert fp_abs.n_fix_factors == n_fix
-    fp_rel, _ = online_pass(with_fixes, _cfg(fix_batch_size=5), "relative")
-    assert fp_rel.n_fix_factors == n_fix - 1
-    assert all(f.accepted and f.source == "external" for f in fp_abs.fixes)
+    fp_abs, _ = online_pass(with_fixes, _cfg(), "absolute")
+    n_ok = sum(f.accepted for f in fp_abs.fixes)
+    assert fp_abs.n_fix_factors == n_ok and n_ok >= 0.97 * n_fix
+    fp_rel, _ = online_pass(with_fixes, _cfg(), "relative")
+    assert fp_rel.n_fix_factors == n_ok
+    assert all(f.source == "external" for f in fp_abs.fixes)
     nis = np.array([f.nis for f in fp_abs.fixes])
     assert np.all(np.isfinite(nis)) and np.median(nis) < 10.0
 
@@ -190,9 +190,9 @@ def test_clear_errors(with_fixes):
     with pytest.raises(MllaError, match="unknown mlla mode 'loose'"):
         run_online(with_fixes, _cfg(), "loose")
     imu = with_fixes.imu
-    keep = (imu.t_s < 50.0) | (imu.t_s > 51.0)
+    keep = (imu.t_s < 50.0) | (imu.t_s > 62.0)
     gap = replace(with_fixes, imu=replace(imu, t_s=imu.t_s[keep], accel_mps2=imu.accel_mps2[keep], gyro_radps=imu.gyro_radps[keep]))
-    with pytest.raises(MllaError, match="no IMU samples between"):
+    with pytest.raises(MllaError, match="the IMU measured nothing from t = 49.995 s to 62.005 s"):
         run_batch(gap, _cfg(), "off")
 
 
@@ -272,10 +272,10 @@ def test_absolute_forms_on_the_first_minute(paper):
 
 
 def test_mlla_rate_limits_the_matched_frames(paper):
-    """graph.mlla_rate_hz = 1 (the default): one 5 Hz frame in five matched, a second apart
+    """sources.mlla.rate_hz = 1 (the default): one 5 Hz frame in five matched, a second apart
     (null: every frame); still anchored."""
     ds = _head(paper.dataset, 30.0)
-    every = run_online(ds, _cfg(mlla_rate_hz=None), "absolute")
+    every = run_online(ds, _cfg({"mlla": {"rate_hz": None}}), "absolute")
     slow = run_online(ds, _cfg(), "absolute")
     t_every = np.unique([f.t_s for f in every.fixes if f.source == "mlla"])
     t_slow = np.unique([f.t_s for f in slow.fixes if f.source == "mlla"])

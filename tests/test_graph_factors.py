@@ -318,8 +318,8 @@ def test_keyframe_schedule_follows_vo_and_fills_gaps():
 
 def test_unobservable_data_raise_a_clear_error():
     cfg = Config()
-    t = np.concatenate([np.arange(0, 2.0, 0.005), np.arange(3.0, 5.0, 0.005)])  # 1 s without IMU
-    with pytest.raises(MllaError, match=r"no IMU samples between t = 1\.995.* and 3\.000"):
+    t = np.concatenate([np.arange(0, 2.0, 0.005), np.arange(13.0, 15.0, 0.005)])  # 11 s without IMU
+    with pytest.raises(MllaError, match=r"the IMU measured nothing from t = 1\.995 s to 13\.000 s"):
         check_observable(_tiny_dataset(t), cfg)
     with pytest.raises(MllaError, match="sigmas must be positive"):
         check_observable(_tiny_dataset(np.arange(0, 2.0, 0.005), sigma_scale=0.0), cfg)

@@ -59,7 +59,8 @@ class Event:
 def imu_gaps(imu: ImuSeries, cfg: ImuSourceConfig) -> list[tuple[float, float]]:
     """Spans (t_start, t_end) the IMU did not measure, merged and in time order: intervals
     longer than ``gap_intervals`` median intervals, and runs of at least
-    ``filled_min_samples`` samples on one straight line in all six channels."""
+    ``filled_min_samples`` samples on one straight line in all six channels (looked for
+    only in a noisy series: in a noise-free one most samples are collinear)."""
     t = np.asarray(imu.t_s, dtype=float)
     if len(t) < 3:
         return []
@@ -70,6 +71,10 @@ def imu_gaps(imu: ImuSeries, cfg: ImuSourceConfig) -> list[tuple[float, float]]:
     scale = np.abs(x).max(axis=0) + 1e-12
     # Sample k (1..n-2) lies on the line through its neighbours when both slopes agree.
     on_line = np.all(np.abs(slope[1:] - slope[:-1]) * dt[1:, None] <= _LINE_RTOL * scale, axis=1)
+    if on_line.mean() > 0.5:
+        # Most samples collinear: a noise-free series (simulated), in which a filled stretch
+        # cannot be told from a measured one; only the noise of a real IMU tells them apart.
+        on_line[:] = False
     run_edges = np.diff(np.concatenate([[0], on_line.astype(np.int8), [0]]))
     for a, b in zip(np.flatnonzero(run_edges == 1), np.flatnonzero(run_edges == -1)):
         # inner samples a+1 .. b lie on the line through samples a .. b+1

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
@@ -21,6 +21,24 @@ def truth_at(gt: Trajectory, t: np.ndarray) -> tuple[np.ndarray, Rotation]:
     return p, Slerp(gt.t_s, Rotation.from_quat(gt.q_BtoG))(tc)
 
 
+def scored_part(result: EstimatorResult, gt: Trajectory) -> tuple[EstimatorResult, int]:
+    """The estimates inside the ground truth's time span (the truth is interpolated, never
+    extrapolated) and how many were left out."""
+    t = result.trajectory.t_s
+    keep = (t >= gt.t_s[0] - 1e-6) & (t <= gt.t_s[-1] + 1e-6)
+    n_out = int((~keep).sum())
+    if n_out == 0:
+        return result, 0
+    if not keep.any():
+        raise MllaError("no estimate falls inside the ground truth's time span")
+    tr = result.trajectory
+    sub = Trajectory(tr.t_s[keep], tr.p_BinG_m[keep], tr.q_BtoG[keep], None if tr.v_BinG_mps is None else tr.v_BinG_mps[keep])
+    return replace(
+        result, trajectory=sub, cov_pos=result.cov_pos[keep], cov_att=result.cov_att[keep],
+        bias_gyro=result.bias_gyro[keep], bias_accel=result.bias_accel[keep],
+    ), n_out
+
+
 @dataclass(frozen=True)
 class ErrorMetrics:
     rmse_pos_m: float
@@ -32,6 +50,7 @@ class ErrorMetrics:
     nees_ori_mean: float
     final_bias_gyro_err_dph: float | None = None
     final_bias_accel_err_mg: float | None = None
+    n_estimates_unscored: int = 0  # estimates outside the ground truth's span, left out
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -54,6 +73,8 @@ def attitude_errors(result: EstimatorResult, gt: Trajectory) -> np.ndarray:
 
 
 def compute_metrics(result: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray | None = None) -> ErrorMetrics:
+    """Errors of the estimates inside the truth's span (``n_estimates_unscored`` counts the rest)."""
+    result, n_out = scored_part(result, gt)
     e_p = position_errors(result, gt)
     e_th = attitude_errors(result, gt)
     d_p = np.linalg.norm(e_p, axis=1)
@@ -74,6 +95,7 @@ def compute_metrics(result: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray 
         nees_ori_mean=float(np.mean(nees(e_th, result.cov_att))),
         final_bias_gyro_err_dph=bg,
         final_bias_accel_err_mg=ba,
+        n_estimates_unscored=n_out,
     )
 
 
@@ -94,6 +116,7 @@ def result_metrics(result: EstimatorResult, gt: Trajectory | None, gt_nav: np.nd
     if gt is not None:
         out.update(compute_metrics(result, gt, gt_nav).as_dict())
     out.update(fix_counts(result))
+    out.update(result.health)
     out["matcher"] = dict(sorted(result.matches.items()))
     out["runtime_s"] = result.runtime_s
     out["realtime_factor"] = duration_s / result.runtime_s if result.runtime_s > 0 else None

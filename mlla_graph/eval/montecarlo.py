@@ -16,7 +16,7 @@ from scipy.stats import chi2
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult
-from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics
+from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
 
 
 # VO sigma inflation of the filter without calibration states, whose VO errs beyond its
@@ -41,7 +41,7 @@ def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config],
 
 # The graph without VO calibration (the paper's SLAM): plain BetweenFactorPose3 VO factors
 # with the inflation that served it best, every frame matched (graph.vo_sigma_scale doc).
-_NOCAL_GRAPH = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": 8.0, "mlla_rate_hz": None}
+_NOCAL_GRAPH = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": 8.0}
 
 
 def _graph(mode: str, batch: bool = False, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
@@ -49,7 +49,8 @@ def _graph(mode: str, batch: bool = False, vo_calibration: bool = True) -> Calla
         from mlla_graph.estimators.graph import run_batch, run_online
 
         if not vo_calibration:
-            cfg = cfg.model_copy(update={"graph": cfg.graph.model_copy(update=_NOCAL_GRAPH)})
+            every_frame = cfg.sources.model_copy(update={"mlla": cfg.sources.mlla.model_copy(update={"rate_hz": None})})
+            cfg = cfg.model_copy(update={"graph": cfg.graph.model_copy(update=_NOCAL_GRAPH), "sources": every_frame})
         return (run_batch if batch else run_online)(ds, cfg, mode)
 
     return run
@@ -87,6 +88,7 @@ def run_seed(cfg: Config, seed: int, estimators: Sequence[str]) -> list[RunOutco
     for name in estimators:
         res = ESTIMATORS[name](ds, cfg)
         m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, duration)
+        res, _ = scored_part(res, ds.groundtruth)
         out.append(
             RunOutcome(
                 seed=seed, estimator=name, metrics=m, t_s=res.trajectory.t_s,

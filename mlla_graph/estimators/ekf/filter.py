@@ -53,7 +53,7 @@ def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
 def _record_times(events: list[Event], t_min: float, t_max: float) -> list[float]:
     """Without frames the estimate is recorded at the measurement times (or at 5 Hz for
     IMU-only runs)."""
-    times = sorted({e.t_s for e in events if e.kind in (Kind.VO_END, Kind.FIX)})
+    times = sorted({e.t_s for e in events if e.kind in (Kind.VO_START, Kind.VO_END, Kind.FIX)})
     return times or list(np.arange(t_min, t_max, 0.2))
 
 

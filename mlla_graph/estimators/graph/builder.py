@@ -115,6 +115,7 @@ def check_observable(ds: Dataset, cfg: Config) -> None:
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0])
         raise MllaError(f"graph: IMU times must increase strictly (sample {i + 1} at t = {t[i + 1]:.6f} s)")
+    imu_gaps(ds.imu, cfg.sources.imu)  # refuses gaps too long to bridge
     c = ds.imu_calibration
     dens = (c.accel_noise_density, c.gyro_noise_density, c.accel_bias_random_walk, c.gyro_bias_random_walk)
     if min(dens) <= 0:
