@@ -37,7 +37,7 @@ orbital_map:  # The prior orbital landmark map (1 m GSD) and its correlated erro
   registration_bias_m: [0.0, 0.0, 0.0]  # common map offset [m]
   size_sigma_rel: 0.05  # relative sigma of catalogued sizes [-]
 trajectory:  # The commanded 241 m traverse at ~1 m/s (paper §4).
-  source: spline  # commanded spline over the terrain, or a TUM file
+  source: spline  # commanded spline over the terrain, a TUM file, or a car on city blocks (the vehicle section)
   tum_file: null  # TUM trajectory file (t x y z qx qy qz qw, SI units) when source = tum
   length_m: 241.0  # horizontal path length [m]
   speed_mps: 1.0  # cruise speed [m/s]
@@ -47,6 +47,23 @@ trajectory:  # The commanded 241 m traverse at ~1 m/s (paper §4).
   terrain_filter_m: 1.5  # wheelbase: terrain smoothing under the rover [m]
   terrain_filter_samples: 5  # terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m spacing resolves the 0.5 m DEM)
   sample_rate_hz: 20.0  # knot rate of the time splines [Hz]
+  truth_rate_hz: 10.0  # ground-truth sample rate without a camera (with one: the processed-frame times) [Hz]
+  vehicle:  # A car on city blocks (trajectory.source = vehicle; mlla_graph/sim/vehicle.py), drawn per seed.
+    duration_s: 480.0  # length of the drive [s] (issue: ~450-500 s, as a recorded car run)
+    start_heading_deg: 30.0  # direction of the first street, counter-clockwise from east [deg] (chosen: off the G axes, so axis-aligned shortcuts show)
+    block_length_m: [80.0, 220.0]  # straight street between two corners, drawn uniformly in [min, max] per block [m] (city blocks)
+    corner_radius_m: [10.0, 15.0]  # smallest radius of each rounded 90 deg corner, drawn uniformly in [min, max] [m] (urban intersections)
+    cruise_speed_mps: 10.0  # speed on the straights [m/s] (36 km/h, city traffic)
+    start_speed_mps: 7.5  # speed at the start of the run [m/s] (a recording begins with the car moving)
+    max_lateral_accel_mps2: 2.5  # lateral acceleration limit that sets the corner speed sqrt(a R) [m/s^2] (comfortable driving: 5.5 m/s at R = 12 m)
+    max_accel_mps2: 1.5  # forward acceleration limit [m/s^2] (normal driving)
+    max_decel_mps2: 2.0  # braking limit [m/s^2] (normal driving)
+    speed_smoothing_s: 2.0  # full width of the Hann window smoothing the speed in time [s] (jerk <= 2 (accel + decel) / width: 3.5 m/s^3)
+    stop_probability: 0.2  # chance of a full stop before each corner [-] (traffic lights, stop signs)
+    stop_duration_s: [3.0, 12.0]  # time at rest of a stop, drawn uniformly in [min, max] [s]
+    height_amplitude_m: 3.0  # amplitude of the road height, a sinusoid along the route [m] (mild grade)
+    height_wavelength_m: 800.0  # wavelength of the road height [m] (with height_amplitude_m: grade up to 2.4 %, pitch 1.4 deg)
+    roll_gain_deg_per_mps2: 0.5  # body roll towards the outside of a turn per lateral acceleration [deg/(m/s^2)] (passenger cars ~0.5)
 imu:  # IMU model, paper eq. 1 (Table 1 was lost: noise densities chosen, tactical grade).
   rate_hz: 200.0  # sample rate [Hz] (paper §3.1.1)
   accel_noise_density: 0.00049  # white noise [m/s^2/sqrt(Hz)] (chosen: 50 ug/sqrt(Hz), tactical grade)
@@ -55,7 +72,10 @@ imu:  # IMU model, paper eq. 1 (Table 1 was lost: noise densities chosen, tactic
   gyro_bias_random_walk: 1.0e-07  # bias random walk [rad/s^2/sqrt(Hz)] (chosen)
   accel_bias_repeatability_mg: 1.0  # initial bias sigma [mg, 1 mg = 9.80665e-3 m/s^2] (paper footnote 2)
   gyro_bias_repeatability_dph: 1.0  # initial bias sigma [deg/h] (paper footnote 2)
+  timing_jitter_s: 0.0  # sigma of each sample time about its nominal slot k / rate_hz, clipped to 0.45 / rate_hz [s] (0: regular sampling; intervals then scatter by sqrt(2) times this)
+  dropout_fraction: 0.0  # share of samples dropped, never two in a row (each leaves a doubled interval) [-]
 camera:  # Left camera of the stereo pair (paper §3.1).
+  enabled: true  # simulate the lunar scene, its orbital map, frames and visual odometry (false: IMU, GNSS and truth only)
   width_px: 640  # image width [px] (paper §3.1)
   height_px: 480  # image height [px] (paper §3.1)
   hfov_deg: 60.0  # horizontal field of view [deg] (paper §3.1)
@@ -126,28 +146,48 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)
   reprojection_gate_px: 20.0  # stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty projected to the image widen it (mlla/consistency.py)
   min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
+sources:  # Measurement sources shared by the EKF and the graph, each with its own options
+  imu:  # The IMU as the estimators model it: its stated noise, and stretches it did not measure.
+    noise_scale: 1.0  # inflation of the run's IMU noise densities in both estimators' process models [-]
+    gap_intervals: 4.0  # a sample interval longer than this many median intervals is a gap: the IMU measured nothing there [-]
+    filled_min_samples: 10  # this many or more consecutive samples lying exactly on a straight line in time in all six channels are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a line to 1e-9; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)
+    gap_accel_sigma_mps2: 1.0  # sigma of the unknown specific force error over a gap [m/s^2] (chosen: a car's manoeuvres and road vibration; the process noise of a gap of length T is that of white noise of density sigma * sqrt(T))
+    gap_gyro_sigma_radps: 0.02  # sigma of the unknown angular rate error over a gap [rad/s] (chosen)
+    max_gap_s: 10.0  # longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the state after it would be a guess)
+  mlla:  # MLLA position fixes (paper §3.5): a FixSourceConfig with the matching rate and the graph's batches.
+    gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
+    huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
+    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is
+    sigma_scale: 1.0  # inflation of the fix's stated sigmas [-]
+    sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
+    rate_hz: 1.0  # most frames matched per second, by both estimators: a frame is matched when 1 / rate has passed since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; sightings 0.2 s apart share their errors)
+    batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
+  pnp:  # PnP pose fixes (paper eq. 16) in the EKF.
+    gate_probability: 0.99  # chi-square gate, 6 dof [-] (null: no gate)
+  external:  # External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
+    gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
+    huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
+    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is
+    sigma_scale: 1.0  # inflation of the fix's stated sigmas [-]
+    sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
+    reacquire_after: 4  # refused fixes in a row that agree with one another (one offset, drift and acceleration explain them) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
+    reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused fixes about a fitted offset, drift and acceleration, 3 (n - 3) dof [-]
 ekf:  # Error-state EKF (paper §3.6.2).
-  fix_gate_probability: 0.99  # chi-square gate of position fixes, 3 dof [-] (paper §3.6.2)
-  pose_gate_probability: 0.99  # chi-square gate of PnP pose fixes, 6 dof [-]
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)
   use_pose_fixes: true  # fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice
-  mlla_rate_hz: 1.0  # most frames matched per second: a frame is matched when 1 / rate has passed since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; every 5 Hz frame costs about four times as much and needs fix_sigma_scale 2.5)
   map_error_states: true  # carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)
   landmark_window_s: 60.0  # a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)
   max_landmarks: 60  # most landmark states kept; the longest unseen go first [-]
   landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)
-  fix_sigma_scale: 1.0  # inflation of the MLLA measurement sigmas (eq. 7-8) in the filter [-] (1 at the default mlla_rate_hz; matching every 5 Hz frame needs 2.5 for a consistent NEES (20 seeds: 2.77), as sightings 0.2 s apart share their errors)
-  imu_noise_scale: 1.0  # inflation of the IMU noise densities in the filter model [-]
   vo_sigma_scale: 1.0  # inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)
   vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]
   vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]
 graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_interval_s: 1.0  # time between keyframes [s]; with visual odometry its keyframes are the graph's, and gaps longer than this are filled at this interval (VO spans them)
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
-  mlla_rate_hz: 1.0  # most frames matched per second, as ekf.mlla_rate_hz (null: every frame) [Hz] (chosen: sightings 0.2 s apart share their errors; 8 seeds, absolute mode: 1 Hz 0.130 m RMSE at NEES 2.2, every frame 0.166 m at NEES 5.2, at half the speed)
-  fix_batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
-  huber_k: 1.345  # Huber kernel threshold [sigma] (paper eq. 15; 1.345: 95 % efficiency at the Gaussian)
   absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)
   use_vo: true  # visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)
   vo_sigma_scale: 1.0  # inflation of the visual odometry's stated sigmas in its factors [-] (1 with the VO calibration, which takes up the VO's scale and heading biases; without it the VO states 2 cm/m per axis but errs ~10 cm/m horizontally, a bias that grows with every step, and x8 was best: 20 seeds relative mode 2.4 m, absolute 0.18 m, VO + IMU 10.7 m; the Monte Carlo's graph-nocal estimators)
@@ -155,7 +195,6 @@ graph:  # GTSAM factor graph (paper §3.6.1).
   vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, beside vo_scale_sigma [deg]
   vo_scale_random_walk: 0.0002  # random walk of the VO scale error between keyframes, one calibration variable C(k) per keyframe [1/sqrt(s)] (chosen: a chain keeps iSAM2's updates local, as the IMU bias chain does; 8 seeds, graph alone / relative / absolute: 2e-4 gives 1.12 / 0.82 / 0.130 m, 5e-5 the same, 1e-3 1.23 / 0.87 / 0.134 m, 5e-3 1.98 / 1.18 / 0.152 m; 0.3 % over the paper's 244 s)
   vo_heading_random_walk_deg: 0.005  # random walk of the VO heading bias between keyframes [deg/sqrt(s)] (with vo_scale_random_walk; 0.08 deg over 244 s)
-  imu_noise_scale: 1.0  # inflation of the IMU noise densities in the preintegration model [-]
   integration_sigma: 0.001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe interval, above the second-order scheme's error; with 1e-4 the inertial position block is so tight that Cholesky finds the stationary end of the paper traverse indeterminate)
   isam2_factorization: CHOLESKY  # iSAM2 factorisation (CHOLESKY ~8x faster with landmark variables; on an indeterminate system the online solver rebuilds itself once with QR, which works on the square-root information)
   isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad, m/s, bias units, VO calibration units] (GTSAM's default; with the partial check, only cliques whose variables moved that much); positions have their own threshold
@@ -163,4 +202,13 @@ graph:  # GTSAM factor graph (paper §3.6.1).
   isam2_relinearize_skip: 1  # iSAM2 checks relinearisation every this many updates [-]
   lm_max_iterations: 100  # Levenberg-Marquardt iteration limit of the batch smoother [-]
   lm_relative_error_tol: 1.0e-08  # batch smoother stops when the error falls by less than this fraction [-]
-  max_imu_gap_s: 0.1  # largest gap between IMU samples inside the traverse [s]; longer gaps make velocity unobservable, so the run is refused (20 samples at 200 Hz)
+gnss:  # Simulated GNSS position fixes of B (fixes.csv, source 'external'; mlla_graph/sim/gnss.py).
+  enabled: false  # simulate GNSS fixes
+  rate_hz: 1.0  # fix rate, from the run start, no latency [Hz] (typical receiver output)
+  sigma_horizontal_m: 0.5  # stated and true white error sigma per horizontal axis [m]
+  sigma_vertical_m: 1.0  # stated and true white error sigma, vertical [m]
+  outlier_fraction: 0.0  # share of fixes with a multipath jump added [-]
+  outlier_min_m: 5.0  # smallest horizontal jump of an outlier [m]
+  outlier_max_m: 30.0  # largest horizontal jump, drawn uniformly in [min, max] in a uniform direction [m]
+  outlier_vertical_ratio: 0.5  # vertical jump sigma over the outlier's horizontal jump [-]
+  outages: []  # intervals without fixes, [start_s, duration_s] from the run start [s] (tunnels, urban canyons)

@@ -85,9 +85,60 @@ class OrbitalMapConfig(_Section):
     size_sigma_rel: float = Field(0.05, ge=0, description="relative sigma of catalogued sizes [-]")
 
 
+def _require_range(pair: Vec2, name: str) -> None:
+    if pair[0] > pair[1]:
+        raise ValueError(f"{name}: the first value (min) must not exceed the second (max)")
+
+
+class VehicleConfig(_Section):
+    """A car on city blocks (trajectory.source = vehicle; mlla_graph/sim/vehicle.py), drawn per seed."""
+    duration_s: float = Field(480.0, gt=0, description="length of the drive [s] (issue: ~450-500 s, as a recorded car run)")
+    start_heading_deg: float = Field(
+        30.0, description="direction of the first street, counter-clockwise from east [deg] (chosen: off the G axes, so axis-aligned shortcuts show)"
+    )
+    block_length_m: Vec2 = Field(
+        (80.0, 220.0), description="straight street between two corners, drawn uniformly in [min, max] per block [m] (city blocks)"
+    )
+    corner_radius_m: Vec2 = Field(
+        (10.0, 15.0), description="smallest radius of each rounded 90 deg corner, drawn uniformly in [min, max] [m] (urban intersections)"
+    )
+    cruise_speed_mps: float = Field(10.0, gt=0, description="speed on the straights [m/s] (36 km/h, city traffic)")
+    start_speed_mps: float = Field(7.5, gt=0, description="speed at the start of the run [m/s] (a recording begins with the car moving)")
+    max_lateral_accel_mps2: float = Field(
+        2.5, gt=0, description="lateral acceleration limit that sets the corner speed sqrt(a R) [m/s^2] (comfortable driving: 5.5 m/s at R = 12 m)"
+    )
+    max_accel_mps2: float = Field(1.5, gt=0, description="forward acceleration limit [m/s^2] (normal driving)")
+    max_decel_mps2: float = Field(2.0, gt=0, description="braking limit [m/s^2] (normal driving)")
+    speed_smoothing_s: float = Field(
+        2.0, gt=0, description="full width of the Hann window smoothing the speed in time [s] (jerk <= 2 (accel + decel) / width: 3.5 m/s^3)"
+    )
+    stop_probability: float = Field(0.2, ge=0, le=1, description="chance of a full stop before each corner [-] (traffic lights, stop signs)")
+    stop_duration_s: Vec2 = Field((3.0, 12.0), description="time at rest of a stop, drawn uniformly in [min, max] [s]")
+    height_amplitude_m: float = Field(3.0, ge=0, description="amplitude of the road height, a sinusoid along the route [m] (mild grade)")
+    height_wavelength_m: float = Field(
+        800.0, gt=0, description="wavelength of the road height [m] (with height_amplitude_m: grade up to 2.4 %, pitch 1.4 deg)"
+    )
+    roll_gain_deg_per_mps2: float = Field(
+        0.5, ge=0, description="body roll towards the outside of a turn per lateral acceleration [deg/(m/s^2)] (passenger cars ~0.5)"
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "VehicleConfig":
+        _require_range(self.block_length_m, "block_length_m")
+        _require_range(self.corner_radius_m, "corner_radius_m")
+        _require_range(self.stop_duration_s, "stop_duration_s")
+        if self.block_length_m[0] <= 0 or self.corner_radius_m[0] <= 0 or self.stop_duration_s[0] <= 0:
+            raise ValueError("block_length_m, corner_radius_m and stop_duration_s must be positive")
+        if self.start_speed_mps > self.cruise_speed_mps:
+            raise ValueError("start_speed_mps must not exceed cruise_speed_mps")
+        return self
+
+
 class TrajectoryConfig(_Section):
     """The commanded 241 m traverse at ~1 m/s (paper §4)."""
-    source: Literal["spline", "tum"] = Field("spline", description="commanded spline over the terrain, or a TUM file")
+    source: Literal["spline", "tum", "vehicle"] = Field(
+        "spline", description="commanded spline over the terrain, a TUM file, or a car on city blocks (the vehicle section)"
+    )
     tum_file: str | None = Field(None, description="TUM trajectory file (t x y z qx qy qz qw, SI units) when source = tum")
     length_m: float = Field(241.0, gt=0, description="horizontal path length [m]")
     speed_mps: float = Field(1.0, gt=0, description="cruise speed [m/s]")
@@ -102,6 +153,10 @@ class TrajectoryConfig(_Section):
         5, ge=1, description="terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m spacing resolves the 0.5 m DEM)"
     )
     sample_rate_hz: float = Field(20.0, gt=0, description="knot rate of the time splines [Hz]")
+    truth_rate_hz: float = Field(
+        10.0, gt=0, description="ground-truth sample rate without a camera (with one: the processed-frame times) [Hz]"
+    )
+    vehicle: VehicleConfig = VehicleConfig()
 
     @model_validator(mode="after")
     def _source(self) -> "TrajectoryConfig":
@@ -121,6 +176,25 @@ class ImuConfig(_Section):
     gyro_bias_random_walk: float = Field(1.0e-7, ge=0, description="bias random walk [rad/s^2/sqrt(Hz)] (chosen)")
     accel_bias_repeatability_mg: float = Field(1.0, ge=0, description="initial bias sigma [mg, 1 mg = 9.80665e-3 m/s^2] (paper footnote 2)")
     gyro_bias_repeatability_dph: float = Field(1.0, ge=0, description="initial bias sigma [deg/h] (paper footnote 2)")
+    timing_jitter_s: float = Field(
+        0.0, ge=0,
+        description="sigma of each sample time about its nominal slot k / rate_hz, clipped to 0.45 / rate_hz [s] "
+        "(0: regular sampling; intervals then scatter by sqrt(2) times this)",
+    )
+    dropout_fraction: float = Field(
+        0.0, ge=0, lt=0.5, description="share of samples dropped, never two in a row (each leaves a doubled interval) [-]"
+    )
+
+    @model_validator(mode="after")
+    def _jitter(self) -> "ImuConfig":
+        if self.timing_jitter_s > 0.15 / self.rate_hz:
+            raise ValueError("timing_jitter_s must not exceed 0.15 / rate_hz (the 0.45 / rate_hz clip that keeps the order at >= 3 sigma)")
+        return self
+
+    @property
+    def regular_sampling(self) -> bool:
+        """Samples exactly every 1 / rate_hz (no jitter, no dropouts)."""
+        return self.timing_jitter_s == 0.0 and self.dropout_fraction == 0.0
 
     @property
     def accel_bias_repeatability_mps2(self) -> float:
@@ -133,6 +207,9 @@ class ImuConfig(_Section):
 
 class CameraConfig(_Section):
     """Left camera of the stereo pair (paper §3.1)."""
+    enabled: bool = Field(
+        True, description="simulate the lunar scene, its orbital map, frames and visual odometry (false: IMU, GNSS and truth only)"
+    )
     width_px: int = Field(640, gt=0, description="image width [px] (paper §3.1)")
     height_px: int = Field(480, gt=0, description="image height [px] (paper §3.1)")
     hfov_deg: float = Field(60.0, gt=0, lt=180, description="horizontal field of view [deg] (paper §3.1)")
@@ -229,6 +306,30 @@ class VoConfig(_Section):
     @property
     def rot_sigma_floor_rad(self) -> float:
         return math.radians(self.rot_sigma_floor_deg)
+
+
+class GnssConfig(_Section):
+    """Simulated GNSS position fixes of B (fixes.csv, source 'external'; mlla_graph/sim/gnss.py)."""
+    enabled: bool = Field(False, description="simulate GNSS fixes")
+    rate_hz: float = Field(1.0, gt=0, description="fix rate, from the run start, no latency [Hz] (typical receiver output)")
+    sigma_horizontal_m: float = Field(0.5, gt=0, description="stated and true white error sigma per horizontal axis [m]")
+    sigma_vertical_m: float = Field(1.0, gt=0, description="stated and true white error sigma, vertical [m]")
+    outlier_fraction: float = Field(0.0, ge=0, le=1, description="share of fixes with a multipath jump added [-]")
+    outlier_min_m: float = Field(5.0, gt=0, description="smallest horizontal jump of an outlier [m]")
+    outlier_max_m: float = Field(30.0, gt=0, description="largest horizontal jump, drawn uniformly in [min, max] in a uniform direction [m]")
+    outlier_vertical_ratio: float = Field(0.5, ge=0, description="vertical jump sigma over the outlier's horizontal jump [-]")
+    outages: list[Vec2] = Field(
+        default_factory=list, description="intervals without fixes, [start_s, duration_s] from the run start [s] (tunnels, urban canyons)"
+    )
+
+    @model_validator(mode="after")
+    def _ranges(self) -> "GnssConfig":
+        if self.outlier_max_m <= self.outlier_min_m:
+            raise ValueError("outlier_max_m must exceed outlier_min_m")
+        for start, duration in self.outages:
+            if start < 0 or duration <= 0:
+                raise ValueError(f"outage [{start}, {duration}]: start_s must be >= 0 and duration_s > 0")
+        return self
 
 
 class InitialConfig(_Section):
@@ -516,6 +617,15 @@ class Config(_Section):
     sources: SourcesConfig = SourcesConfig()
     ekf: EkfConfig = EkfConfig()
     graph: GraphConfig = GraphConfig()
+    gnss: GnssConfig = GnssConfig()
+
+    @model_validator(mode="after")
+    def _scene(self) -> "Config":
+        if self.trajectory.source == "spline" and not self.camera.enabled:
+            raise ValueError("trajectory.source 'spline' follows the lunar terrain, which camera.enabled false does not build")
+        if self.trajectory.source == "vehicle" and self.camera.enabled:
+            raise ValueError("trajectory.source 'vehicle' has no lunar scene under its road: set camera.enabled false")
+        return self
 
 
 def _format_validation_error(source: str, err: ValidationError) -> str:

@@ -20,6 +20,8 @@ STREAMS = (
     "vo",
     "initial",
     "render",
+    "imu_timing",
+    "gnss",
 )
 
 

@@ -34,6 +34,35 @@ def imu_times(t_start: float, t_end: float, rate_hz: float) -> np.ndarray:
     return t_start + np.arange(n) / rate_hz
 
 
+_JITTER_CLIP = 0.45  # largest offset of a sample from its slot [1 / rate]: keeps the order
+
+
+def sample_times(t_start: float, t_end: float, cfg: ImuConfig, rng: np.random.Generator | None) -> np.ndarray:
+    """Sample times over ``[t_start, t_end]``, irregular as ``cfg`` asks (``rng``: the
+    "imu_timing" stream).
+
+    Regular (``imu_times``) when ``cfg.regular_sampling``, and then nothing is drawn
+    (``rng`` may be None). Otherwise draws, for every nominal slot, an offset (standard
+    normal, scaled by the jitter and clipped to +-0.45 / rate) and a dropout uniform, in
+    that order. A slot is dropped when its uniform is below ``dropout_fraction`` unless
+    the slot before it is; the first sample stays at ``t_start`` and samples past ``t_end``
+    are dropped. Times strictly increase; intervals lie in (0.1, 2.9) / rate. The samples
+    are taken at these times (the truth is sampled there): irregular, not mis-stamped.
+    """
+    t = imu_times(t_start, t_end, cfg.rate_hz)
+    if cfg.regular_sampling:
+        return t
+    if rng is None:
+        raise ValueError("irregular IMU sampling needs a random generator (the imu_timing stream)")
+    clip = _JITTER_CLIP / cfg.rate_hz
+    offsets = np.clip(cfg.timing_jitter_s * rng.standard_normal(len(t)), -clip, clip)
+    dropped = rng.random(len(t)) < cfg.dropout_fraction
+    dropped[1:] &= ~dropped[:-1]
+    offsets[0], dropped[0] = 0.0, False
+    t = t + offsets
+    return t[~dropped & (t <= t_end)]
+
+
 def true_imu(motion: TruthMotion, t_s: np.ndarray, gravity_G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Error-free specific force f_B [m/s^2] and angular rate omega_B [rad/s], each (N, 3)."""
     gravity_G = np.asarray(gravity_G, dtype=float)
@@ -41,8 +70,9 @@ def true_imu(motion: TruthMotion, t_s: np.ndarray, gravity_G: np.ndarray) -> tup
     return f_B, motion.angular_rate_B(t_s)
 
 
-def _bias_walk(rng: np.random.Generator, n: int, sigma0: float, sigma_step: float) -> tuple[np.ndarray, np.ndarray]:
-    """An initial bias (3,) and its random-walk increments (n - 1, 3), drawn in that order."""
+def _bias_walk(rng: np.random.Generator, n: int, sigma0: float, sigma_step) -> tuple[np.ndarray, np.ndarray]:
+    """An initial bias (3,) and its random-walk increments (n - 1, 3), drawn in that order
+    (``sigma_step``: a scalar, or (n - 1, 1) per interval)."""
     return sigma0 * rng.standard_normal(3), sigma_step * rng.standard_normal((n - 1, 3))
 
 
@@ -52,21 +82,26 @@ def simulate_imu(
     gravity_G: np.ndarray,
     rng: np.random.Generator,
     noise: bool = True,
+    timing_rng: np.random.Generator | None = None,
 ) -> tuple[ImuSeries, ImuTruth]:
-    """IMU samples at ``cfg.rate_hz`` over the whole motion and the true bias series.
+    """IMU samples over the whole motion and the true bias series.
 
-    ``noise=False`` gives the exact values with zero biases and draws nothing from
-    ``rng``. With noise, draws in this fixed order: gyro initial bias (3), gyro bias
-    steps (N-1, 3), accel initial bias (3), accel bias steps (N-1, 3), gyro white noise
-    (N, 3), accel white noise (N, 3).
+    The sample times are ``sample_times`` drawn from ``timing_rng`` (needed only when the
+    config asks for irregular sampling). ``noise=False`` gives the exact values with zero
+    biases and draws nothing from ``rng``. With noise, draws in this fixed order: gyro
+    initial bias (3), gyro bias steps (N-1, 3), accel initial bias (3), accel bias steps
+    (N-1, 3), gyro white noise (N, 3), accel white noise (N, 3). A bias step's sigma is
+    ``random_walk * sqrt(interval)``; the white noise of every sample is that of the
+    nominal rate, ``density * sqrt(rate_hz)`` (the sensor's output filter does not change
+    when a sample arrives late or its neighbour is dropped).
     """
-    t = imu_times(motion.t_start, motion.t_end, cfg.rate_hz)
+    t = sample_times(motion.t_start, motion.t_end, cfg, timing_rng)
     f_B, omega_B = true_imu(motion, t, gravity_G)
     n = len(t)
     if not noise:
         zeros = np.zeros((n, 3))
         return ImuSeries(t_s=t, accel_mps2=f_B, gyro_radps=omega_B), ImuTruth(t, zeros, zeros.copy())
-    sqrt_dt = math.sqrt(1.0 / cfg.rate_hz)
+    sqrt_dt = math.sqrt(1.0 / cfg.rate_hz) if cfg.regular_sampling else np.sqrt(np.diff(t))[:, None]
     bg0, bg_steps = _bias_walk(rng, n, cfg.gyro_bias_repeatability_radps, cfg.gyro_bias_random_walk * sqrt_dt)
     ba0, ba_steps = _bias_walk(rng, n, cfg.accel_bias_repeatability_mps2, cfg.accel_bias_random_walk * sqrt_dt)
     bias_gyro = bg0 + np.vstack([np.zeros((1, 3)), np.cumsum(bg_steps, axis=0)])

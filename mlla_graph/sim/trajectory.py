@@ -256,8 +256,9 @@ def tum_motion(path: str | Path) -> TruthMotion:
     return TruthMotion(traj.t_s, traj.p_BinG_m, Rotation.from_quat(traj.q_BtoG))
 
 
-def build_motion(cfg: TrajectoryConfig, terrain: Terrain) -> TruthMotion:
-    """The truth motion the config asks for: the commanded traverse or a TUM file."""
+def build_motion(cfg: TrajectoryConfig, terrain: Terrain | None) -> TruthMotion:
+    """The truth motion the config asks for: the commanded traverse over ``terrain`` or a
+    TUM file (which needs no terrain). The vehicle source is ``sim.vehicle.vehicle_motion``."""
     if cfg.source == "tum":
         return tum_motion(cfg.tum_file)
     return commanded_motion(cfg, terrain)
