@@ -503,6 +503,9 @@ class EkfConfig(_Section):
     """Error-state EKF (paper §3.6.2)."""
     vo_gate_probability: float = Field(0.9999, gt=0, lt=1, description="chi-square gate of visual-odometry updates, 6 dof [-]")
     use_vo: bool = Field(True, description="fuse visual odometry between keyframes (the VINS baseline)")
+    record_interval_s: float = Field(
+        0.2, gt=0, description="without camera frames, the estimate is recorded at the measurements and this often [s]"
+    )
     use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice")
     map_error_states: bool = Field(True, description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)")
     landmark_window_s: float = Field(60.0, gt=0, description="a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)")
@@ -585,6 +588,15 @@ class GraphConfig(_Section):
         "graph alone 1.02 / 1.12 / 1.12 m, relative 0.81 / 0.82 / 0.82 m, absolute 0.133 / 0.130 / 0.130 m)",
     )
     isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
+    batch_robust: Literal["huber", "gnc"] = Field(
+        "huber",
+        description="outliers in the batch smoother: the fixes' Huber kernels as the online pass made them, or graduated "
+        "non-convexity (gtsam.GncOptimizer, truncated least squares) over the fix factors without kernels, every other "
+        "factor a known inlier, fixes of weight < 0.5 left out of the marginals",
+    )
+    gnc_inlier_probability: float = Field(
+        0.99, gt=0, lt=1, description="GNC: a fix factor is an inlier below the chi-square of its dimension at this probability [-]"
+    )
     lm_max_iterations: int = Field(100, ge=1, description="Levenberg-Marquardt iteration limit of the batch smoother [-]")
     lm_relative_error_tol: float = Field(1e-8, gt=0, description="batch smoother stops when the error falls by less than this fraction [-]")
 

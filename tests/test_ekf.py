@@ -151,7 +151,10 @@ def test_noise_free_filter_stays_on_the_truth(noise_free):
     res = run_ekf(ds, Config(), use_mlla=False)
     err = np.linalg.norm(position_errors(res, gt), axis=1)
     assert err.max() < 0.01
-    assert len(res.trajectory) == len(fixes) + 1  # recorded at the measurement times without frames
+    # Without frames: recorded at the measurements and every ekf.record_interval_s (0.2 s).
+    t = res.trajectory.t_s
+    assert set(np.round([f.t_s for f in fixes], 6)) <= set(np.round(t, 6))
+    assert np.diff(t).max() <= 0.2 + 1e-9 and len(t) == int(np.floor((t[-1] - t[0]) / 0.2 + 1e-9)) + 1
 
 
 @pytest.fixture(scope="module")

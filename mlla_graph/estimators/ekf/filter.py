@@ -50,11 +50,12 @@ def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
     )
 
 
-def _record_times(events: list[Event], t_min: float, t_max: float) -> list[float]:
-    """Without frames the estimate is recorded at the measurement times (or at 5 Hz for
-    IMU-only runs)."""
-    times = sorted({e.t_s for e in events if e.kind in (Kind.VO_START, Kind.VO_END, Kind.FIX)})
-    return times or list(np.arange(t_min, t_max, 0.2))
+def _record_times(events: list[Event], t_min: float, t_max: float, interval_s: float) -> list[float]:
+    """Without frames the estimate is recorded at the measurement times and every
+    ``interval_s`` from the start."""
+    times = {e.t_s for e in events if e.kind in (Kind.VO_START, Kind.VO_END, Kind.FIX)}
+    times.update(t_min + interval_s * np.arange(int(np.floor((t_max - t_min) / interval_s + 1e-9)) + 1))
+    return sorted(times)
 
 
 def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
@@ -84,7 +85,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     t_min, t_max = ds.initial.state.t_s, float(ds.imu.t_s[-1])
     events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max)
     if not ds.frames:
-        records = [Event(t, Kind.FRAME) for t in _record_times(events, t_min, t_max)]
+        records = [Event(t, Kind.FRAME) for t in _record_times(events, t_min, t_max, ecfg.record_interval_s)]
         events = sorted(events + records, key=lambda e: (e.t_s, e.kind))
     for ev in events:
         t, kind, payload = ev.t_s, ev.kind, ev.payload

@@ -8,6 +8,11 @@ with Levenberg-Marquardt from the forward pass's estimate and takes the marginal
 every keyframe (``gtsam.Marginals``). The matching is thus that of the online mode, the
 estimate a full smoother's. ``BatchOutput`` splits the time into the pass, the solve and
 the marginals.
+
+With ``graph.batch_robust = "gnc"`` the solve is graduated non-convexity instead
+(``gtsam.GncLMOptimizer``, truncated least squares): the fix factors enter without their
+Huber kernels (``ForwardPass.fix_twins``), every other factor (priors, IMU, VO, landmark
+priors) is a known inlier, and the marginals leave out the fixes GNC weighted below 0.5.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ class BatchOutput:
     forward_s: float
     solve_s: float
     marginals_s: float
-    iterations: int
+    iterations: int | None  # Levenberg-Marquardt's; None with GNC
     error_initial: float
     error_final: float
 
@@ -50,11 +55,16 @@ def smooth(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> BatchOutput
     params.setRelativeErrorTol(g.lm_relative_error_tol)
     params.setAbsoluteErrorTol(0.0)
     try:
-        opt = gtsam.LevenbergMarquardtOptimizer(fp.graph, initial, params)
-        err0 = fp.graph.error(initial)
-        values = opt.optimize()
+        if g.batch_robust == "gnc":
+            graph, values, iterations = _gnc(fp, initial, params, g.gnc_inlier_probability)
+        else:
+            graph = fp.graph
+            opt = gtsam.LevenbergMarquardtOptimizer(graph, initial, params)
+            values = opt.optimize()
+            iterations = opt.iterations()
+        err0 = graph.error(initial)
         t2 = time.perf_counter()
-        marginals = gtsam.Marginals(fp.graph, values)
+        marginals = gtsam.Marginals(graph, values)
         n = len(fp.keyframe_t)
         covs = [marginals.marginalCovariance(X(k)) for k in range(n)]
     except RuntimeError as err:
@@ -67,7 +77,28 @@ def smooth(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> BatchOutput
         [values.atConstantBias(B(k)) for k in range(n)],
         covs, fp, t3 - t0, None,
     )
-    return BatchOutput(result, fp, t1 - t0, t2 - t1, t3 - t2, opt.iterations(), err0, fp.graph.error(values))
+    return BatchOutput(result, fp, t1 - t0, t2 - t1, t3 - t2, iterations, err0, graph.error(values))
+
+
+def _gnc(fp: ForwardPass, initial: gtsam.Values, lm: gtsam.LevenbergMarquardtParams, inlier_probability: float):
+    """GNC over the pass's graph with the fix factors' kernel-free twins; returns the graph
+    of the inliers (weight >= 0.5), the estimate and None for the iterations."""
+    graph = gtsam.NonlinearFactorGraph()
+    for i in range(fp.graph.size()):
+        graph.add(fp.fix_twins.get(i, fp.graph.at(i)))
+    params = gtsam.GncLMParams(lm)
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers([i for i in range(graph.size()) if i not in fp.fix_twins])
+    opt = gtsam.GncLMOptimizer(graph, initial, params)
+    opt.setInlierCostThresholdsAtProbability(inlier_probability)
+    values = opt.optimize()
+    weights = np.asarray(opt.getWeights())
+    inliers = gtsam.NonlinearFactorGraph()
+    for i in range(graph.size()):
+        if weights[i] >= 0.5:
+            inliers.add(graph.at(i))
+    return inliers, values, None  # GncLMOptimizer does not report its iterations
+
 
 
 def run_batch(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> EstimatorResult:

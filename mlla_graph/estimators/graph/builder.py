@@ -246,18 +246,27 @@ class FixBatcher:
     def ready(self) -> bool:
         return len(self.pending) >= self.batch_size
 
-    def take(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
+    def take(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict[int, gtsam.NonlinearFactor]]:
+        """The pending fixes' factors and new values, and each fix factor's twin without a
+        kernel by its position in the graph (for the batch smoother's GNC)."""
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        twins: dict[int, gtsam.NonlinearFactor] = {}
         batch, self.pending = self.pending, []
         if self.form == "absolute":
-            self._absolute(batch, graph, values)
+            self._absolute(batch, graph, values, twins)
         else:
-            self._relative(batch, graph)
+            self._relative(batch, graph, twins)
         self.inserted.extend(batch)
         self.n_factors += graph.size()
-        return graph, values
+        return graph, values, twins
 
-    def _relative(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph) -> None:
+    @staticmethod
+    def _add(graph: gtsam.NonlinearFactorGraph, twins: dict, make, huber_k: float | None) -> None:
+        """Add ``make(huber_k)`` and remember ``make(None)`` as its twin."""
+        twins[graph.size()] = make(None)
+        graph.add(make(huber_k))
+
+    def _relative(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph, twins: dict) -> None:
         for k in sorted({f.k for f in batch}):
             group = [f for f in batch if f.k == k]
             # External fixes carry no map error: the map covariance correlates mlla fixes only.
@@ -267,14 +276,15 @@ class FixBatcher:
                 np.array([f.cov for f in group]), ids, self.cov_map,
             )
             if self._last is not None and self._last.k != k:
-                graph.add(F.relative_translation_factor(X(self._last.k), X(k), self._last, side, self.cov_map, self.huber_k))
+                last = self._last
+                self._add(graph, twins, lambda h: F.relative_translation_factor(X(last.k), X(k), last, side, self.cov_map, h), self.huber_k)
             self._last = side
 
-    def _absolute(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def _absolute(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, twins: dict) -> None:
         groups: dict[tuple[int, int], list[AttachedFix]] = {}
         for f in batch:
             if f.source != "mlla" or self.cov_map is None:
-                graph.add(F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, f.huber_k))
+                self._add(graph, twins, lambda h: F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, h), f.huber_k)
             else:
                 groups.setdefault((f.k, f.landmark_id), []).append(f)
         for (k, lid), group in groups.items():
@@ -286,13 +296,14 @@ class FixBatcher:
             )
             if self.absolute_form == "fixes":
                 cov = F.symmetric(R_k @ cov_B @ R_k.T + self.cov_map)
-                graph.add(F.absolute_position_factor(X(k), group[0].p_map, lever, cov, huber_k))
+                p_map = group[0].p_map
+                self._add(graph, twins, lambda h: F.absolute_position_factor(X(k), p_map, lever, cov, h), huber_k)
                 continue
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
                 graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(self.cov_map)))
                 values.insert(L(lid), group[0].p_map)
-            graph.add(F.landmark_factor(X(k), L(lid), lever, cov_B, huber_k))
+            self._add(graph, twins, lambda h: F.landmark_factor(X(k), L(lid), lever, cov_B, h), huber_k)
 
 
 # ---------------------------------------------------------------- the matcher
@@ -365,6 +376,7 @@ class ForwardPass:
     runtime_s: float = 0.0
     n_fix_factors: int = 0
     health: dict = field(default_factory=dict)  # the external source's re-acquisitions and refusal streaks
+    fix_twins: dict[int, gtsam.NonlinearFactor] = field(default_factory=dict)  # graph index -> fix factor without kernel
 
 
 def _prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
@@ -458,13 +470,14 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
     feed = ImuFeed(ds)
     out = ForwardPass(graph=gtsam.NonlinearFactorGraph())
 
-    def update(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> None:
+    def update(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, twins: dict | None = None) -> None:
         t_up = time.perf_counter()
         try:
             solver.update(graph, values)
         except RuntimeError as err:  # GTSAM's IndeterminantLinearSystemException and kin
             raise MllaError(f"graph: the solver failed at t = {out.keyframe_t[-1]:.3f} s: {err}") from None
         out.update_ms.append(1e3 * (time.perf_counter() - t_up))
+        out.fix_twins.update({out.graph.size() + i: f for i, f in (twins or {}).items()})
         out.graph.push_back(graph)
 
     def record(k: int) -> KeyframeRecord:
@@ -520,14 +533,16 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             i = keyframe_ids.get(round(m.t0_s, 6))
             if i is not None:
                 graph.add(_vo_factor(m, i, j, g.vo_sigma_scale, g.vo_calibrated))
+        twins = {}
         for b in (ext_batcher, batcher):
             if b.ready:
-                fgraph, fvalues = b.take()
+                fgraph, fvalues, ftwins = b.take()
+                twins.update({graph.size() + i: f for i, f in ftwins.items()})
                 graph.push_back(fgraph)
                 values.insert(fvalues)
         out.keyframe_t.append(t)
         keyframe_ids[round(t, 6)] = j
-        update(graph, values)
+        update(graph, values, twins)
         k = j
         cur = record(k)
         out.records.append(cur)
@@ -628,13 +643,14 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
 
     if batcher.pending or ext_batcher.pending:  # the last, incomplete batch
         cycle0 = time.perf_counter()
-        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        graph, values, twins = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
         for b in (ext_batcher, batcher):
             if b.pending:
-                fgraph, fvalues = b.take()
+                fgraph, fvalues, ftwins = b.take()
+                twins.update({graph.size() + i: f for i, f in ftwins.items()})
                 graph.push_back(fgraph)
                 values.insert(fvalues)
-        update(graph, values)
+        update(graph, values, twins)
         out.records[-1] = record(k)
         out.latency_ms[-1] += 1e3 * (time.perf_counter() - cycle0)
     out.n_fix_factors = batcher.n_factors + ext_batcher.n_factors
