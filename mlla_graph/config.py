@@ -416,7 +416,10 @@ class ImuSourceConfig(_Section):
         description="sigma of the unknown specific force error over a gap [m/s^2] (chosen: a car's manoeuvres and road "
         "vibration; the process noise of a gap of length T is that of white noise of density sigma * sqrt(T))",
     )
-    gap_gyro_sigma_radps: float = Field(0.02, gt=0, description="sigma of the unknown angular rate error over a gap [rad/s] (chosen)")
+    gap_gyro_sigma_radps: float = Field(
+        0.2, gt=0,
+        description="sigma of the unknown angular rate error over a gap [rad/s] (chosen: a car turns at up to ~0.5 rad/s)",
+    )
     max_gap_s: float = Field(
         10.0, gt=0,
         description="longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the "
