@@ -138,7 +138,9 @@ class NavState:
 
 @dataclass(frozen=True, eq=False)
 class InitialState:
-    """The estimators' starting point: a perturbed truth with the sigmas used to perturb it.
+    """The estimators' starting point and its sigmas: for a simulated run the truth perturbed
+    by them (``sim.initial``), for a recorded one meta.yaml's or found from the data
+    (``estimators.alignment``).
 
     Attitude sigmas are small rotation-vector errors about the axes of G (rad).
     """

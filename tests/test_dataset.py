@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
+import yaml
 
 from mlla_graph import DataError, MllaError
 from mlla_graph.config import Config
@@ -182,3 +185,35 @@ def test_missing_mandatory(run_dir):
     (run_dir / "imu.csv").unlink()
     with pytest.raises(DataError, match=r"imu\.csv: missing"):
         load_dataset(run_dir)
+
+
+def test_imu_and_fixes_only(tmp_path):
+    """An IMU + GNSS run: no camera, no stereo, no initial state; meta.yaml omits them."""
+    ds = replace(small_dataset(), camera=None, stereo=None, initial=None, frames=None)
+    run = write_dataset(ds, tmp_path / "run")
+    meta = yaml.safe_load((run / "meta.yaml").read_text())
+    assert set(meta["calibration"]) == {"imu"} and "initial_state" not in meta
+    back = load_dataset(run)
+    assert back.camera is None and back.stereo is None and back.initial is None and back.frames is None
+    np.testing.assert_allclose(back.fixes[0].p_BinG_m, [1.0, 2.0, 3.0])
+
+
+def test_frames_need_the_camera(tmp_path):
+    run = write_dataset(replace(small_dataset(), camera=None, stereo=None), tmp_path / "run")
+    with pytest.raises(DataError, match=r"meta\.yaml: field 'calibration\.camera': missing: the run has frames\.jsonl"):
+        load_dataset(run)
+    run = write_dataset(replace(small_dataset(), stereo=None), tmp_path / "run2")
+    with pytest.raises(DataError, match=r"meta\.yaml: field 'calibration\.stereo': missing"):
+        load_dataset(run)
+    (run / "frames.jsonl").unlink()
+    assert load_dataset(run).stereo is None
+
+
+def test_stereo_needs_the_camera(tmp_path):
+    run = write_dataset(replace(small_dataset(), frames=None), tmp_path / "run")
+    meta = run / "meta.yaml"
+    text = meta.read_text()
+    start, end = text.index("  camera:"), text.index("  stereo:")
+    meta.write_text(text[:start] + text[end:])
+    with pytest.raises(DataError, match=r"meta\.yaml: field 'calibration\.stereo': needs calibration\.camera"):
+        load_dataset(run)

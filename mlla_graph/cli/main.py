@@ -38,14 +38,19 @@ def _cmd_info(args: argparse.Namespace) -> None:
     print(summarize(load_dataset(args.dataset)).format())
 
 
-def _run_estimator(args: argparse.Namespace, run) -> None:
+def run_estimator(args: argparse.Namespace, run) -> None:
+    """Load ``args.dataset`` (with an initial state found from the data when it has none,
+    printing what was chosen), call ``run(ds, cfg)`` and write its outputs to ``args.out``."""
     from mlla_graph.config import load_config
     from mlla_graph.data.dataset import load_dataset
+    from mlla_graph.estimators.alignment import ensure_initial
     from mlla_graph.eval.export import write_result
     from mlla_graph.eval.metrics import result_metrics
 
     cfg = load_config(args.config)
-    ds = load_dataset(args.dataset)
+    ds, chosen = ensure_initial(load_dataset(args.dataset))
+    if chosen is not None:
+        print(chosen)
     result = run(ds, cfg)
     duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
     metrics = result_metrics(result, ds.groundtruth, ds.groundtruth_nav, duration)
@@ -59,19 +64,19 @@ def _run_estimator(args: argparse.Namespace, run) -> None:
 def _cmd_ekf(args: argparse.Namespace) -> None:
     from mlla_graph.estimators.ekf import run_ekf
 
-    _run_estimator(args, lambda ds, cfg: run_ekf(ds, cfg, use_mlla=args.mlla == "on"))
+    run_estimator(args, lambda ds, cfg: run_ekf(ds, cfg, use_mlla=args.mlla == "on"))
 
 
 def _cmd_online(args: argparse.Namespace) -> None:
     from mlla_graph.estimators.graph import run_online
 
-    _run_estimator(args, lambda ds, cfg: run_online(ds, cfg, args.mlla))
+    run_estimator(args, lambda ds, cfg: run_online(ds, cfg, args.mlla))
 
 
 def _cmd_smooth(args: argparse.Namespace) -> None:
     from mlla_graph.estimators.graph import run_batch
 
-    _run_estimator(args, lambda ds, cfg: run_batch(ds, cfg, args.mlla))
+    run_estimator(args, lambda ds, cfg: run_batch(ds, cfg, args.mlla))
 
 
 def _cmd_plot(args: argparse.Namespace) -> None:

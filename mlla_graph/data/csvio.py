@@ -29,14 +29,16 @@ def read_table(
     required: list[str],
     optional: tuple[str, ...] = (),
     integer: tuple[str, ...] = (),
+    delimiter: str = ",",
 ) -> dict[str, np.ndarray]:
-    """Read a CSV with a header naming at least ``required``; every value must be a finite
-    number (``integer`` columns whole numbers). Returns one float64 array per column found.
-    Raises DataError naming the file, the line and the field on the first problem."""
+    """Read a CSV (fields separated by ``delimiter``) with a header naming at least
+    ``required``; every value must be a finite number (``integer`` columns whole numbers).
+    Returns one float64 array per column found. Raises DataError naming the file, the line
+    and the field on the first problem."""
     path = Path(path)
     try:
         with open(path, newline="") as fh:
-            reader = csv.reader(fh)
+            reader = csv.reader(fh, delimiter=delimiter)
             header = next(reader, None)
             if header is None:
                 raise data_error(path, "file is empty (expected a header line)", line=1)

@@ -81,8 +81,8 @@ class ImuCalibration(_Strict):
 
 
 class Calibration(_Strict):
-    camera: CameraCalibration
-    stereo: StereoCalibration
+    camera: CameraCalibration | None = None  # a run without frames (IMU + GNSS, say) has no camera
+    stereo: StereoCalibration | None = None
     imu: ImuCalibration
 
 
@@ -105,21 +105,24 @@ class MetaModel(_Strict):
     seed: int | None = None
     gravity_mps2: Vec3
     calibration: Calibration
-    initial_state: InitialStateModel
+    initial_state: InitialStateModel | None = None  # None: estimators/alignment.py finds one from the data
     config: dict | None = None
 
 
 @dataclass(frozen=True, eq=False)
 class Dataset:
-    """A run in memory. Everything but ``imu`` and the meta fields may be None."""
+    """A run in memory. ``config``, ``gravity_G``, ``imu_calibration`` and ``imu`` are always
+    there; everything else may be None: ``camera`` and ``stereo`` when the run has no
+    frames, ``initial`` when meta.yaml has no initial_state (``estimators.alignment.ensure_initial``
+    then finds one from the data before an estimator runs)."""
 
     seed: int | None
     config: Config  # the simulation config (paper defaults for a recorded run without one)
     gravity_G: np.ndarray
-    camera: PinholeCamera
-    stereo: StereoModel
+    camera: PinholeCamera | None
+    stereo: StereoModel | None
     imu_calibration: ImuCalibration
-    initial: InitialState
+    initial: InitialState | None
     imu: ImuSeries
     groundtruth: Trajectory | None = None
     groundtruth_nav: np.ndarray | None = None  # (N, 10): NAV_COLUMNS
@@ -154,32 +157,37 @@ def _vec(a) -> list[float]:
 
 
 def _meta_dict(ds: Dataset) -> dict:
+    """meta.yaml's content; the camera, stereo and initial_state sections only when present."""
     cam, st, s0 = ds.camera, ds.stereo, ds.initial
-    x0 = s0.state
-    return {
+    calibration: dict = {}
+    if cam is not None:
+        calibration["camera"] = {
+            "width_px": cam.width_px,
+            "height_px": cam.height_px,
+            "focal_px": float(cam.focal_px),
+            "cx_px": float(cam.cx_px),
+            "cy_px": float(cam.cy_px),
+            "q_CtoB": _vec(matrix_to_quat(cam.R_CtoB)),
+            "p_CinB_m": _vec(cam.p_CinB_m),
+        }
+    if st is not None:
+        calibration["stereo"] = {
+            "baseline_m": st.baseline_m,
+            "disparity_sigma_px": st.disparity_sigma_px,
+            "min_range_m": st.min_range_m,
+            "max_range_m": st.max_range_m,
+            "bearing_cone_deg": float(np.degrees(st.bearing_cone_rad)),
+        }
+    calibration["imu"] = ds.imu_calibration.model_dump()
+    meta = {
         "format_version": FORMAT_VERSION,
         "seed": ds.seed,
         "gravity_mps2": _vec(ds.gravity_G),
-        "calibration": {
-            "camera": {
-                "width_px": cam.width_px,
-                "height_px": cam.height_px,
-                "focal_px": float(cam.focal_px),
-                "cx_px": float(cam.cx_px),
-                "cy_px": float(cam.cy_px),
-                "q_CtoB": _vec(matrix_to_quat(cam.R_CtoB)),
-                "p_CinB_m": _vec(cam.p_CinB_m),
-            },
-            "stereo": {
-                "baseline_m": st.baseline_m,
-                "disparity_sigma_px": st.disparity_sigma_px,
-                "min_range_m": st.min_range_m,
-                "max_range_m": st.max_range_m,
-                "bearing_cone_deg": float(np.degrees(st.bearing_cone_rad)),
-            },
-            "imu": ds.imu_calibration.model_dump(),
-        },
-        "initial_state": {
+        "calibration": calibration,
+    }
+    if s0 is not None:
+        x0 = s0.state
+        meta["initial_state"] = {
             "t_s": float(x0.t_s),
             "q_BtoG": _vec(x0.q_BtoG),
             "p_BinG_m": _vec(x0.p_BinG_m),
@@ -191,9 +199,9 @@ def _meta_dict(ds: Dataset) -> dict:
             "sigma_vel_mps": _vec(s0.sigma_vel_mps),
             "sigma_bias_gyro_radps": _vec(s0.sigma_bias_gyro_radps),
             "sigma_bias_accel_mps2": _vec(s0.sigma_bias_accel_mps2),
-        },
-        "config": config_to_dict(ds.config),
-    }
+        }
+    meta["config"] = config_to_dict(ds.config)
+    return meta
 
 
 def _frame_line(f: Frame) -> str:
@@ -220,7 +228,7 @@ def write_dataset(ds: Dataset, out: str | Path, force: bool = False) -> Path:
         imu = ds.imu
         write_table(
             tmp / "imu.csv", IMU_COLUMNS, np.column_stack([imu.t_s, imu.accel_mps2, imu.gyro_radps]),
-            ["%.6f"] + ["%.12g"] * 6,
+            ["%.9f"] + ["%.12g"] * 6,  # ns: a recorded IMU's times (and a logger's filled stretches) survive
         )
         if ds.groundtruth is not None:
             write_tum(tmp / "groundtruth.tum", ds.groundtruth)
@@ -419,6 +427,46 @@ def _catalog(run: Path, prefix: str) -> Landmarks | None:
     return read_catalog(craters if craters.exists() else None, rocks if rocks.exists() else None)
 
 
+def _camera_and_stereo(
+    meta_path: Path, cal: Calibration, has_frames: bool
+) -> tuple[PinholeCamera | None, StereoModel | None]:
+    """The camera and stereo models of meta.yaml's calibration; frames need both, and the
+    stereo model needs the camera (its focal length)."""
+    cc, sc = cal.camera, cal.stereo
+    if has_frames:
+        for key, section in (("calibration.camera", cc), ("calibration.stereo", sc)):
+            if section is None:
+                raise data_error(meta_path, "missing: the run has frames.jsonl, whose detections need it", field=key)
+    if sc is not None and cc is None:
+        raise data_error(meta_path, "needs calibration.camera (its focal length)", field="calibration.stereo")
+    if cc is None:
+        return None, None
+    camera = PinholeCamera(
+        width_px=cc.width_px, height_px=cc.height_px, focal_px=cc.focal_px, cx_px=cc.cx_px, cy_px=cc.cy_px,
+        R_CtoB=quat_to_matrix(np.array(cc.q_CtoB)), p_CinB_m=np.array(cc.p_CinB_m),
+    )
+    if sc is None:
+        return camera, None
+    stereo = StereoModel(
+        baseline_m=sc.baseline_m, focal_px=cc.focal_px, disparity_sigma_px=sc.disparity_sigma_px,
+        min_range_m=sc.min_range_m, max_range_m=sc.max_range_m, bearing_cone_rad=math.radians(sc.bearing_cone_deg),
+    )
+    return camera, stereo
+
+
+def _initial_state(s: InitialStateModel) -> InitialState:
+    return InitialState(
+        state=NavState(
+            t_s=s.t_s, q_BtoG=np.array(s.q_BtoG) / np.linalg.norm(s.q_BtoG), p_BinG_m=np.array(s.p_BinG_m),
+            v_BinG_mps=np.array(s.v_BinG_mps), bias_gyro_radps=np.array(s.bias_gyro_radps),
+            bias_accel_mps2=np.array(s.bias_accel_mps2),
+        ),
+        sigma_att_rad=np.array(s.sigma_att_rad), sigma_pos_m=np.array(s.sigma_pos_m),
+        sigma_vel_mps=np.array(s.sigma_vel_mps), sigma_bias_gyro_radps=np.array(s.sigma_bias_gyro_radps),
+        sigma_bias_accel_mps2=np.array(s.sigma_bias_accel_mps2),
+    )
+
+
 def load_dataset(path: str | Path) -> Dataset:
     """Read and validate a run directory. Raises DataError naming file, line and field."""
     run = Path(path)
@@ -430,27 +478,7 @@ def load_dataset(path: str | Path) -> Dataset:
     meta = _read_meta(run / "meta.yaml")
     cfg = config_from_dict(meta.config, f"{run / 'meta.yaml'}: config") if meta.config is not None else Config()
     cal = meta.calibration
-    cc = cal.camera
-    camera = PinholeCamera(
-        width_px=cc.width_px, height_px=cc.height_px, focal_px=cc.focal_px, cx_px=cc.cx_px, cy_px=cc.cy_px,
-        R_CtoB=quat_to_matrix(np.array(cc.q_CtoB)), p_CinB_m=np.array(cc.p_CinB_m),
-    )
-    sc = cal.stereo
-    stereo = StereoModel(
-        baseline_m=sc.baseline_m, focal_px=cc.focal_px, disparity_sigma_px=sc.disparity_sigma_px,
-        min_range_m=sc.min_range_m, max_range_m=sc.max_range_m, bearing_cone_rad=math.radians(sc.bearing_cone_deg),
-    )
-    s = meta.initial_state
-    initial = InitialState(
-        state=NavState(
-            t_s=s.t_s, q_BtoG=np.array(s.q_BtoG) / np.linalg.norm(s.q_BtoG), p_BinG_m=np.array(s.p_BinG_m),
-            v_BinG_mps=np.array(s.v_BinG_mps), bias_gyro_radps=np.array(s.bias_gyro_radps),
-            bias_accel_mps2=np.array(s.bias_accel_mps2),
-        ),
-        sigma_att_rad=np.array(s.sigma_att_rad), sigma_pos_m=np.array(s.sigma_pos_m),
-        sigma_vel_mps=np.array(s.sigma_vel_mps), sigma_bias_gyro_radps=np.array(s.sigma_bias_gyro_radps),
-        sigma_bias_accel_mps2=np.array(s.sigma_bias_accel_mps2),
-    )
+    camera, stereo = _camera_and_stereo(run / "meta.yaml", cal, (run / "frames.jsonl").exists())
     nav = _optional(run / "groundtruth_nav.csv", lambda p: read_table(p, NAV_COLUMNS))
     if nav is not None:
         require_increasing(run / "groundtruth_nav.csv", nav["t"])
@@ -462,7 +490,7 @@ def load_dataset(path: str | Path) -> Dataset:
         camera=camera,
         stereo=stereo,
         imu_calibration=cal.imu,
-        initial=initial,
+        initial=None if meta.initial_state is None else _initial_state(meta.initial_state),
         imu=_read_imu(run / "imu.csv"),
         groundtruth=_optional(run / "groundtruth.tum", read_tum),
         groundtruth_nav=nav,

@@ -31,7 +31,8 @@ from mlla_graph.types import ImuSeries
 log = logging.getLogger(__name__)
 
 _TOL_S = 1e-6  # times closer than this are the same instant
-_LINE_RTOL = 1e-9  # relative tolerance of "exactly on a line" (a real IMU's noise is ~1e-4 of its range)
+_NOISE_FLOOR = 1e-6  # a channel whose median sample noise is below this share of its range is noise-free
+_FILLED_RATIO = 0.01  # a sample this much closer to its neighbours' chord than the median is not measured
 
 
 class Kind(IntEnum):
@@ -59,22 +60,23 @@ class Event:
 def imu_gaps(imu: ImuSeries, cfg: ImuSourceConfig) -> list[tuple[float, float]]:
     """Spans (t_start, t_end) the IMU did not measure, merged and in time order: intervals
     longer than ``gap_intervals`` median intervals, and runs of at least
-    ``filled_min_samples`` samples on one straight line in all six channels (looked for
-    only in a noisy series: in a noise-free one most samples are collinear)."""
+    ``filled_min_samples`` samples on one straight line in every noisy channel (within a
+    hundredth of the series' median noise: rounding in a file does not hide them)."""
     t = np.asarray(imu.t_s, dtype=float)
     if len(t) < 3:
         return []
     dt = np.diff(t)
     spans = [(t[i], t[i + 1]) for i in np.flatnonzero(dt > cfg.gap_intervals * np.median(dt))]
     x = np.column_stack([imu.accel_mps2, imu.gyro_radps])
-    slope = np.diff(x, axis=0) / dt[:, None]
-    scale = np.abs(x).max(axis=0) + 1e-12
-    # Sample k (1..n-2) lies on the line through its neighbours when both slopes agree.
-    on_line = np.all(np.abs(slope[1:] - slope[:-1]) * dt[1:, None] <= _LINE_RTOL * scale, axis=1)
-    if on_line.mean() > 0.5:
-        # Most samples collinear: a noise-free series (simulated), in which a filled stretch
-        # cannot be told from a measured one; only the noise of a real IMU tells them apart.
-        on_line[:] = False
+    # Each inner sample's distance from the chord of its neighbours, against the series'
+    # own median distance per channel: a measured sample's noise puts it about one median
+    # away, an interpolated or held one nowhere near (rounding in the file included).
+    u = ((t[1:-1] - t[:-2]) / (t[2:] - t[:-2]))[:, None]
+    resid = np.abs(x[1:-1] - (x[:-2] + u * (x[2:] - x[:-2])))
+    med = np.median(resid, axis=0)
+    noisy = med > _NOISE_FLOOR * (np.abs(x).max(axis=0) + 1e-12)
+    # A noise-free (simulated) channel tells nothing: filled and measured look the same.
+    on_line = np.all(resid[:, noisy] < _FILLED_RATIO * med[noisy], axis=1) if noisy.any() else np.zeros(len(resid), bool)
     run_edges = np.diff(np.concatenate([[0], on_line.astype(np.int8), [0]]))
     for a, b in zip(np.flatnonzero(run_edges == 1), np.flatnonzero(run_edges == -1)):
         # inner samples a+1 .. b lie on the line through samples a .. b+1
