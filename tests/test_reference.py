@@ -29,7 +29,8 @@ def test_reference_on_simulated_fixes(paper):
     assert m.nees_pos_mean < 4.5 and m.nees_ori_mean < 4.5  # 3 dof; measured 2.7 and 1.0
     given, held = split_fixes(ds)
     s = score_heldout(run_reference(given).trajectory, held, truth=ds.groundtruth)
-    assert s["n"] == 30 and s["n_left_out"] == 0 and s["rmse_m"] < 0.15  # measured 0.09 m
+    # causal: 1 s of IMU prediction after the last given fix (measured 0.18 m)
+    assert s["n"] == 30 and s["n_left_out"] == 0 and s["rmse_m"] < 0.25
 
 
 def test_script_writes_the_estimator_outputs(paper, tmp_path):

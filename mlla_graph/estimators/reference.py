@@ -4,12 +4,14 @@ GTSAM's ``IMUKittiExampleGPS.py``), to measure the package's estimators against.
 * keyframe 0 at the initial state's time (``alignment.ensure_initial``: meta.yaml's, or
   found from the data), with priors on pose, velocity and biases from it and its sigmas;
 * a keyframe at the time of every later fix within the IMU's span (a fix at the start time
-  itself is left out: an aligned initial position is that fix);
+  itself is left out: an aligned initial position is that fix), and every
+  ``keyframe_interval_s`` between them (IMU only: the pose a user asks the loop for at any
+  time, as the package's graph has its keyframes);
 * between keyframes one ``CombinedImuFactor`` (``PreintegrationCombinedParams`` with the
   run's gravity and the IMU noise densities and bias random walks of its calibration;
   each IMU sample held until the next), and at each keyframe a ``GPSFactor`` with the fix's
   covariance; no gate, no robust kernel;
-* one iSAM2 update per fix (QR factorisation: with a tactical IMU's tight bias random walk
+* one iSAM2 update per keyframe (QR factorisation: with a tactical IMU's tight bias random walk
   and loose bias priors Cholesky meets indeterminate systems), the new keyframe's initial
   values predicted from the previous keyframe's estimate.
 
@@ -68,7 +70,7 @@ def _priors(ds: Dataset) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
     return graph, values
 
 
-def run_reference(ds: Dataset, integration_sigma: float = 1e-3) -> EstimatorResult:
+def run_reference(ds: Dataset, integration_sigma: float = 1e-3, keyframe_interval_s: float = 1.0) -> EstimatorResult:
     """Run the reference loop (module doc) over ``ds``; ``integration_sigma`` is the
     preintegration's position integration noise (as ``graph.integration_sigma``)."""
     wall0 = time.perf_counter()
@@ -99,18 +101,23 @@ def run_reference(ds: Dataset, integration_sigma: float = 1e-3) -> EstimatorResu
         covs.append(isam.marginalCovariance(X(k)))
 
     update(0, t0, *_priors(ds))
-    for k, fix in enumerate(fixes, start=1):
+    by_time = {round(f.t_s, 6): f for f in fixes}
+    grid = t0 + keyframe_interval_s * np.arange(1, int((t_end - t0) / keyframe_interval_s) + 1)
+    keyframes = sorted({round(float(t), 6) for t in grid if t <= t_end} | set(by_time))
+    for k, t_k in enumerate(keyframes, start=1):
         pim = gtsam.PreintegratedCombinedMeasurements(params, biases[-1])
-        _integrate(pim, ds, times[-1], fix.t_s)
+        _integrate(pim, ds, times[-1], t_k)
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(k - 1), V(k - 1), X(k), V(k), B(k - 1), B(k), pim))
-        graph.add(gtsam.GPSFactor(X(k), np.asarray(fix.p_BinG_m, dtype=float), F.gaussian(fix.cov_m2)))
+        fix = by_time.get(t_k)
+        if fix is not None:
+            graph.add(gtsam.GPSFactor(X(k), np.asarray(fix.p_BinG_m, dtype=float), F.gaussian(fix.cov_m2)))
         pred = pim.predict(gtsam.NavState(poses[-1], vels[-1]), biases[-1])
         values = gtsam.Values()
         values.insert(X(k), pred.pose())
         values.insert(V(k), pred.velocity())
         values.insert(B(k), biases[-1])
-        update(k, fix.t_s, graph, values)
+        update(k, fix.t_s if fix is not None else t_k, graph, values)
 
     n = len(times)
     Rs = [p.rotation().matrix() for p in poses]
