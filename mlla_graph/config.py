@@ -343,6 +343,28 @@ class InitialConfig(_Section):
         return tuple(math.radians(a) for a in self.sigma_att_deg)
 
 
+class MapModelConfig(_Section):
+    """The estimators' and the matcher's model of the orbital map: its error (paper eq. 9),
+    its resolution limits and the density of look-alikes too small for it. A run states
+    its own (meta.yaml ``map_model``: a simulated run writes its map's, a recorded run the
+    map provider's); the simulator's truth sections (orbital_map, craters, rocks) are never
+    read by the estimators."""
+    sigma_m: Vec3 = Field((0.5, 0.5, 0.5), description="per-axis map position error sigma [m] (paper eq. 9)")
+    rho_xy: float = Field(0.7, gt=-1, lt=1, description="horizontal error correlation [-]")
+    size_sigma_rel: float = Field(0.05, ge=0, description="relative sigma of catalogued sizes [-]")
+    min_crater_diameter_m: float = Field(2.0, gt=0, description="smallest crater in the map [m]")
+    min_rock_size_m: float = Field(1.0, gt=0, description="smallest rock in the map [m]")
+    crater_density_coeff_per_m2: float = Field(
+        0.0794, ge=0, description="look-alikes: cumulative crater density N(>=D) = coeff * D^-slope [1/m^2], D in m"
+    )
+    crater_slope_index: float = Field(2.0, gt=0, description="look-alikes: crater size-frequency slope [-]")
+    crater_min_diameter_m: float = Field(1.0, gt=0, description="look-alikes: smallest crater a detector reports [m]")
+    rimmed_fraction: float = Field(0.5, ge=0, le=1, description="look-alikes: share of craters with a raised rim [-]")
+    rock_density_per_m2: float = Field(0.02, ge=0, description="look-alikes: rocks of at least rock_min_size_m [1/m^2]")
+    rock_slope_index: float = Field(2.5, gt=0, description="look-alikes: rock size-frequency slope [-]")
+    rock_min_size_m: float = Field(0.2, gt=0, description="look-alikes: smallest rock a detector reports [m]")
+
+
 class MllaConfig(_Section):
     """The MLLA matcher (paper §3.2-3.5, Alg. 1-3)."""
     detectable_area: Literal["sector", "circle"] = Field("sector", description="sector ahead of the camera, or a full circle (paper §1)")
@@ -396,6 +418,11 @@ class MllaConfig(_Section):
         "projected to the image widen it (mlla/consistency.py)",
     )
     min_pnp_landmarks: int = Field(6, ge=4, description="matched landmarks in one frame for a PnP pose fix (paper §3.5)")
+    map_model: MapModelConfig | None = Field(
+        None,
+        description="the map model the matcher and the estimators assume (null: the run's own, meta.yaml map_model; "
+        "the paper's values when the run states none)",
+    )
 
 
 class ImuSourceConfig(_Section):

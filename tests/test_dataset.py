@@ -217,3 +217,27 @@ def test_stereo_needs_the_camera(tmp_path):
     meta.write_text(text[:start] + text[end:])
     with pytest.raises(DataError, match=r"meta\.yaml: field 'calibration\.stereo': needs calibration\.camera"):
         load_dataset(run)
+
+
+def test_the_run_states_its_map_model(paper, tmp_path):
+    """The matcher's map model comes from the run (a simulated run writes its map's), or
+    from the estimator config when it names one; never from the simulator's sections."""
+    from mlla_graph.config import MapModelConfig, config_from_dict
+    from mlla_graph.mlla.matcher import Matcher
+    from mlla_graph.world.orbital_map import stated_map_model
+
+    back = load_dataset(write_dataset(paper.dataset, tmp_path / "run"))
+    assert back.map_model == stated_map_model(Config()) == MapModelConfig()
+    coarse = replace(back, map_model=MapModelConfig(sigma_m=(2.0, 2.0, 3.0), rho_xy=0.0))
+    np.testing.assert_allclose(Matcher.for_run(coarse, Config()).cov_map, np.diag([4.0, 4.0, 9.0]))
+    named = config_from_dict({"mlla": {"map_model": {"sigma_m": [1.0, 1.0, 1.0], "rho_xy": 0.0}}})
+    np.testing.assert_allclose(Matcher.for_run(coarse, named).cov_map, np.eye(3))
+    # a simulation config's orbital_map is the truth the run was drawn from, not the estimators' model
+    sim_only = config_from_dict({"orbital_map": {"sigma_m": [9.0, 9.0, 9.0]}})
+    np.testing.assert_allclose(Matcher.for_run(coarse, sim_only).cov_map, np.diag([4.0, 4.0, 9.0]))
+    write_dataset(coarse, tmp_path / "coarse")
+    assert load_dataset(tmp_path / "coarse").map_model.sigma_m == (2.0, 2.0, 3.0)
+    bad = (tmp_path / "coarse" / "meta.yaml").read_text().replace("rho_xy: 0.0", "rho_xy: 1.5")
+    (tmp_path / "coarse" / "meta.yaml").write_text(bad)
+    with pytest.raises(DataError, match="map_model.rho_xy"):
+        load_dataset(tmp_path / "coarse")

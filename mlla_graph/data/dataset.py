@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from mlla_graph import DataError, data_error
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.data.atomic import atomic_directory
-from mlla_graph.config import Config, config_from_dict, config_to_dict
+from mlla_graph.config import Config, MapModelConfig, config_from_dict, config_to_dict
 from mlla_graph.data.csvio import read_table, require_increasing, write_table
 from mlla_graph.data.tum import read_tum, write_tum
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
@@ -106,6 +106,7 @@ class MetaModel(_Strict):
     gravity_mps2: Vec3
     calibration: Calibration
     initial_state: InitialStateModel | None = None  # None: estimators/alignment.py finds one from the data
+    map_model: MapModelConfig | None = None  # the orbital map's stated error and look-alike densities
     config: dict | None = None
 
 
@@ -131,6 +132,7 @@ class Dataset:
     fixes: list[PositionFix] | None = None
     map_landmarks: Landmarks | None = None
     true_landmarks: Landmarks | None = None
+    map_model: MapModelConfig | None = None  # what the map states of its error (meta.yaml map_model)
     path: Path | None = None
 
 
@@ -200,6 +202,8 @@ def _meta_dict(ds: Dataset) -> dict:
             "sigma_bias_gyro_radps": _vec(s0.sigma_bias_gyro_radps),
             "sigma_bias_accel_mps2": _vec(s0.sigma_bias_accel_mps2),
         }
+    if ds.map_model is not None:
+        meta["map_model"] = ds.map_model.model_dump(mode="json")
     meta["config"] = config_to_dict(ds.config)
     return meta
 
@@ -499,5 +503,6 @@ def load_dataset(path: str | Path) -> Dataset:
         fixes=_optional(run / "fixes.csv", _read_fixes),
         map_landmarks=_catalog(run, "map"),
         true_landmarks=_catalog(run, "true"),
+        map_model=meta.map_model,
         path=run,
     )

@@ -21,6 +21,7 @@ from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3, quat_to_matrix
 from mlla_graph.mlla.matcher import FrameMatchResult, Matcher, RejectReason
 from mlla_graph.types import Frame, Landmarks
+from mlla_graph.world.orbital_map import stated_map_model
 
 
 @dataclass(frozen=True, eq=False)
@@ -62,7 +63,7 @@ def match_from_truth(
     cfg = sc.cfg
     if mlla_overrides:
         cfg = cfg.model_copy(update={"mlla": cfg.mlla.model_copy(update=mlla_overrides)})
-    matcher = Matcher(sc.landmarks_map, cfg)
+    matcher = Matcher(sc.landmarks_map, cfg, map_model=stated_map_model(cfg))
     rng = np.random.default_rng(seed)
     P_pos = sigma_pos_m**2 * np.eye(3)
     P_att = None if sigma_att_rad is None else np.diag(np.asarray(sigma_att_rad, dtype=float) ** 2)

@@ -64,7 +64,7 @@ from scipy.spatial import cKDTree
 
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
-from mlla_graph.config import Config
+from mlla_graph.config import Config, MapModelConfig
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
 from mlla_graph.mlla.measurement import (
     detection_arrays,
@@ -302,10 +302,11 @@ class Matcher:
     """MLLA matcher over one orbital map; both estimators call ``match_frame``."""
 
     def __init__(
-        self, landmarks_map: Landmarks, cfg: Config, camera: PinholeCamera | None = None, stereo: StereoModel | None = None
+        self, landmarks_map: Landmarks, cfg: Config, camera: PinholeCamera | None = None, stereo: StereoModel | None = None,
+        map_model: MapModelConfig | None = None,
     ):
-        """``camera`` and ``stereo`` default to the config's; pass a run's calibration
-        (``Dataset.camera``, ``Dataset.stereo``) for recorded data."""
+        """``camera`` and ``stereo`` default to the config's, ``map_model`` to
+        ``cfg.mlla.map_model`` or the paper's; ``for_run`` takes all three from a run."""
         n = len(landmarks_map)
         if n == 0:
             raise MllaError("MLLA matcher: the orbital map is empty; it needs at least one landmark to match against")
@@ -321,7 +322,9 @@ class Matcher:
         self.cfg = cfg.mlla
         self.camera = camera if camera is not None else PinholeCamera.from_config(cfg.camera)
         self.stereo = stereo if stereo is not None else StereoModel.from_config(cfg)
-        self.cov_map = map_covariance(cfg.orbital_map)
+        mm = map_model or cfg.mlla.map_model or MapModelConfig()
+        self.map_model = mm
+        self.cov_map = map_covariance(mm)
         self._pos = pos
         self._xy = np.ascontiguousarray(pos[:, :2])
         self._cls = np.asarray(landmarks_map.cls, dtype=np.int8)
@@ -331,16 +334,22 @@ class Matcher:
         self._grid = _MapGrid(self._xy)
         self._gate_d2 = chi_square_threshold(self.cfg.gate_probability, 3)
         self._gate_d2_4 = chi_square_threshold(self.cfg.gate_probability, 4)
-        self._size_var_map = cfg.orbital_map.size_sigma_rel**2
+        self._size_var_map = mm.size_sigma_rel**2
         # Relative size variance of a detection per class value, and of the box edges [px^2].
         sigma_rel = {_ROCK: self.cfg.size_sigma_rel_rock}
         self._size_var_rel = np.array([sigma_rel.get(k, self.cfg.size_sigma_rel_crater) ** 2 for k in range(len(LandmarkClass))])
         self._box_var_px2 = 2.0 * self.cfg.box_edge_sigma_px**2
         self._log_ambiguity = math.log(self.cfg.ambiguity_ratio)
         self._alt_d2 = self._gate_d2_4 + 2.0 * self._log_ambiguity
-        self._unmapped = _unmapped_prior(cfg)
+        self._unmapped = _unmapped_prior(mm)
         # Pixel sigma of the box centre implied by the bearing cone (eq. 8), for PnP.
         self._sigma_px = self.camera.focal_px * math.tan(0.5 * self.stereo.bearing_cone_rad) / 3.0
+
+    @classmethod
+    def for_run(cls, ds, cfg: Config) -> "Matcher":
+        """The matcher of a run (a ``Dataset``): its map, camera and stereo calibration, and
+        the map model the config names, else the one the run states."""
+        return cls(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo, map_model=cfg.mlla.map_model or ds.map_model)
 
     def search_region(
         self, R_BtoG: np.ndarray, p_BinG: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray | None = None
@@ -723,19 +732,18 @@ class Matcher:
         return np.sum(w_n * np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * sd), axis=1)
 
 
-def _unmapped_prior(cfg: Config, n_grid: int = 33) -> tuple[np.ndarray, np.ndarray]:
+def _unmapped_prior(mm: MapModelConfig, n_grid: int = 33) -> tuple[np.ndarray, np.ndarray]:
     """Per class value (rows), sizes D (K,) and quadrature weight x differential density
-    n(D) (K,) [1/m^2] of the landmarks too small for the orbital map, from the scene's
+    n(D) (K,) [1/m^2] of the landmarks too small for the orbital map, from the map model's
     size-frequency laws: craters N(>=D) = c D^-k on [min_diameter, map limit) split by the
     rimmed fraction, rocks N(>=s) = rho (s / s_min)^-k on [min_size, map limit). A class
     without such landmarks has zero weights (and D = 1 m)."""
-    cc, rc, om = cfg.craters, cfg.rocks, cfg.orbital_map
+    cd, f = mm.crater_density_coeff_per_m2, mm.rimmed_fraction
     laws = {
-        int(LandmarkClass.CRATER_RIMMED): (cc.min_diameter_m, om.min_crater_diameter_m,
-                                           cc.equilibrium_coeff_per_m2 * cc.density_fraction * cc.rimmed_fraction, cc.slope_index),
-        int(LandmarkClass.CRATER_FLAT): (cc.min_diameter_m, om.min_crater_diameter_m,
-                                         cc.equilibrium_coeff_per_m2 * cc.density_fraction * (1.0 - cc.rimmed_fraction), cc.slope_index),
-        int(LandmarkClass.ROCK): (rc.min_size_m, om.min_rock_size_m, rc.density_per_m2 * rc.min_size_m**rc.slope_index, rc.slope_index),
+        int(LandmarkClass.CRATER_RIMMED): (mm.crater_min_diameter_m, mm.min_crater_diameter_m, cd * f, mm.crater_slope_index),
+        int(LandmarkClass.CRATER_FLAT): (mm.crater_min_diameter_m, mm.min_crater_diameter_m, cd * (1.0 - f), mm.crater_slope_index),
+        int(LandmarkClass.ROCK): (mm.rock_min_size_m, mm.min_rock_size_m,
+                                  mm.rock_density_per_m2 * mm.rock_min_size_m**mm.rock_slope_index, mm.rock_slope_index),
     }
     D_all, w_all = np.ones((len(LandmarkClass), n_grid)), np.zeros((len(LandmarkClass), n_grid))
     for c, (lo, hi, coeff, k) in laws.items():

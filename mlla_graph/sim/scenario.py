@@ -23,7 +23,7 @@ from mlla_graph.sim.vehicle import vehicle_motion
 from mlla_graph.sim.vo import keyframe_times, simulate_vo
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Frame, Landmarks, VoMeasurement
-from mlla_graph.world.orbital_map import build_orbital_map
+from mlla_graph.world.orbital_map import build_orbital_map, stated_map_model
 from mlla_graph.world.scene import Scene, generate_scene
 
 
@@ -116,5 +116,6 @@ def simulate(cfg: Config, seed: int) -> Simulation:
         fixes=fixes,
         map_landmarks=None if cam is None else cam.map_landmarks,
         true_landmarks=None if scene is None else scene.landmarks,
+        map_model=None if cam is None else stated_map_model(cfg),
     )
     return Simulation(dataset=ds, scene=scene, motion=motion)

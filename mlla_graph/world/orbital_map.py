@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mlla_graph.config import OrbitalMapConfig
+from mlla_graph.config import Config, MapModelConfig, OrbitalMapConfig
 from mlla_graph.types import LandmarkClass, Landmarks
 
 # Smallest factor a catalogued size may be scaled by, so a large size_sigma_rel can never
@@ -18,7 +18,20 @@ from mlla_graph.types import LandmarkClass, Landmarks
 _MIN_SIZE_FACTOR = 0.05
 
 
-def map_covariance(cfg: OrbitalMapConfig) -> np.ndarray:
+def stated_map_model(cfg: Config) -> MapModelConfig:
+    """The model a simulated map states of itself (its error, limits and the scene's
+    size-frequency laws below them): what the simulator writes into the run."""
+    om, cc, rc = cfg.orbital_map, cfg.craters, cfg.rocks
+    return MapModelConfig(
+        sigma_m=om.sigma_m, rho_xy=om.rho_xy, size_sigma_rel=om.size_sigma_rel,
+        min_crater_diameter_m=om.min_crater_diameter_m, min_rock_size_m=om.min_rock_size_m,
+        crater_density_coeff_per_m2=cc.equilibrium_coeff_per_m2 * cc.density_fraction, crater_slope_index=cc.slope_index,
+        crater_min_diameter_m=cc.min_diameter_m, rimmed_fraction=cc.rimmed_fraction,
+        rock_density_per_m2=rc.density_per_m2, rock_slope_index=rc.slope_index, rock_min_size_m=rc.min_size_m,
+    )
+
+
+def map_covariance(cfg: OrbitalMapConfig | MapModelConfig) -> np.ndarray:
     """Sigma_map (3, 3) [m^2] of paper eq. 9, in G."""
     sx, sy, sz = cfg.sigma_m
     cxy = cfg.rho_xy * sx * sy

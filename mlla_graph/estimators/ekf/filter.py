@@ -64,7 +64,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     wall0 = time.perf_counter()
     base_noise = noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
-    matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
+    matcher = Matcher.for_run(ds, cfg) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
     state = initial_state(ds.initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
     rec: list[Snapshot] = []  # the recorded estimates, in time order
     fix_log: list[FixRecord] = []

@@ -315,7 +315,7 @@ class MatcherAdapter:
     def __init__(self, ds: Dataset, cfg: Config):
         from mlla_graph.mlla.matcher import Matcher  # only the MLLA modes need it
 
-        self.matcher = Matcher(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo)
+        self.matcher = Matcher.for_run(ds, cfg)
         self.cov_map = self.matcher.cov_map
         lm = ds.map_landmarks
         self._pos = {int(i): np.asarray(p, dtype=float) for i, p in zip(lm.id, lm.position_m)}
