@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 CV2_HEADLESS := opencv-python-headless==5.1.0.95
 
-.PHONY: setup run test bench montecarlo clean
+.PHONY: setup run test bench montecarlo replay clean
 
 setup: $(STAMP)
 
@@ -39,10 +39,15 @@ bench: $(STAMP)
 	$(PY) scripts/bench_ekf.py
 	$(PY) scripts/bench_graph.py
 
-montecarlo: $(STAMP)
+montecarlo: $(STAMP) replay
 	$(PY) scripts/mc_compare.py --seeds 20 --workers 2
 	$(PY) scripts/mc_map_error.py --seeds 3 --workers 2
 	$(PY) scripts/mc_matcher.py --seeds 5 --workers 2
+
+# Every estimator and the plain GTSAM loop at held-out GNSS fixes: the vehicle scenario
+# (20 seeds: clean, outliers, an outage) and GTSAM's recorded KITTI drive.
+replay: $(STAMP)
+	$(PY) scripts/bench_replay.py --seeds 20 --workers 2
 
 clean:
 	rm -rf runs .pytest_cache

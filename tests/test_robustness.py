@@ -131,3 +131,16 @@ def test_a_filled_imu_stretch_is_a_gap_not_a_measurement(clean, name):
         blind = _config(sources={"imu": {"filled_min_samples": 10**6}, "external": {"reacquire_after": 0}})
         lost = run_ekf(filled, blind, use_mlla=False)
         assert lost.health["longest_refusal_streak"] > 20
+
+
+def test_estimates_past_the_truth_are_left_out_and_counted(paper):
+    """The IMU runs on past the last truth sample (a longer world's last frame): the graph's
+    last keyframe, at the last IMU sample, cannot be scored, and the metrics say so."""
+    ds = replace(paper.dataset, frames=None)
+    gt = ds.groundtruth
+    keep = gt.t_s <= ds.imu.t_s[-1] - 0.07
+    cut = replace(gt, t_s=gt.t_s[keep], p_BinG_m=gt.p_BinG_m[keep], q_BtoG=gt.q_BtoG[keep], v_BinG_mps=gt.v_BinG_mps[keep])
+    r = run_online(ds, config_from_dict({}), "off")
+    assert r.trajectory.t_s[-1] == pytest.approx(ds.imu.t_s[-1])  # no keyframe past the IMU
+    m = compute_metrics(r, cut)
+    assert m.n_estimates_unscored == 1 and np.isfinite(m.rmse_pos_m) and m.rmse_pos_m < 5.0

@@ -56,7 +56,7 @@ def run_estimator(args: argparse.Namespace, run) -> None:
     metrics = result_metrics(result, ds.groundtruth, ds.groundtruth_nav, duration)
     write_result(args.out, result, metrics, force=args.force)
     keys = ("rmse_pos_m", "rmse_ori_deg", "final_pos_err_m", "nees_pos_mean", "n_fixes_accepted",
-            "n_false_fixes_accepted", "realtime_factor")
+            "n_false_fixes_accepted", "n_reacquisitions", "realtime_factor")
     print(f"results written to {args.out}")
     print("  ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k}={metrics.get(k)}" for k in keys if k in metrics))
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
 from mlla_graph.estimators.ekf.state import P as IP
@@ -60,8 +61,10 @@ def _record_times(events: list[Event], t_min: float, t_max: float, interval_s: f
 
 def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     """Run the filter over a dataset. ``use_mlla`` switches the MLLA matches off (the
-    VINS baseline: IMU + visual odometry, plus any external fixes)."""
+    VINS baseline: IMU + visual odometry, plus any external fixes). A run without an
+    initial state is aligned from its data first (``alignment.ensure_initial``)."""
     wall0 = time.perf_counter()
+    ds, _ = ensure_initial(ds)
     base_noise = noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
     matcher = Matcher.for_run(ds, cfg) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None

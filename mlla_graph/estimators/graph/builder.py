@@ -55,6 +55,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.config import Config, GraphConfig
 from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
@@ -424,8 +425,10 @@ def _events(ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool) -> l
 
 
 def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> ForwardPass:
-    """Run the keyframe cycle over the whole run with ``solver`` (see module doc)."""
+    """Run the keyframe cycle over the whole run with ``solver`` (see module doc); a run
+    without an initial state is aligned from its data first (``alignment.ensure_initial``)."""
     check_mode(mlla_mode)
+    ds, _ = ensure_initial(ds)
     check_observable(ds, cfg)
     wall0 = time.perf_counter()
     g, src = cfg.graph, cfg.sources
