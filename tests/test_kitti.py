@@ -58,6 +58,30 @@ def test_reference_heldout_first_120_s(kitti):
     assert s["rmse_m"] < 1.5  # measured 0.96 m (p50 0.79 m, max 2.5 m)
 
 
+@pytest.mark.parametrize("estimator", ["ekf", "online"])
+def test_estimators_keep_every_fix_through_the_filled_stretches(kitti, estimator):
+    """The test that would have caught the EKF's 22 km run-away: the first 120 s hold the
+    1.6 s stretch at 34 s that the logger filled by interpolation over a stop. Modelled as
+    an IMU gap, every given fix is accepted and the held-out error stays sub-metre; read as
+    measurements (no gap model, no re-acquisition) the EKF refuses every fix after it."""
+    from mlla_graph.config import config_from_dict
+    from mlla_graph.estimators.ekf import run_ekf
+    from mlla_graph.estimators.graph import run_online
+
+    head = replace(kitti, fixes=[f for f in kitti.fixes if f.t_s < kitti.imu.t_s[0] + 120.0])
+    given, held = split_fixes(head)
+    run = {"ekf": lambda ds, cfg: run_ekf(ds, cfg, use_mlla=False), "online": lambda ds, cfg: run_online(ds, cfg, "off")}[estimator]
+    r = run(given, Config())
+    assert all(f.accepted for f in r.fixes)
+    s = score_heldout(r.trajectory, held)
+    assert s["rmse_m"] < 0.6 and s["max_m"] < 2.0  # measured: EKF 0.22 / 0.53 m, online 0.25 / 1.2 m (RMSE / max)
+    if estimator == "ekf":
+        blind = config_from_dict({"sources": {"imu": {"filled_min_samples": 10**6}, "external": {"reacquire_after": 0}}})
+        lost = run_ekf(given, blind, use_mlla=False)
+        # measured: 42 refused to the end, 650 m RMSE
+        assert lost.health["refusing_at_end"] > 30 and score_heldout(lost.trajectory, held)["rmse_m"] > 50.0
+
+
 def test_run_script(tmp_path, kitti):
     res = subprocess.run([sys.executable, str(SCRIPT), "--out", str(tmp_path / "kitti")], capture_output=True, text=True)
     assert res.returncode == 0, res.stderr
