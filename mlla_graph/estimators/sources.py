@@ -32,6 +32,7 @@ log = logging.getLogger(__name__)
 
 _TOL_S = 1e-6  # times closer than this are the same instant
 _NOISE_FLOOR = 1e-6  # a channel whose median sample noise is below this share of its range is noise-free
+_RUNAWAY_STREAK = 10  # refused fixes in a row that are reported (logged) as a possible run-away
 _FILLED_RATIO = 0.01  # a sample this much closer to its neighbours' chord than the median is not measured
 
 
@@ -235,6 +236,12 @@ class FixJudge:
             # Quadratic at insertion: the kernel threshold covers this residual.
             k = None if self.cfg.kernel == "none" else max(self.cfg.huber_k, math.sqrt(d2_meas))
             return Verdict(True, d2, k, reacquire=True, reacquired=earlier)
+        if len(self._streak) == _RUNAWAY_STREAK:
+            log.warning(
+                "%d fixes refused in a row by t = %.3f s and they do not agree with one another: the state may have "
+                "run away, or the fixes are bad (metrics.json: longest_refusal_streak, refusing_at_end)",
+                _RUNAWAY_STREAK, t_s,
+            )
         return Verdict(False, d2, None)
 
     def _agree(self, refused: list[_Refused]) -> bool:
