@@ -32,9 +32,9 @@ from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
+from mlla_graph.estimators.graph.builder import result_from_states
 from mlla_graph.estimators.graph.keys import B, V, X
-from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
-from mlla_graph.types import Trajectory
+from mlla_graph.geometry import quat_to_matrix
 
 _TOL_S = 1e-6
 
@@ -119,21 +119,7 @@ def run_reference(ds: Dataset, integration_sigma: float = 1e-3, keyframe_interva
         values.insert(B(k), biases[-1])
         update(k, fix.t_s if fix is not None else t_k, graph, values)
 
-    n = len(times)
-    Rs = [p.rotation().matrix() for p in poses]
-    cov_att, cov_pos = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
-    for i, (R, c6) in enumerate(zip(Rs, covs)):
-        cov_att[i], cov_pos[i], _ = F.pose_cov_to_G(R, c6)
-    traj = Trajectory(
-        t_s=np.array(times), p_BinG_m=np.array([p.translation() for p in poses]).reshape(n, 3),
-        q_BtoG=np.array([matrix_to_quat(R) for R in Rs]).reshape(n, 4), v_BinG_mps=np.array(vels).reshape(n, 3),
-    )
-    return EstimatorResult(
-        trajectory=traj,
-        cov_pos=cov_pos,
-        cov_att=cov_att,
-        bias_gyro=np.array([b.gyroscope() for b in biases]).reshape(n, 3),
-        bias_accel=np.array([b.accelerometer() for b in biases]).reshape(n, 3),
+    return result_from_states(
+        times, poses, vels, biases, covs, time.perf_counter() - wall0,
         fixes=[FixRecord(f.t_s, f.source, -1, -1, True, float("nan")) for f in fixes],
-        runtime_s=time.perf_counter() - wall0,
     )

@@ -75,7 +75,7 @@ def smooth(ds: Dataset, cfg: Config, mlla_mode: str = "relative") -> BatchOutput
         [values.atPose3(X(k)) for k in range(n)],
         [np.asarray(values.atVector(V(k)), dtype=float) for k in range(n)],
         [values.atConstantBias(B(k)) for k in range(n)],
-        covs, fp, t3 - t0, None,
+        covs, t3 - t0, fp=fp,
     )
     return BatchOutput(result, fp, t1 - t0, t2 - t1, t3 - t2, iterations, err0, graph.error(values))
 

@@ -307,6 +307,21 @@ class FixBatcher:
             self._add(graph, twins, lambda h: F.landmark_factor(X(k), L(lid), lever, cov_B, h), huber_k)
 
 
+def take_batches(
+    batchers, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, only_ready: bool
+) -> dict[int, gtsam.NonlinearFactor]:
+    """Append the batchers' pending factors and values (those ready, or all pending) to
+    ``graph`` and ``values``; returns the fix factors' kernel-free twins by graph position."""
+    twins: dict[int, gtsam.NonlinearFactor] = {}
+    for b in batchers:
+        if b.ready if only_ready else b.pending:
+            fgraph, fvalues, ftwins = b.take()
+            twins.update({graph.size() + i: f for i, f in ftwins.items()})
+            graph.push_back(fgraph)
+            values.insert(fvalues)
+    return twins
+
+
 # ---------------------------------------------------------------- the matcher
 
 
@@ -536,13 +551,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             i = keyframe_ids.get(round(m.t0_s, 6))
             if i is not None:
                 graph.add(_vo_factor(m, i, j, g.vo_sigma_scale, g.vo_calibrated))
-        twins = {}
-        for b in (ext_batcher, batcher):
-            if b.ready:
-                fgraph, fvalues, ftwins = b.take()
-                twins.update({graph.size() + i: f for i, f in ftwins.items()})
-                graph.push_back(fgraph)
-                values.insert(fvalues)
+        twins = take_batches((ext_batcher, batcher), graph, values, only_ready=True)
         out.keyframe_t.append(t)
         keyframe_ids[round(t, 6)] = j
         update(graph, values, twins)
@@ -646,14 +655,8 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
 
     if batcher.pending or ext_batcher.pending:  # the last, incomplete batch
         cycle0 = time.perf_counter()
-        graph, values, twins = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        for b in (ext_batcher, batcher):
-            if b.pending:
-                fgraph, fvalues, ftwins = b.take()
-                twins.update({graph.size() + i: f for i, f in ftwins.items()})
-                graph.push_back(fgraph)
-                values.insert(fvalues)
-        update(graph, values, twins)
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        update(graph, values, take_batches((ext_batcher, batcher), graph, values, only_ready=False))
         out.records[-1] = record(k)
         out.latency_ms[-1] += 1e3 * (time.perf_counter() - cycle0)
     out.n_fix_factors = batcher.n_factors + ext_batcher.n_factors
@@ -671,11 +674,13 @@ def result_from_states(
     vels: list[np.ndarray],
     biases: list[gtsam.imuBias.ConstantBias],
     covs6: list[np.ndarray],
-    fp: ForwardPass,
     runtime_s: float,
-    latency_ms: np.ndarray | None,
+    latency_ms: np.ndarray | None = None,
+    fp: ForwardPass | None = None,
+    fixes: list[FixRecord] | None = None,
 ) -> EstimatorResult:
-    """EstimatorResult at the keyframes, covariances turned into G."""
+    """EstimatorResult at the keyframes, covariances turned into G; the fix records, match
+    rows and health from the forward pass ``fp`` (or ``fixes`` alone)."""
     n = len(t_s)
     p = np.array([x.translation() for x in poses]).reshape(n, 3)
     Rs = [x.rotation().matrix() for x in poses]
@@ -691,9 +696,9 @@ def result_from_states(
         cov_att=cov_att,
         bias_gyro=np.array([b.gyroscope() for b in biases]).reshape(n, 3),
         bias_accel=np.array([b.accelerometer() for b in biases]).reshape(n, 3),
-        fixes=list(fp.fixes),
+        fixes=list(fp.fixes if fp is not None else fixes or []),
         runtime_s=runtime_s,
         latency_ms=latency_ms,
-        match_rows=list(fp.match_rows),
-        health=dict(fp.health),
+        match_rows=[] if fp is None else list(fp.match_rows),
+        health={} if fp is None else dict(fp.health),
     )

@@ -110,7 +110,7 @@ def online_result(fp: ForwardPass) -> EstimatorResult:
     r = fp.records
     return result_from_states(
         [x.t_s for x in r], [x.pose for x in r], [x.v for x in r], [x.bias for x in r],
-        [x.cov_xv[:6, :6] for x in r], fp, fp.runtime_s, np.asarray(fp.latency_ms, dtype=float),
+        [x.cov_xv[:6, :6] for x in r], fp.runtime_s, np.asarray(fp.latency_ms, dtype=float), fp=fp,
     )
 
 
