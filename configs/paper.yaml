@@ -146,13 +146,14 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)
   reprojection_gate_px: 20.0  # stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty projected to the image widen it (mlla/consistency.py)
   min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
+  map_model: null  # the map model the matcher and the estimators assume (null: the run's own, meta.yaml map_model; the paper's values when the run states none)
 sources:  # Measurement sources shared by the EKF and the graph, each with its own options
   imu:  # The IMU as the estimators model it: its stated noise, and stretches it did not measure.
     noise_scale: 1.0  # inflation of the run's IMU noise densities in both estimators' process models [-]
     gap_intervals: 4.0  # a sample interval longer than this many median intervals is a gap: the IMU measured nothing there [-]
     filled_min_samples: 10  # this many or more consecutive samples lying exactly on a straight line in time in all six channels are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a line to 1e-9; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)
     gap_accel_sigma_mps2: 1.0  # sigma of the unknown specific force error over a gap [m/s^2] (chosen: a car's manoeuvres and road vibration; the process noise of a gap of length T is that of white noise of density sigma * sqrt(T))
-    gap_gyro_sigma_radps: 0.02  # sigma of the unknown angular rate error over a gap [rad/s] (chosen)
+    gap_gyro_sigma_radps: 0.2  # sigma of the unknown angular rate error over a gap [rad/s] (chosen: a car turns at up to ~0.5 rad/s)
     max_gap_s: 10.0  # longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the state after it would be a guess)
   mlla:  # MLLA position fixes (paper §3.5): a FixSourceConfig with the matching rate and the graph's batches.
     gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
@@ -177,6 +178,7 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
 ekf:  # Error-state EKF (paper §3.6.2).
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)
+  record_interval_s: 0.2  # without camera frames, the estimate is recorded at the measurements and this often [s]
   use_pose_fixes: true  # fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice
   map_error_states: true  # carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)
   landmark_window_s: 60.0  # a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)
@@ -200,6 +202,8 @@ graph:  # GTSAM factor graph (paper §3.6.1).
   isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad, m/s, bias units, VO calibration units] (GTSAM's default; with the partial check, only cliques whose variables moved that much); positions have their own threshold
   isam2_relinearize_threshold_position_m: 0.5  # the same for keyframe and landmark positions [m] (chosen: with the calibrated VO a better calibration moves the whole trajectory by decimetres, and at 0.1 m iSAM2 relinearised and re-eliminated all of it, p99 keyframe latency 30-45 ms on seed 0, against 2-10 ms at 0.5 m; 8 seeds at 0.1 / 0.3 / 0.5 m: graph alone 1.02 / 1.12 / 1.12 m, relative 0.81 / 0.82 / 0.82 m, absolute 0.133 / 0.130 / 0.130 m)
   isam2_relinearize_skip: 1  # iSAM2 checks relinearisation every this many updates [-]
+  batch_robust: huber  # outliers in the batch smoother: the fixes' Huber kernels as the online pass made them, or graduated non-convexity (gtsam.GncOptimizer, truncated least squares) over the fix factors without kernels, every other factor a known inlier, fixes of weight < 0.5 left out of the marginals
+  gnc_inlier_probability: 0.99  # GNC: a fix factor is an inlier below the chi-square of its dimension at this probability [-]
   lm_max_iterations: 100  # Levenberg-Marquardt iteration limit of the batch smoother [-]
   lm_relative_error_tol: 1.0e-08  # batch smoother stops when the error falls by less than this fraction [-]
 gnss:  # Simulated GNSS position fixes of B (fixes.csv, source 'external'; mlla_graph/sim/gnss.py).
