@@ -157,6 +157,7 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     max_gap_s: 10.0  # longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the state after it would be a guess)
   mlla:  # MLLA position fixes (paper §3.5): a FixSourceConfig with the matching rate and the graph's batches.
     gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    gate_in_graph: false  # the graph refuses MLLA fixes beyond the gate too (false: the paper's graph, whose Huber kernel judges them; the matcher has gated them on the state's covariance already)
     kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
     huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
     kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is
@@ -168,6 +169,7 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     gate_probability: 0.99  # chi-square gate, 6 dof [-] (null: no gate)
   external:  # External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
     gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    gate_in_graph: true  # the graph refuses fixes beyond the gate too (false: only its kernel judges them, as the paper's graph)
     kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
     huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
     kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is

@@ -464,6 +464,9 @@ class FixSourceConfig(_Section):
         description="chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept "
         "out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)",
     )
+    gate_in_graph: bool = Field(
+        True, description="the graph refuses fixes beyond the gate too (false: only its kernel judges them, as the paper's graph)"
+    )
     kernel: Literal["huber", "none"] = Field("huber", description="robust kernel of the fix's graph factors (paper eq. 15)")
     huber_k: float = Field(1.345, gt=0, description="Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)")
     kernel_whitening: Literal["innovation", "measurement"] = Field(
@@ -488,6 +491,11 @@ class MllaSourceConfig(FixSourceConfig):
         5, ge=1,
         description="MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the "
         "first keyframe update at which at least this many are pending, so a keyframe's fixes enter together",
+    )
+    gate_in_graph: bool = Field(
+        False,
+        description="the graph refuses MLLA fixes beyond the gate too (false: the paper's graph, whose Huber kernel "
+        "judges them; the matcher has gated them on the state's covariance already)",
     )
 
 

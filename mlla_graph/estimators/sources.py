@@ -214,14 +214,15 @@ class FixJudge:
             return c.huber_k
         return c.huber_k * max(1.0, math.sqrt(d2_meas / d2_innov))
 
-    def judge(self, t_s: float, residual: np.ndarray, cov: np.ndarray, S: np.ndarray) -> Verdict:
+    def judge(self, t_s: float, residual: np.ndarray, cov: np.ndarray, S: np.ndarray, gate: bool = True) -> Verdict:
         """Judge a fix with ``residual`` = fix - prediction, its stated covariance ``cov``
-        and the innovation covariance ``S`` (prediction + ``cov``)."""
+        and the innovation covariance ``S`` (prediction + ``cov``); ``gate=False`` accepts
+        it whatever its NIS (a graph whose kernel alone judges the source)."""
         index, self._count = self._count, self._count + 1
         r = np.asarray(residual, dtype=float)
         d2 = float(r @ np.linalg.solve(S, r))
         d2_meas = float(r @ np.linalg.solve(cov, r))
-        if d2 <= self.gate():
+        if not gate or d2 <= self.gate():
             self._streak.clear()
             return Verdict(True, d2, self.kernel_threshold(d2_meas, d2))
         self._streak.append(_Refused(index, t_s, r, cov))

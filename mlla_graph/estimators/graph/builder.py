@@ -19,7 +19,8 @@ same call) gets the newest keyframe's estimate predicted to the frame time by th
 preintegration, and its joint marginal covariance of pose and velocity carried to the
 frame time (attitude in G, cross-covariance E[dtheta dp^T]); the matcher's own
 reprojection check is the geometric consistency test before insertion (it returns only
-fixes that passed), then the MLLA source's gate on the innovation. Each fix is tied to that keyframe by the lever arm from the keyframe's
+fixes that passed); the MLLA source's own gate applies only with ``sources.mlla.gate_in_graph``
+(off: the paper's graph judges them by its Huber kernel alone). Each fix is tied to that keyframe by the lever arm from the keyframe's
 body to the landmark, in the keyframe's body frame,
 ``lever_B = R_k^T ((p_hat(t) - p_k) + R(t) p_LinB)``: the measured body -> landmark vector
 plus the predicted motion from the keyframe to the frame (its error, ~ sigma_v dt over
@@ -603,7 +604,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
         _, p, P_pos, _, _ = predicted()
         p_fix = np.asarray(fix.p_BinG_m, dtype=float)
         cov = stated_covariance(fix.cov_m2, src.external)
-        verdict = ext_judge.judge(t, p_fix - p, cov, cov + P_pos)
+        verdict = ext_judge.judge(t, p_fix - p, cov, cov + P_pos, src.external.gate_in_graph)
         # The fix's keyframe: the next one when the schedule has one at t (always, but for a
         # fix at the very first keyframe), its predicted motion from keyframe k otherwise.
         at_next = round(t, 6) in scheduled and t > cur.t_s + _TOL_S
@@ -643,7 +644,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
             cov = np.array([stated_covariance(f.cov_m2, src.mlla) for f in fixes], dtype=float)
             w_G = p_map - p_fix  # R p_LinB: the measurement itself
             S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
-            verdicts = [mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i]) for i in range(len(fixes))]
+            verdicts = [mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i], src.mlla.gate_in_graph) for i in range(len(fixes))]
             lids = np.array([f.landmark_id for f in fixes], dtype=np.int64)
             out.fixes.extend(
                 FixRecord(t, "mlla", int(lid), int(tid), v.accepted, v.nis) for lid, tid, v in zip(lids, true_ids, verdicts)
