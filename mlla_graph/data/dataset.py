@@ -224,11 +224,15 @@ def _frame_line(f: Frame) -> str:
     return json.dumps({"t": round(float(f.t_s), 6), "detections": dets}, separators=(",", ":"))
 
 
-def write_dataset(ds: Dataset, out: str | Path, force: bool = False) -> Path:
+def write_dataset(ds: Dataset, out: str | Path, force: bool = False, extra: dict[str, str] | None = None) -> Path:
     """Write ``ds`` to directory ``out``. The files go to a temporary sibling first and
-    the directory appears only when complete. An existing ``out`` needs ``force``."""
+    the directory appears only when complete. An existing ``out`` needs ``force``.
+    ``extra`` maps file names to text written beside the run's own files (an importer's
+    ``origin.yaml``; ``load_dataset`` does not read them)."""
     out = Path(out)
     with atomic_directory(out, force) as tmp:
+        for name, text in (extra or {}).items():
+            (tmp / name).write_text(text)
         imu = ds.imu
         write_table(
             tmp / "imu.csv", IMU_COLUMNS, np.column_stack([imu.t_s, imu.accel_mps2, imu.gyro_radps]),

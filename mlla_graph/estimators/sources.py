@@ -166,6 +166,12 @@ def stated_covariance(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
     return (V * np.maximum(w, cfg.sigma_floor_m**2)) @ V.T
 
 
+def stated_mlla_covariance(cov_fix: np.ndarray, cov_map: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
+    """An MLLA fix's covariance as its source models it: the measurement part (the fix's
+    covariance less the map's) scaled and floored, the map's added back unchanged."""
+    return stated_covariance(np.asarray(cov_fix, dtype=float) - cov_map, cfg) + cov_map
+
+
 @dataclass(frozen=True)
 class Verdict:
     """What a source decided about one fix. ``huber_k`` is the Huber threshold of its graph

@@ -36,7 +36,15 @@ from mlla_graph.estimators.ekf.updates import (
     update_position_fixes,
     update_vo,
 )
-from mlla_graph.estimators.sources import Event, FixJudge, Kind, event_stream, gap_densities, stated_covariance
+from mlla_graph.estimators.sources import (
+    Event,
+    FixJudge,
+    Kind,
+    event_stream,
+    gap_densities,
+    stated_covariance,
+    stated_mlla_covariance,
+)
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.types import MatchRow, Trajectory
@@ -164,17 +172,16 @@ def _mlla_update(state, frame, matcher, cfg: Config, fix_log, match_rows) -> Ekf
     match_rows.extend(res.rows())
     matched = res.matched
     ecfg, mlla, pnp = cfg.ekf, cfg.sources.mlla, cfg.sources.pnp
+    fixes = [replace(o.fix, cov_m2=stated_mlla_covariance(o.fix.cov_m2, matcher.cov_map, mlla)) for o in matched]
     if ecfg.map_error_states:
-        state, outs = update_landmark_fixes(
-            state, [o.fix for o in matched], matcher.cov_map, mlla.gate_probability, mlla.sigma_scale
-        )
+        state, outs = update_landmark_fixes(state, fixes, matcher.cov_map, mlla.gate_probability)
         state = _prune_landmarks(state, ecfg)
     elif ecfg.use_pose_fixes and res.pose_fix is not None:
         pf = res.pose_fix
         state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, pnp.gate_probability)
         outs = [out] * len(matched)  # one pose update carries all of the frame's matches
     else:
-        state, outs = update_position_fixes(state, [o.fix for o in matched], mlla.gate_probability)
+        state, outs = update_position_fixes(state, fixes, mlla.gate_probability)
     fix_log.extend(
         FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis)
         for o, out in zip(matched, outs)

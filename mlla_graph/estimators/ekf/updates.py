@@ -132,7 +132,6 @@ def _apply_gated(state: EkfState, items: list, threshold: float) -> tuple[EkfSta
 
 def update_landmark_fixes(
     state: EkfState, fixes: list[PositionFix], cov_map: np.ndarray, gate_probability: float | None,
-    sigma_scale: float = 1.0,
 ) -> tuple[EkfState, list[UpdateOutcome]]:
     """MLLA fixes with the map error carried in the state: landmarks not yet in it are
     added at their map positions with prior Sigma_map; each fix is gated alone (chi-square,
@@ -143,7 +142,7 @@ def update_landmark_fixes(
     if any(f.landmark_id in state.retired_ids for f in fixes):
         live = [f.landmark_id not in state.retired_ids for f in fixes]
         state, outs = update_landmark_fixes(
-            state, [f for f, ok in zip(fixes, live) if ok], cov_map, gate_probability, sigma_scale
+            state, [f for f, ok in zip(fixes, live) if ok], cov_map, gate_probability
         )
         it = iter(outs)
         return state, [next(it) if ok else UpdateOutcome(math.nan, 3, False) for ok in live]
@@ -162,7 +161,7 @@ def update_landmark_fixes(
     lm = np.array([index[f.landmark_id] for f in fixes])
     cols = np.concatenate([np.broadcast_to(np.arange(6), (len(fixes), 6)), DIM + 3 * lm[:, None] + np.arange(3)], axis=1)
     Hc = np.take_along_axis(np.stack([H for _, H, _ in models]), np.repeat(cols[:, None, :], 3, axis=1), axis=2)
-    Rm = sigma_scale**2 * np.stack([R for _, _, R in models])
+    Rm = np.stack([R for _, _, R in models])
     S = Hc @ state.P[cols[:, :, None], cols[:, None, :]] @ Hc.transpose(0, 2, 1) + Rm
     r = np.stack([r for r, _, _ in models])
     d2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[:, :, None])[:, :, 0])

@@ -60,7 +60,16 @@ from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
-from mlla_graph.estimators.sources import FixJudge, Kind, event_stream, gap_at, gap_densities, imu_gaps, stated_covariance
+from mlla_graph.estimators.sources import (
+    FixJudge,
+    Kind,
+    event_stream,
+    gap_at,
+    gap_densities,
+    imu_gaps,
+    stated_covariance,
+    stated_mlla_covariance,
+)
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix, skew
 from mlla_graph.types import Frame, MatchRow, PositionFix, Trajectory
 
@@ -641,7 +650,7 @@ def forward_pass(ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver) -> Fo
                 continue
             p_fix = np.array([f.p_BinG_m for f in fixes], dtype=float)
             p_map = np.array(p_maps, dtype=float)
-            cov = np.array([stated_covariance(f.cov_m2, src.mlla) for f in fixes], dtype=float)
+            cov = np.array([stated_mlla_covariance(f.cov_m2, cov_map, src.mlla) for f in fixes], dtype=float)
             w_G = p_map - p_fix  # R p_LinB: the measurement itself
             S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
             verdicts = [mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i], src.mlla.gate_in_graph) for i in range(len(fixes))]
