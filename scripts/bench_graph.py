@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from mlla_graph.config import Config, GraphConfig, VoConfig, load_config  # noqa: E402
 from mlla_graph.estimators.graph import smooth  # noqa: E402
-from mlla_graph.estimators.graph.builder import ForwardPass, _prior_factors  # noqa: E402
+from mlla_graph.estimators.graph.builder import ForwardPass, prior_factors  # noqa: E402
 from mlla_graph.estimators.graph.factors import imu_params, pose_cov_to_G  # noqa: E402
 from mlla_graph.estimators.graph.keys import B, V, X  # noqa: E402
 from mlla_graph.estimators.graph.online import online_pass, online_result  # noqa: E402
@@ -47,7 +47,7 @@ def plain_imu_isam2(ds, keyframe_t: list[float]) -> tuple[float, np.ndarray]:
     params = imu_params(ds.gravity_G, c.accel_noise_density, c.gyro_noise_density, c.accel_bias_random_walk,
                         c.gyro_bias_random_walk, 1e-3)
     isam = gtsam.ISAM2(gtsam.ISAM2Params())
-    graph, values = _prior_factors(ds, GraphConfig(use_vo=False))  # IMU only: no VO calibration variable
+    graph, values = prior_factors(ds, GraphConfig(use_vo=False))  # IMU only: no VO calibration variable
     isam.update(graph, values)
     t, a, w = ds.imu.t_s, ds.imu.accel_mps2, ds.imu.gyro_radps
     pose, vel, bias = values.atPose3(X(0)), values.atVector(V(0)), values.atConstantBias(B(0))

@@ -3,7 +3,8 @@ poses, visual odometry as between factors, MLLA fixes in batches as relative-tra
 (eq. 14-15) or absolute lever-arm position factors under a Huber kernel.
 
 ``run_online`` (iSAM2, one update per keyframe) and ``run_batch`` (Levenberg-Marquardt over
-the whole traverse) add the same factors, made in ``builder``.
+the whole traverse) add the same factors, made by ``estimator.GraphEstimator`` (the
+forward pass) from ``builder`` (its building blocks) and ``fixes`` (fix batches).
 """
 
 from mlla_graph.estimators.graph.batch import BatchOutput, run_batch, smooth
