@@ -282,3 +282,15 @@ def test_mlla_rate_limits_the_matched_frames(paper):
     assert np.all(np.diff(t_slow) >= 1.0 - 1e-6) and 25 <= len(t_slow) <= 31
     assert len(t_every) > 4 * len(t_slow)
     assert compute_metrics(slow, ds.groundtruth).rmse_pos_m < 0.5
+
+
+def test_gnc_batch_matches_huber_on_external_fixes_and_refuses_custom_factors(with_fixes):
+    """graph.batch_robust = gnc over IMU + external fixes agrees with the Huber smoother; a
+    graph with Python CustomFactors (the VO calibration) cannot be cloned by GNC: a clear error."""
+    ds = replace(with_fixes, vo=None)
+    huber = run_batch(ds, _cfg(), "off")
+    gnc = run_batch(ds, _cfg(batch_robust="gnc"), "off")
+    d = np.linalg.norm(gnc.trajectory.p_BinG_m - huber.trajectory.p_BinG_m, axis=1)
+    assert d.max() < 0.05
+    with pytest.raises(MllaError, match="GncOptimizer cannot clone"):
+        run_batch(with_fixes, _cfg(batch_robust="gnc"), "off")

@@ -13,6 +13,8 @@ With ``graph.batch_robust = "gnc"`` the solve is graduated non-convexity instead
 (``gtsam.GncLMOptimizer``, truncated least squares): the fix factors enter without their
 Huber kernels (``ForwardPass.fix_twins``), every other factor (priors, IMU, VO, landmark
 priors) is a known inlier, and the marginals leave out the fixes GNC weighted below 0.5.
+GNC clones every factor, which GTSAM's Python ``CustomFactor`` cannot do: graphs with the
+VO calibration or the relative mode are refused with a clear error.
 """
 
 from __future__ import annotations
@@ -86,6 +88,12 @@ def _gnc(fp: ForwardPass, initial: gtsam.Values, lm: gtsam.LevenbergMarquardtPar
     graph = gtsam.NonlinearFactorGraph()
     for i in range(fp.graph.size()):
         graph.add(fp.fix_twins.get(i, fp.graph.at(i)))
+        if isinstance(graph.at(i), gtsam.CustomFactor):  # GncOptimizer clones every factor
+            raise MllaError(
+                "graph.batch_robust = gnc: GTSAM's GncOptimizer cannot clone the graph's Python factors (the VO "
+                "calibration's and the relative mode's CustomFactor); use huber, or the absolute mode without VO "
+                "calibration (graph.vo_scale_sigma: 0, vo_heading_sigma_deg: 0)"
+            )
     params = gtsam.GncLMParams(lm)
     params.setLossType(gtsam.GncLossType.TLS)
     params.setKnownInliers([i for i in range(graph.size()) if i not in fp.fix_twins])
