@@ -38,6 +38,44 @@ def _cmd_info(args: argparse.Namespace) -> None:
     print(summarize(load_dataset(args.dataset)).format())
 
 
+def _floats(text: str | None, n: int, option: str) -> tuple[float, ...] | None:
+    """``'a,b,c'`` -> n floats (None stays None); MllaError naming the option otherwise."""
+    if text is None:
+        return None
+    try:
+        values = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != n:
+        raise MllaError(f"{option}: expected {n} comma-separated numbers, got '{text}'")
+    return values
+
+
+def _cmd_import_bag(args: argparse.Namespace) -> None:
+    from mlla_graph.data.importers import BagOptions, BagTopics, read_bag, write_imported
+
+    given = {
+        "imu_to_body": _floats(args.imu_to_body, 4, "--imu-to-body"),
+        "gravity_mps2": args.gravity,
+        "fix_sigma_m": args.fix_sigma_m,
+        "imu_noise": _floats(args.imu_noise, 4, "--imu-noise"),
+        "origin_lla": _floats(args.origin, 3, "--origin"),
+    }
+    options = BagOptions(**{k: v for k, v in given.items() if v is not None})  # the rest: BagOptions' defaults
+    topics = BagTopics(imu=args.imu, fix=args.fix, odom=args.odom, groundtruth=args.groundtruth)
+    imported = read_bag(args.bag, topics, options)
+    print(f"run written to {write_imported(imported, args.out, force=args.force)}")
+    print(imported.format())
+
+
+def _cmd_import_euroc(args: argparse.Namespace) -> None:
+    from mlla_graph.data.importers import read_euroc, write_imported
+
+    imported = read_euroc(args.folder)
+    print(f"run written to {write_imported(imported, args.out, force=args.force)}")
+    print(imported.format())
+
+
 def run_estimator(args: argparse.Namespace, run) -> None:
     """Load ``args.dataset`` (with an initial state found from the data when it has none,
     printing what was chosen), call ``run(ds, cfg)`` and write its outputs to ``args.out``."""
@@ -103,6 +141,31 @@ def _estimator_parser(sub, name: str, help_text: str, mlla_choices: list[str], d
     return p
 
 
+def _import_parsers(sub) -> None:
+    imp = sub.add_parser("import", help="convert recorded data into a run directory (docs/recorded-data.md)")
+    imp_sub = imp.add_subparsers(dest="import_command", required=True, metavar="SOURCE")
+    bag = imp_sub.add_parser("bag", help="ROS 1 .bag or ROS 2 bag (directory, .db3, .mcap)")
+    bag.add_argument("bag", help="the bag")
+    bag.add_argument("--imu", required=True, help="sensor_msgs/Imu topic")
+    bag.add_argument("--fix", help="sensor_msgs/NavSatFix topic -> fixes.csv (ENU about --origin)")
+    bag.add_argument("--odom", help="nav_msgs/Odometry topic -> vo.csv (relative poses about 1 s apart)")
+    bag.add_argument("--groundtruth", help="geometry_msgs/PoseStamped, TransformStamped or nav_msgs/Odometry topic -> groundtruth.tum")
+    bag.add_argument("--imu-to-body", metavar="QX,QY,QZ,QW", help="quaternion turning the IMU's axes into B (default identity)")
+    bag.add_argument("--gravity", type=float, metavar="G", help="gravity magnitude [m/s^2] (default 9.80665)")
+    bag.add_argument("--fix-sigma-m", type=float, metavar="S", help="fix sigma per axis where a NavSatFix states no covariance [m] (default 5)")
+    bag.add_argument("--imu-noise", metavar="ACCEL,GYRO,ACCEL_RW,GYRO_RW",
+                     help="IMU noise densities and bias random walks, SI (default automotive MEMS 1e-3,1e-4,1e-4,2e-6)")
+    bag.add_argument("--origin", metavar="LAT,LON,ALT", help="geodetic origin of G [deg, deg, m] (default: the first valid fix)")
+    bag.add_argument("--out", required=True, help="run directory to write")
+    bag.add_argument("--force", action="store_true", help="replace an existing run directory")
+    bag.set_defaults(func=_cmd_import_bag)
+    euroc = imp_sub.add_parser("euroc", help="EuRoC MAV (ASL) folder, the one holding mav0/")
+    euroc.add_argument("folder", help="the EuRoC folder")
+    euroc.add_argument("--out", required=True, help="run directory to write")
+    euroc.add_argument("--force", action="store_true", help="replace an existing run directory")
+    euroc.set_defaults(func=_cmd_import_euroc)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="mlla", description="MLLA lunar rover navigation: simulate, match, fuse, evaluate.")
     p.add_argument("--version", action="version", version=f"mlla_graph {__version__}")
@@ -137,9 +200,13 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--force", action="store_true", help="replace an existing output directory")
     plot.set_defaults(func=_cmd_plot)
 
+    _import_parsers(sub)
+
     info = sub.add_parser("info", help="validate a run directory and print its summary")
     info.add_argument("dataset", help="run directory")
     info.set_defaults(func=_cmd_info)
+    from mlla_graph.cli.experiments import add_commands
+    add_commands(sub)
     return p
 
 

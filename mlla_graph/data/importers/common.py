@@ -4,7 +4,8 @@ itself (``Imported``, printed as the import summary) and writing the run with it
 
 Times: a recorder stamps in integer nanoseconds since an epoch (~1.7e18 ns today), where
 float64 seconds resolve only 0.24 us and the estimators' absolute time tolerances (1e-9 s)
-no longer hold. An imported run therefore counts its time from its first IMU sample:
+no longer hold (a drive stamped at 1.7e9 s stopped ``mlla online`` with GTSAM's
+"integrateMeasurement: dt <= 0"). An imported run therefore counts its time from its first IMU sample:
 ``t = (stamp_ns - time_origin_ns) / 1e9``, exact to the nanosecond, and ``origin.yaml``
 records ``time_origin_ns`` (and, with fixes, the geodetic origin of G).
 """
@@ -34,9 +35,12 @@ def seconds(stamp_ns: np.ndarray, origin_ns: int) -> np.ndarray:
 
 @dataclass(frozen=True)
 class ImuTiming:
+    """Sample count, median interval, gaps (intervals over GAP_FACTOR x the median) and the
+    longest interval of an IMU's time series."""
+
     samples: int
     median_dt_s: float
-    gaps: int  # intervals over GAP_FACTOR x the median
+    gaps: int
     longest_dt_s: float
 
     @property
@@ -44,7 +48,7 @@ class ImuTiming:
         return 1.0 / self.median_dt_s
 
     @staticmethod
-    def of(t_s: np.ndarray) -> "ImuTiming":
+    def of(t_s: np.ndarray) -> ImuTiming:
         dt = np.diff(t_s)
         median = float(np.median(dt))
         return ImuTiming(len(t_s), median, int(np.count_nonzero(dt > GAP_FACTOR * median)), float(dt.max()))
@@ -62,78 +66,74 @@ def imu_calibration(t_s: np.ndarray, noise: tuple[float, float, float, float]) -
     )
 
 
-@dataclass(frozen=True)
-class Stream:
-    """One imported input stream: where from (topic or file) and how many records went in."""
-
-    name: str
-    count: int
-    span_s: float
-
-    @property
-    def rate_hz(self) -> float:
-        return (self.count - 1) / self.span_s if self.span_s > 0 else float("nan")
+def _rate_hz(t_s) -> float:
+    t = np.asarray(t_s, dtype=float)
+    return (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 and t[-1] > t[0] else float("nan")
 
 
 @dataclass(frozen=True)
 class Imported:
-    """An imported run and what the import did: the summary's content."""
+    """An imported run and what the import did (the ``*_from`` fields name the topic or
+    file each stream came from; None: the run has no such stream)."""
 
     dataset: Dataset
     source: Path
     kind: str  # "ROS 1 bag", "ROS 2 bag", "EuRoC folder"
-    time_origin_ns: int
-    imu: Stream
-    fixes: Stream | None = None
+    time_origin_ns: int  # stamp of t = 0 s
+    imu_from: str
+    fixes_from: str | None = None
     fixes_no_fix: int = 0  # NavSatFix dropped: status < 0
-    fixes_default_cov: int = 0  # kept with covariance type 0 (unknown): the default sigma
+    fixes_default_cov: int = 0  # kept with covariance type 0 (unknown): fix_sigma_m assumed
     fix_sigma_m: float | None = None
-    origin_lla: tuple[float, float, float] | None = None  # geodetic origin of G (deg, deg, m)
+    origin_lla: tuple[float, float, float] | None = None  # geodetic origin of G: lat, lon [deg], ellipsoidal height [m]
     origin_from: str | None = None
-    vo: Stream | None = None  # count: relative poses written
-    vo_default_cov: int = 0
-    groundtruth: Stream | None = None
+    vo_from: str | None = None
+    vo_default_cov: int = 0  # relative poses with the default covariance (the odometry stated none)
+    groundtruth_from: str | None = None
     initial_from: str | None = None  # None: no initial_state written
 
     def origin_yaml(self) -> str:
+        """``origin.yaml``: the source, the time origin and, with fixes, G's geodetic origin."""
         meta = {"source": str(self.source), "time_origin_ns": int(self.time_origin_ns)}
+        head = "# Origin of this run (mlla import, docs/recorded-data.md): t = 0 s is the stamp time_origin_ns.\n"
         if self.origin_lla is not None:
             lat, lon, alt = self.origin_lla
             meta |= {"latitude_deg": lat, "longitude_deg": lon, "altitude_m": alt, "geodetic_origin_from": self.origin_from}
-        head = (
-            "# Origin of this run's time and frame (mlla import, docs/recorded-data.md): t = 0 s is the stamp\n"
-            "# time_origin_ns; G is ENU (WGS 84) about latitude_deg, longitude_deg, altitude_m (ellipsoidal).\n"
-        )
+            head += "# G is ENU (WGS 84) about latitude_deg, longitude_deg, altitude_m (ellipsoidal height).\n"
         return head + yaml.safe_dump(meta, sort_keys=False)
 
     def format(self) -> str:
+        """The import summary, one line per stream."""
         ds = self.dataset
         t = ds.imu.t_s
         timing = ImuTiming.of(t)
         lines = [
             f"source            {self.source} ({self.kind})",
             f"time              {t[0]:.3f} .. {t[-1]:.3f} s ({t[-1] - t[0]:.1f} s); t = 0 at stamp {self.time_origin_ns} ns",
-            f"imu               {self.imu.name}: {timing.samples} samples at {timing.rate_hz:.1f} Hz (median interval);"
+            f"imu               {self.imu_from}: {timing.samples} samples at {timing.rate_hz:.1f} Hz (median interval);"
             f" {timing.gaps} gaps over {GAP_FACTOR:g}x it, longest interval {1e3 * timing.longest_dt_s:.1f} ms",
         ]
-        if self.fixes is not None:
+        if ds.fixes is not None:
             lines.append(
-                f"fixes             {self.fixes.name}: {self.fixes.count} kept ({self.fixes.rate_hz:.2f} Hz);"
-                f" {self.fixes_no_fix} dropped (no fix); {self.fixes_default_cov} with unknown covariance"
+                f"fixes             {self.fixes_from}: {len(ds.fixes)} kept ({_rate_hz([f.t_s for f in ds.fixes]):.2f} Hz);"
+                f" dropped {self.fixes_no_fix} (no fix); {self.fixes_default_cov} with unknown covariance"
                 f" (sigma {self.fix_sigma_m:g} m assumed)"
             )
         if self.origin_lla is not None:
             lat, lon, alt = self.origin_lla
             lines.append(f"origin            lat {lat:.8f} deg, lon {lon:.8f} deg, alt {alt:.3f} m ({self.origin_from})")
-        if self.vo is not None:
+        if ds.vo is not None:
             lines.append(
-                f"odometry          {self.vo.name}: {self.vo.count} relative poses;"
+                f"odometry          {self.vo_from}: {len(ds.vo)} relative poses;"
                 f" {self.vo_default_cov} with unknown covariance (default assumed)"
             )
-        if self.groundtruth is not None:
-            lines.append(f"ground truth      {self.groundtruth.name}: {self.groundtruth.count} poses ({self.groundtruth.rate_hz:.1f} Hz)")
-        if self.initial_from is None:
+        if ds.groundtruth is not None:
+            gt = ds.groundtruth
+            lines.append(f"ground truth      {self.groundtruth_from}: {len(gt)} poses ({_rate_hz(gt.t_s):.1f} Hz)")
+        if self.initial_from is None and ds.fixes:
             lines.append("initial state     none: the estimators align from the first fixes (docs/dataset.md)")
+        elif self.initial_from is None:
+            lines.append("initial state     none, and no fixes to align from: add an initial_state to meta.yaml before an estimator runs")
         else:
             lines.append(f"initial state     written, t = {ds.initial.state.t_s:.3f} s, from {self.initial_from}")
         return "\n".join(lines)
