@@ -144,3 +144,24 @@ def test_estimates_past_the_truth_are_left_out_and_counted(paper):
     assert r.trajectory.t_s[-1] == pytest.approx(ds.imu.t_s[-1])  # no keyframe past the IMU
     m = compute_metrics(r, cut)
     assert m.n_estimates_unscored == 1 and np.isfinite(m.rmse_pos_m) and m.rmse_pos_m < 5.0
+
+
+@pytest.mark.parametrize("name", ESTIMATORS)
+def test_unix_time_stamps_give_the_same_estimates(clean, name):
+    """A recording stamped in UNIX time (~1.7e9 s, float64 resolves 0.24 us there) gives the
+    estimates of the same run stamped from zero."""
+    cfg, ds, _ = clean
+    head = replace(ds, imu=_imu_head(ds.imu, 60.0), fixes=[f for f in ds.fixes if f.t_s <= 60.0])
+    T = 1.7e9
+    shifted = replace(
+        head, imu=replace(head.imu, t_s=head.imu.t_s + T), fixes=[replace(f, t_s=f.t_s + T) for f in head.fixes],
+        initial=replace(head.initial, state=replace(head.initial.state, t_s=head.initial.state.t_s + T)),
+    )
+    a, b = ESTIMATORS[name](head, cfg), ESTIMATORS[name](shifted, cfg)
+    np.testing.assert_allclose(b.trajectory.t_s - T, a.trajectory.t_s, atol=1e-6)
+    np.testing.assert_allclose(b.trajectory.p_BinG_m, a.trajectory.p_BinG_m, atol=1e-4)
+
+
+def _imu_head(imu, t_end: float):
+    keep = imu.t_s <= t_end
+    return replace(imu, t_s=imu.t_s[keep], accel_mps2=imu.accel_mps2[keep], gyro_radps=imu.gyro_radps[keep])

@@ -98,19 +98,22 @@ class ImuFeed:
 
     The inputs of every step between consecutive samples are computed once; a segment
     whose ends fall on samples (keyframes and frames do at 200 Hz) is a slice of them, any
-    other end gets an interpolated sample.
+    other end gets an interpolated sample. Two times closer than ``tol`` are one instant:
+    1 ns, or a few float64 steps at the run's time stamps (UNIX times of ~1.7e9 s are
+    resolved to 0.24 us only).
     """
 
     def __init__(self, ds: Dataset):
         self.t = np.asarray(ds.imu.t_s, dtype=float)
         self.a = np.asarray(ds.imu.accel_mps2, dtype=float)
         self.w = np.asarray(ds.imu.gyro_radps, dtype=float)
+        self.tol = max(1e-9, 16.0 * float(np.spacing(np.abs(self.t).max())))
         self._steps = F.second_order_inputs(self.t, self.a, self.w)
 
     def _sample(self, t: float) -> int | None:
         i = int(np.searchsorted(self.t, t))
         for j in (i - 1, i):
-            if 0 <= j < len(self.t) and abs(self.t[j] - t) < 1e-9:
+            if 0 <= j < len(self.t) and abs(self.t[j] - t) < self.tol:
                 return j
         return None
 
@@ -125,8 +128,8 @@ class ImuFeed:
         if i_a is not None and i_b is not None:
             a, w, dt = self._steps
             return self.t[i_a + 1 : i_b + 1], a[i_a:i_b], w[i_a:i_b], dt[i_a:i_b]
-        lo = np.searchsorted(self.t, t_a + 1e-9, side="left")
-        hi = np.searchsorted(self.t, t_b - 1e-9, side="right")
+        lo = np.searchsorted(self.t, t_a + self.tol, side="left")
+        hi = np.searchsorted(self.t, t_b - self.tol, side="right")
         a0, w0 = self._at(t_a)
         a1, w1 = self._at(t_b)
         tt = np.concatenate([[t_a], self.t[lo:hi], [t_b]])

@@ -193,7 +193,8 @@ class GraphEstimator:
 
     def _integrate_to(self, t: float) -> float | None:
         """Integrate to t; with the distance rule, stop early at the sample where it fires."""
-        if t <= self.t_cur + 1e-9:
+        tol = self.feed.tol
+        if t <= self.t_cur + tol:
             return None
         t_ends, a, w, dt = self.feed.inputs(self.t_cur, t)
         pim, cur, limit = self.pim, self.cur, self.g.keyframe_distance_m
@@ -207,7 +208,7 @@ class GraphEstimator:
             pim.integrateMeasurement(a[j], w[j], dt[j])
             if np.linalg.norm(pim.predict(nav, cur.bias).position() - cur.pose.translation()) >= limit:
                 self.t_cur = float(t_ends[j])
-                return self.t_cur if self.t_cur < t - 1e-9 else None
+                return self.t_cur if self.t_cur < t - tol else None
         self.t_cur = t
         return None
 
