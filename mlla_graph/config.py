@@ -544,14 +544,40 @@ class EkfConfig(_Section):
     record_interval_s: float = Field(
         0.2, gt=0, description="without camera frames, the estimate is recorded at the measurements and this often [s]"
     )
-    use_pose_fixes: bool = Field(True, description="fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose landmarks the pose would count twice")
-    map_error_states: bool = Field(True, description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the paper; off = the paper's independent fixes)")
-    landmark_window_s: float = Field(60.0, gt=0, description="a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (20 seeds: 20 / 60 s give RMSE 0.162 / 0.154 m, NEES 3.5 / 3.5)")
+    use_pose_fixes: bool = Field(
+        True,
+        description="fuse PnP pose fixes when the matcher returns one (eq. 16); only without map_error_states, whose "
+        "landmarks the pose would count twice",
+    )
+    map_error_states: bool = Field(
+        True,
+        description="carry each matched landmark's map error as 3 states, so repeated sightings share it (beyond the "
+        "paper; off = the paper's independent fixes)",
+    )
+    landmark_window_s: float = Field(
+        60.0, gt=0,
+        description="a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, "
+        "its later fixes are refused (chosen: RESULTS.md, tuning record)",
+    )
     max_landmarks: int = Field(60, ge=1, description="most landmark states kept; the longest unseen go first [-]")
-    landmark_random_walk: float = Field(0.02, ge=0, description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers; measured on the paper scenario)")
-    vo_sigma_scale: float = Field(1.0, gt=0, description="inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them (ekf-nocal, the paper's VINS) the Monte Carlo uses 4; 20 seeds with MLLA and a 20 s landmark window: 1 / 2 / 4 give RMSE 0.162 / 0.169 / 0.183 m at NEES 3.5 / 3.2 / 3.2, and the VINS alone is consistent only at 1)")
-    vo_scale_sigma: float = Field(0.1, ge=0, description="prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]")
-    vo_heading_sigma_deg: float = Field(5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]")
+    landmark_random_walk: float = Field(
+        0.02, ge=0,
+        description="random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the "
+        "traverse, which neither the constant map error nor white noise covers)",
+    )
+    vo_sigma_scale: float = Field(
+        1.0, gt=0,
+        description="inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration "
+        "states below; without them, ekf-nocal, the Monte Carlo uses 4; RESULTS.md, tuning record)",
+    )
+    vo_scale_sigma: float = Field(
+        0.1, ge=0,
+        description="prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer "
+        "scale factor; 0: not estimated) [-]",
+    )
+    vo_heading_sigma_deg: float = Field(
+        5.0, ge=0, description="prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]"
+    )
 
 
 class GraphConfig(_Section):
@@ -577,8 +603,8 @@ class GraphConfig(_Section):
         1.0, gt=0,
         description="inflation of the visual odometry's stated sigmas in its factors [-] (1 with the VO calibration, "
         "which takes up the VO's scale and heading biases; without it the VO states 2 cm/m per axis but errs ~10 cm/m "
-        "horizontally, a bias that grows with every step, and x8 was best: 20 seeds relative mode 2.4 m, "
-        "absolute 0.18 m, VO + IMU 10.7 m; the Monte Carlo's graph-nocal estimators)",
+        "horizontally, a bias that grows with every step, and x8 was best for the Monte Carlo's graph-nocal "
+        "estimators: RESULTS.md, tuning record)",
     )
     vo_scale_sigma: float = Field(
         0.1, ge=0,
@@ -592,9 +618,8 @@ class GraphConfig(_Section):
     vo_scale_random_walk: float = Field(
         2e-4, gt=0,
         description="random walk of the VO scale error between keyframes, one calibration variable C(k) per keyframe "
-        "[1/sqrt(s)] (chosen: a chain keeps iSAM2's updates local, as the IMU bias chain does; 8 seeds, graph alone / "
-        "relative / absolute: 2e-4 gives 1.12 / 0.82 / 0.130 m, 5e-5 the same, 1e-3 1.23 / 0.87 / 0.134 m, 5e-3 "
-        "1.98 / 1.18 / 0.152 m; 0.3 % over the paper's 244 s)",
+        "[1/sqrt(s)] (chosen: a chain keeps iSAM2's updates local, as the IMU bias chain does; 0.3 % over the paper's "
+        "244 s; RESULTS.md, tuning record)",
     )
     vo_heading_random_walk_deg: float = Field(
         0.005, gt=0,
@@ -622,8 +647,7 @@ class GraphConfig(_Section):
         0.5, gt=0,
         description="the same for keyframe and landmark positions [m] (chosen: with the calibrated VO a better "
         "calibration moves the whole trajectory by decimetres, and at 0.1 m iSAM2 relinearised and re-eliminated "
-        "all of it, p99 keyframe latency 30-45 ms on seed 0, against 2-10 ms at 0.5 m; 8 seeds at 0.1 / 0.3 / 0.5 m: "
-        "graph alone 1.02 / 1.12 / 1.12 m, relative 0.81 / 0.82 / 0.82 m, absolute 0.133 / 0.130 / 0.130 m)",
+        "all of it; RESULTS.md, tuning record)",
     )
     isam2_relinearize_skip: int = Field(1, ge=1, description="iSAM2 checks relinearisation every this many updates [-]")
     batch_robust: Literal["huber", "gnc"] = Field(
