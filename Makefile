@@ -39,9 +39,21 @@ bench: $(STAMP)
 	$(PY) scripts/bench_ekf.py
 	$(PY) scripts/bench_graph.py
 
+MLLA := $(VENV)/bin/mlla
+MC_TABLE3 := $(MLLA) montecarlo --runs 100 --workers 2 --out runs/mc-table3
+MC_SWEEP := $(MLLA) sweep --config configs/map_error.yaml --param orbital_map.sigma_m \
+	--values 0.1,0.25,0.5,1,1.5,2,3 --runs 3 --estimators ekf+mlla graph+mlla-absolute --workers 2 --out runs/mc-map-error
+
+# The paper's Table 3 over 100 seeds and the map-error sweep (Fig. 16), each into a results
+# database (a rerun keeps the finished runs), reported (table.md, figures) and copied into
+# RESULTS.md; then the matcher's accuracy.
 montecarlo: $(STAMP) replay
-	$(PY) scripts/mc_compare.py --seeds 20 --workers 2
-	$(PY) scripts/mc_map_error.py --seeds 3 --workers 2
+	$(MC_TABLE3)
+	$(MLLA) report runs/mc-table3
+	$(PY) scripts/mc_results.py "Table 3: VINS/SLAM vs. + MLLA" runs/mc-table3 "$(MC_TABLE3)" "$(MLLA) report runs/mc-table3"
+	$(MC_SWEEP)
+	$(MLLA) report runs/mc-map-error
+	$(PY) scripts/mc_results.py "Map-error sensitivity" runs/mc-map-error "$(MC_SWEEP)" "$(MLLA) report runs/mc-map-error"
 	$(PY) scripts/mc_matcher.py --seeds 5 --workers 2
 
 # Every estimator and the plain GTSAM loop at held-out GNSS fixes: the vehicle scenario

@@ -198,7 +198,7 @@ def test_paper_scenario_covariance_is_reported(paper_results):
     res, m = paper_results[True]
     assert res.cov_pos.shape == (len(res.trajectory), 3, 3)
     assert np.all(np.linalg.eigvalsh(res.cov_pos) > 0)
-    assert 0.5 < m["nees_pos_mean"] < 6.0  # seed 0: ~2.2; the 20-seed check is scripts/mc_compare.py
+    assert 0.5 < m["nees_pos_mean"] < 6.0  # seed 0: ~2.2; the 100-seed check is `mlla montecarlo` (RESULTS.md)
 
 
 def test_false_detections_do_not_make_it_diverge(paper_results):

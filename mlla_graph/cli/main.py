@@ -205,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", help="validate a run directory and print its summary")
     info.add_argument("dataset", help="run directory")
     info.set_defaults(func=_cmd_info)
+    from mlla_graph.cli.experiments import add_commands
+    add_commands(sub)
     return p
 
 

@@ -1,4 +1,4 @@
-"""Write a directory so that it appears only when complete."""
+"""Write a directory or a file so that it appears only when complete."""
 
 from __future__ import annotations
 
@@ -31,3 +31,18 @@ def atomic_directory(out: str | Path, force: bool = False) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def atomic_write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to a hidden temporary sibling of ``path`` and rename it into place,
+    so that ``path`` holds either its old content or all of the new."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.partial-{os.getpid()}"
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

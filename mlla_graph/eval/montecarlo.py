@@ -1,14 +1,15 @@
 """Monte Carlo comparison of the estimators over seeds (the paper's Table 3 experiment).
 
 One run = one seed: simulate the scenario, run every requested estimator on it, keep the
-metrics and the per-time NEES. Runs are independent, so they go to a process pool.
+metrics, the per-time NEES and the error series (``error_series``). Runs are independent, so
+they go to a process pool (``eval.experiments`` runs them at scale into a results database).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.stats import chi2
@@ -17,6 +18,7 @@ from mlla_graph.config import Config
 from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
+from mlla_graph.types import Trajectory
 
 
 # VO sigma inflation of the filter without calibration states, whose VO errs beyond its
@@ -71,32 +73,62 @@ ESTIMATORS: dict[str, Callable[[Dataset, Config], EstimatorResult]] = {
 
 @dataclass(frozen=True)
 class RunOutcome:
+    """One estimator on one seed: its metrics (``result_metrics``), the estimate times and
+    the position / attitude NEES at them, and ``series`` (``error_series``, empty when not
+    kept)."""
+
     seed: int
     estimator: str
     metrics: dict
     t_s: np.ndarray
     nees_pos: np.ndarray
     nees_ori: np.ndarray
+    series: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def run_seed(cfg: Config, seed: int, estimators: Sequence[str]) -> list[RunOutcome]:
-    from mlla_graph.sim.scenario import simulate
+def _nav_truth_at(gt_nav: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Columns 1-9 of ``groundtruth_nav`` (velocity, gyro bias, accel bias) at times t (linear)."""
+    return np.column_stack([np.interp(t, gt_nav[:, 0], gt_nav[:, c]) for c in range(1, 10)])
 
-    ds = simulate(cfg, seed).dataset
+
+def error_series(res: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray | None) -> dict[str, np.ndarray]:
+    """Per-time errors of a scored result (``scored_part``) against the truth, and its
+    stated covariances: ``t_s`` (N,), ``err_pos_m`` (N, 3, G), ``cov_pos_m2`` (N, 3, 3),
+    ``nees_pos`` (N,), ``err_att_rad`` (N, 3, rotation vector in G), ``cov_att_rad2``
+    (N, 3, 3), ``nees_ori`` (N,), and with ``gt_nav`` ``err_vel_mps``,
+    ``err_bias_gyro_radps``, ``err_bias_accel_mps2`` (N, 3; velocity NaN when the
+    estimator reports none). Estimate minus truth throughout."""
+    e_p, e_th = position_errors(res, gt), attitude_errors(res, gt)
+    out = {
+        "t_s": res.trajectory.t_s, "err_pos_m": e_p, "cov_pos_m2": res.cov_pos, "nees_pos": nees(e_p, res.cov_pos),
+        "err_att_rad": e_th, "cov_att_rad2": res.cov_att, "nees_ori": nees(e_th, res.cov_att),
+    }
+    if gt_nav is not None:
+        truth = _nav_truth_at(gt_nav, res.trajectory.t_s)
+        v = res.trajectory.v_BinG_mps
+        out["err_vel_mps"] = np.full_like(e_p, np.nan) if v is None else v - truth[:, 0:3]
+        out["err_bias_gyro_radps"] = res.bias_gyro - truth[:, 3:6]
+        out["err_bias_accel_mps2"] = res.bias_accel - truth[:, 6:9]
+    return {k: np.asarray(a, dtype=float) for k, a in out.items()}
+
+
+def run_estimators(ds: Dataset, cfg: Config, estimators: Sequence[str], seed: int) -> list[RunOutcome]:
+    """Every estimator on one run (the same measurements), with its error series."""
     duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
     out = []
     for name in estimators:
         res = ESTIMATORS[name](ds, cfg)
         m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, duration)
         res, _ = scored_part(res, ds.groundtruth)
-        out.append(
-            RunOutcome(
-                seed=seed, estimator=name, metrics=m, t_s=res.trajectory.t_s,
-                nees_pos=nees(position_errors(res, ds.groundtruth), res.cov_pos),
-                nees_ori=nees(attitude_errors(res, ds.groundtruth), res.cov_att),
-            )
-        )
+        series = error_series(res, ds.groundtruth, ds.groundtruth_nav)
+        out.append(RunOutcome(seed, name, m, series["t_s"], series["nees_pos"], series["nees_ori"], series))
     return out
+
+
+def run_seed(cfg: Config, seed: int, estimators: Sequence[str]) -> list[RunOutcome]:
+    from mlla_graph.sim.scenario import simulate
+
+    return run_estimators(simulate(cfg, seed).dataset, cfg, estimators, seed)
 
 
 def run_monte_carlo(cfg: Config, seeds: Sequence[int], estimators: Sequence[str], workers: int = 1) -> list[RunOutcome]:
