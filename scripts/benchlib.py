@@ -31,7 +31,7 @@ def machine_line() -> str:
 
 def replace_section(title: str, body: str, path: Path = BENCHMARKS) -> None:
     """Replace (or append) the section '## title' of BENCHMARKS.md (or ``path``)."""
-    heading = "# Benchmarks\n\nWritten by `scripts/bench_*.py`.\n" if path == BENCHMARKS else "# Results\n\nWritten by `scripts/mc_*.py`.\n"
+    heading = "# Benchmarks\n\nWritten by `scripts/bench_*.py`.\n" if path == BENCHMARKS else "# Results\n\nWritten by the `mlla montecarlo` / `sweep` / `report` commands and `scripts/*.py`; each section names its command.\n"
     text = path.read_text() if path.exists() else heading
     section = f"## {title}\n\n{body.rstrip()}\n"
     pattern = re.compile(rf"^## {re.escape(title)}\n.*?(?=^## |\Z)", re.S | re.M)
