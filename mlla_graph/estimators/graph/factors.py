@@ -266,15 +266,15 @@ class FusedFixes:
 def _shared_map_cov(
     SW_a: np.ndarray, ids_a: np.ndarray, SW_b: np.ndarray, ids_b: np.ndarray, cov_map: np.ndarray, same_side: bool
 ) -> np.ndarray:
-    """sum over pairs (a, b) of one landmark (a != b on one side) of (S W_a) Sigma_map (S W_b)^T."""
+    """sum over pairs (a, b) of one landmark (a != b on one side) of (S W_a) Sigma_map (S W_b)^T:
+    per landmark seen on both sides, (sum_a S W_a) Sigma_map (sum_b S W_b)^T, less the a == b
+    terms on one side."""
     out = np.zeros((3, 3))
-    for a, ia in enumerate(ids_a):
-        if ia < 0:
-            continue
-        for b in np.flatnonzero(ids_b == ia):
-            if same_side and a == b:
-                continue
-            out += SW_a[a] @ cov_map @ SW_b[b].T
+    for lid in np.intersect1d(ids_a[ids_a >= 0], ids_b):
+        out += SW_a[ids_a == lid].sum(axis=0) @ cov_map @ SW_b[ids_b == lid].sum(axis=0).T
+    if same_side:
+        own = SW_a[ids_a >= 0]
+        out -= np.einsum("aij,jk,alk->il", own, cov_map, own)
     return out
 
 
