@@ -31,6 +31,7 @@ run: $(STAMP)
 	$(VENV)/bin/mlla plot $(RUN) $(RUN)-ekf-vins $(RUN)-ekf-mlla $(RUN)-graph-mlla --out $(RUN)-figures --force
 
 test: $(STAMP)
+	$(PY) -m ruff check mlla_graph
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

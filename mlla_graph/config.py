@@ -94,7 +94,9 @@ class VehicleConfig(_Section):
     """A car on city blocks (trajectory.source = vehicle; mlla_graph/sim/vehicle.py), drawn per seed."""
     duration_s: float = Field(480.0, gt=0, description="length of the drive [s] (issue: ~450-500 s, as a recorded car run)")
     start_heading_deg: float = Field(
-        30.0, description="direction of the first street, counter-clockwise from east [deg] (chosen: off the G axes, so axis-aligned shortcuts show)"
+        30.0,
+        description="direction of the first street, counter-clockwise from east [deg] (chosen: off the G axes, so "
+        "axis-aligned shortcuts show)"
     )
     block_length_m: Vec2 = Field(
         (80.0, 220.0), description="straight street between two corners, drawn uniformly in [min, max] per block [m] (city blocks)"
@@ -105,14 +107,21 @@ class VehicleConfig(_Section):
     cruise_speed_mps: float = Field(10.0, gt=0, description="speed on the straights [m/s] (36 km/h, city traffic)")
     start_speed_mps: float = Field(7.5, gt=0, description="speed at the start of the run [m/s] (a recording begins with the car moving)")
     max_lateral_accel_mps2: float = Field(
-        2.5, gt=0, description="lateral acceleration limit that sets the corner speed sqrt(a R) [m/s^2] (comfortable driving: 5.5 m/s at R = 12 m)"
+        2.5, gt=0,
+        description="lateral acceleration limit that sets the corner speed sqrt(a R) [m/s^2] (comfortable driving: 5.5 "
+        "m/s at R = 12 m)"
     )
     max_accel_mps2: float = Field(1.5, gt=0, description="forward acceleration limit [m/s^2] (normal driving)")
     max_decel_mps2: float = Field(2.0, gt=0, description="braking limit [m/s^2] (normal driving)")
     speed_smoothing_s: float = Field(
-        2.0, gt=0, description="full width of the Hann window smoothing the speed in time [s] (jerk <= 2 (accel + decel) / width: 3.5 m/s^3)"
+        2.0, gt=0,
+        description="full width of the Hann window smoothing the speed in time [s] (jerk <= 2 (accel + decel) / width: "
+        "3.5 m/s^3)"
     )
-    stop_probability: float = Field(0.2, ge=0, le=1, description="chance of a full stop before each corner [-] (traffic lights, stop signs)")
+    stop_probability: float = Field(
+        0.2, ge=0, le=1,
+        description="chance of a full stop before each corner [-] (traffic lights, stop signs)",
+    )
     stop_duration_s: Vec2 = Field((3.0, 12.0), description="time at rest of a stop, drawn uniformly in [min, max] [s]")
     height_amplitude_m: float = Field(3.0, ge=0, description="amplitude of the road height, a sinusoid along the route [m] (mild grade)")
     height_wavelength_m: float = Field(
@@ -150,7 +159,9 @@ class TrajectoryConfig(_Section):
     body_height_m: float = Field(0.8, gt=0, description="IMU height above the terrain [m]")
     terrain_filter_m: float = Field(1.5, gt=0, description="wheelbase: terrain smoothing under the rover [m]")
     terrain_filter_samples: int = Field(
-        5, ge=1, description="terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m spacing resolves the 0.5 m DEM)"
+        5, ge=1,
+        description="terrain samples per side of the square footprint averaged under the rover [-] (midpoint rule; 0.3 m "
+        "spacing resolves the 0.5 m DEM)"
     )
     sample_rate_hz: float = Field(20.0, gt=0, description="knot rate of the time splines [Hz]")
     truth_rate_hz: float = Field(
@@ -225,7 +236,11 @@ class CameraConfig(_Section):
 
 class StereoConfig(_Section):
     """Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py)."""
-    baseline_m: float = Field(1.0, gt=0, description="stereo baseline B [m] (chosen: with disparity_sigma_px 0.5 gives the paper's sigma_z = Z^2 P / (2 f))")
+    baseline_m: float = Field(
+        1.0, gt=0,
+        description="stereo baseline B [m] (chosen: with disparity_sigma_px 0.5 gives the paper's sigma_z = Z^2 P / (2 "
+        "f))",
+    )
     disparity_sigma_px: float = Field(0.5, gt=0, description="disparity noise sigma_d [px]")
     min_range_m: float = Field(1.6, gt=0, description="nearest usable stereo range [m] (paper §3.1.1)")
     max_range_m: float = Field(150.0, gt=0, description="farthest usable stereo range [m] (paper §3.1.1)")
@@ -254,7 +269,10 @@ class RenderConfig(_Section):
     max_distance_m: float = Field(160.0, gt=0, description="last step of the terrain march [m] (beyond the 150 m stereo range)")
     step_growth: float = Field(0.01, gt=0, description="relative growth of the terrain march steps [-] (1 % of the distance)")
     margin_px: int = Field(200, ge=0, description="border of the virtual level camera's image, for roll and pitch up to ~20 deg [px]")
-    exposure: float = Field(9.0, gt=0, description="radiance to 8-bit scale [-] (chosen: level ground in sunlight 70-200 DN from near to far)")
+    exposure: float = Field(
+        9.0, gt=0,
+        description="radiance to 8-bit scale [-] (chosen: level ground in sunlight 70-200 DN from near to far)",
+    )
     noise_dn: float = Field(2.0, ge=0, description="sensor noise sigma [DN]")
 
     @model_validator(mode="after")
@@ -276,7 +294,9 @@ class DetectorConfig(_Section):
     yolo_weights: str | None = Field(None, description="YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)")
     yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")
     truth_iou: float = Field(
-        0.5, gt=0, le=1, description="a YOLO box names the true landmark of the semantic box it overlaps best at this IoU or more (evaluation only) [-]"
+        0.5, gt=0, le=1,
+        description="a YOLO box names the true landmark of the semantic box it overlaps best at this IoU or more "
+        "(evaluation only) [-]"
     )
     omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
     commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")
@@ -296,8 +316,15 @@ class VoConfig(_Section):
     rot_sigma_deg_per_m: float = Field(0.02, ge=0, description="rotation sigma per axis per metre travelled [deg/m]")
     rot_sigma_floor_deg: float = Field(0.005, ge=0, description="rotation sigma per keyframe pair at rest [deg]")
     trans_sigma_floor_m: float = Field(0.002, ge=0, description="translation sigma per keyframe pair at rest [m]")
-    scale_error: float = Field(0.07, gt=-1, description="systematic relative scale error of VO translations [-] (chosen: with heading_error_deg, the paper's ~12 m VINS drift)")
-    heading_error_deg: float = Field(4.3, description="systematic bias of the VO translation direction about body z [deg] (chosen, see scale_error)")
+    scale_error: float = Field(
+        0.07, gt=-1,
+        description="systematic relative scale error of VO translations [-] (chosen: with heading_error_deg, the paper's "
+        "~12 m VINS drift)",
+    )
+    heading_error_deg: float = Field(
+        4.3,
+        description="systematic bias of the VO translation direction about body z [deg] (chosen, see scale_error)",
+    )
 
     @property
     def rot_sigma_rad_per_m(self) -> float:
@@ -316,7 +343,10 @@ class GnssConfig(_Section):
     sigma_vertical_m: float = Field(1.0, gt=0, description="stated and true white error sigma, vertical [m]")
     outlier_fraction: float = Field(0.0, ge=0, le=1, description="share of fixes with a multipath jump added [-]")
     outlier_min_m: float = Field(5.0, gt=0, description="smallest horizontal jump of an outlier [m]")
-    outlier_max_m: float = Field(30.0, gt=0, description="largest horizontal jump, drawn uniformly in [min, max] in a uniform direction [m]")
+    outlier_max_m: float = Field(
+        30.0, gt=0,
+        description="largest horizontal jump, drawn uniformly in [min, max] in a uniform direction [m]",
+    )
     outlier_vertical_ratio: float = Field(0.5, ge=0, description="vertical jump sigma over the outlier's horizontal jump [-]")
     outages: list[Vec2] = Field(
         default_factory=list, description="intervals without fixes, [start_s, duration_s] from the run start [s] (tunnels, urban canyons)"

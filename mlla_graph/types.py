@@ -159,7 +159,8 @@ class Detection:
 
     ``bbox_px`` is (u_min, v_min, u_max, v_max) in pixels. ``range_m`` is the raw stereo
     range to the landmark (not bias-corrected; see ``stereo.correct_depth``), measured along
-    its bearing (``PinholeCamera.box_centre_px``: the bisector of the box's edge rays). ``true_id`` is the id of the true landmark (-1 for a false positive);
+    its bearing (``PinholeCamera.box_centre_px``: the bisector of the box's edge rays).
+    ``true_id`` is the id of the true landmark (-1 for a false positive);
     it is for evaluation only and never read by the matcher or the estimators.
     """
 

@@ -96,7 +96,8 @@ def run_estimator(args: argparse.Namespace, run) -> None:
     keys = ("rmse_pos_m", "rmse_ori_deg", "final_pos_err_m", "nees_pos_mean", "n_fixes_accepted",
             "n_false_fixes_accepted", "n_reacquisitions", "realtime_factor")
     print(f"results written to {args.out}")
-    print("  ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k}={metrics.get(k)}" for k in keys if k in metrics))
+    shown = (f"{k}={metrics[k]:.4g}" if isinstance(metrics.get(k), float) else f"{k}={metrics.get(k)}" for k in keys if k in metrics)
+    print("  ".join(shown))
 
 
 def _cmd_ekf(args: argparse.Namespace) -> None:
@@ -152,7 +153,9 @@ def _import_parsers(sub) -> None:
     bag.add_argument("--groundtruth", help="geometry_msgs/PoseStamped, TransformStamped or nav_msgs/Odometry topic -> groundtruth.tum")
     bag.add_argument("--imu-to-body", metavar="QX,QY,QZ,QW", help="quaternion turning the IMU's axes into B (default identity)")
     bag.add_argument("--gravity", type=float, metavar="G", help="gravity magnitude [m/s^2] (default 9.80665)")
-    bag.add_argument("--fix-sigma-m", type=float, metavar="S", help="fix sigma per axis where a NavSatFix states no covariance [m] (default 5)")
+    bag.add_argument(
+        "--fix-sigma-m", type=float, metavar="S", help="fix sigma per axis where a NavSatFix states no covariance [m] (default 5)"
+    )
     bag.add_argument("--imu-noise", metavar="ACCEL,GYRO,ACCEL_RW,GYRO_RW",
                      help="IMU noise densities and bias random walks, SI (default automotive MEMS 1e-3,1e-4,1e-4,2e-6)")
     bag.add_argument("--origin", metavar="LAT,LON,ALT", help="geodetic origin of G [deg, deg, m] (default: the first valid fix)")

@@ -18,8 +18,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from mlla_graph import DataError, data_error
 from mlla_graph.camera import PinholeCamera
-from mlla_graph.data.atomic import atomic_directory
 from mlla_graph.config import Config, MapModelConfig, config_from_dict, config_to_dict
+from mlla_graph.data.atomic import atomic_directory
 from mlla_graph.data.csvio import read_table, require_increasing, write_table
 from mlla_graph.data.tum import read_tum, write_tum
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix

@@ -95,5 +95,6 @@ def write_training_set(
                     n += 1
         counts[split] = n
     names = {int(c): c.label for c in LandmarkClass}
-    (out / "data.yaml").write_text(yaml.safe_dump({"path": str(out.resolve()), "train": "images/train", "val": "images/val", "names": names}))
+    spec = {"path": str(out.resolve()), "train": "images/train", "val": "images/val", "names": names}
+    (out / "data.yaml").write_text(yaml.safe_dump(spec))
     return counts

@@ -130,7 +130,9 @@ def _vo_factors(ds, index: dict[float, int]) -> gtsam.NonlinearFactorGraph:
     return graph
 
 
-def _sightings(ds, cfg: Config, frames, index: dict[float, int], poses, values: gtsam.Values) -> tuple[gtsam.NonlinearFactorGraph, int, int]:
+def _sightings(
+    ds, cfg: Config, frames, index: dict[float, int], poses, values: gtsam.Values
+) -> tuple[gtsam.NonlinearFactorGraph, int, int]:
     """Landmark factors of the true matches and the map priors (module doc); inserts the
     landmarks' true positions into ``values``; returns (graph, landmarks, sightings)."""
     cam, stereo = ds.camera, ds.stereo

@@ -20,7 +20,6 @@ from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
 from mlla_graph.types import Trajectory
 
-
 # VO sigma inflation of the filter without calibration states, whose VO errs beyond its
 # stated covariance (as _NOCAL_GRAPH below).
 _UNCALIBRATED_VO_SIGMA_SCALE = 4.0

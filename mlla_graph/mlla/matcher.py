@@ -67,13 +67,13 @@ from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
 from mlla_graph.mlla.measurement import (
+    StereoObservations,
     detection_arrays,
     landmark_in_B,
     position_fixes,
     ray_covariance,
     skew_rows,
     state_cov_at_landmark,
-    StereoObservations,
     stereo_observations,
 )
 from mlla_graph.mlla.pnp import PoseFix, solve_pose_pnp

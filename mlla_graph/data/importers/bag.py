@@ -276,7 +276,9 @@ def _odometry(bag: Path, t: _Topic, origin_ns: int, interval_s: float) -> tuple[
         if not c.any():
             c, n_default = default, n_default + 1
         elif np.linalg.eigvalsh(c)[0] <= 0:
-            raise _error(bag, t.name, f"the relative pose from message {i} has a covariance that is not positive definite", j, "pose.covariance")
+            raise _error(
+                bag, t.name, f"the relative pose from message {i} has a covariance that is not positive definite", j, "pose.covariance"
+            )
         q01 = Rotation.from_matrix(R01).as_quat(canonical=True)
         out.append(VoMeasurement(t0_s=float(times[i]), t1_s=float(times[j]), q_B1toB0=q01, p_B1inB0_m=p01, cov=c))
     if not out:

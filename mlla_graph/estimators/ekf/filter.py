@@ -24,8 +24,8 @@ from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
-from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
+from mlla_graph.estimators.ekf.state import P as IP
 from mlla_graph.estimators.ekf.updates import (
     inflate_core,
     inflation_to_admit,

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mlla_graph.estimators.ekf.state import BA, BG, CORE, DIM, P, TH, V, EkfState
+from mlla_graph.estimators.ekf.state import BA, BG, CORE, DIM, TH, EkfState, P, V
 from mlla_graph.geometry import skew, skew_batch
 from mlla_graph.strapdown import integrate
 from mlla_graph.types import ImuSeries

@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
-from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, P, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
+
+from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, TH, VH, VS, EkfState, P, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.types import PositionFix, VoMeasurement
