@@ -210,6 +210,8 @@ def test_cli_simulate_and_info(tmp_path):
     assert len(ds.fixes) == 481 and np.all(np.diff(ds.imu.t_s) > 0.002)
     info = mlla("info", str(out))
     assert info.returncode == 0 and "external fixes    481" in info.stdout
+    # only the parts the run has: no frame, map or VO lines for a GNSS run
+    assert "frames" not in info.stdout and "orbital map" not in info.stdout and "initial state     meta.yaml" in info.stdout
 
 
 def test_routes_differ_by_seed(cfg):

@@ -24,26 +24,35 @@ class DatasetSummary:
     full_view_detections_per_frame: float | None
     vo_measurements: int | None
     external_fixes: int | None
+    has_initial_state: bool
 
     def as_dict(self) -> dict:
         return asdict(self)
 
     def format(self) -> str:
+        """One line per part the run has (a run without frames shows no frame line)."""
+
         def show(v, fmt="{}"):
             return "-" if v is None else fmt.format(v)
 
-        return "\n".join(
-            [
-                f"duration          {self.duration_s:.1f} s, {self.imu_samples} IMU samples",
-                f"path length       {show(self.path_length_m, '{:.1f}')} m",
-                f"true landmarks    {show(self.true_craters)} craters, {show(self.true_rocks)} rocks",
-                f"orbital map       {show(self.map_craters)} craters, {show(self.map_rocks)} rocks",
-                f"frames            {show(self.frames)}, detections/frame {show(self.detections_per_frame, '{:.1f}')}"
-                f" ({show(self.full_view_detections_per_frame, '{:.1f}')} full view)",
-                f"visual odometry   {show(self.vo_measurements)} keyframe pairs",
-                f"external fixes    {show(self.external_fixes)}",
-            ]
-        )
+        lines = [f"duration          {self.duration_s:.1f} s, {self.imu_samples} IMU samples"]
+        if self.path_length_m is not None:
+            lines.append(f"path length       {self.path_length_m:.1f} m")
+        if self.true_craters is not None:
+            lines.append(f"true landmarks    {self.true_craters} craters, {self.true_rocks} rocks")
+        if self.map_craters is not None:
+            lines.append(f"orbital map       {self.map_craters} craters, {self.map_rocks} rocks")
+        if self.frames is not None:
+            lines.append(
+                f"frames            {self.frames}, detections/frame {show(self.detections_per_frame, '{:.1f}')}"
+                f" ({show(self.full_view_detections_per_frame, '{:.1f}')} full view)"
+            )
+        if self.vo_measurements is not None:
+            lines.append(f"visual odometry   {self.vo_measurements} keyframe pairs")
+        if self.external_fixes is not None:
+            lines.append(f"external fixes    {self.external_fixes}")
+        lines.append(f"initial state     {'meta.yaml' if self.has_initial_state else 'none: the estimators align from the data'}")
+        return "\n".join(lines)
 
 
 def _counts(lm: Landmarks | None) -> tuple[int | None, int | None]:
@@ -76,4 +85,5 @@ def summarize(ds: Dataset) -> DatasetSummary:
         full_view_detections_per_frame=full,
         vo_measurements=None if ds.vo is None else len(ds.vo),
         external_fixes=None if ds.fixes is None else len(ds.fixes),
+        has_initial_state=ds.initial is not None,
     )
