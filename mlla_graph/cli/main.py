@@ -86,7 +86,7 @@ def run_estimator(args: argparse.Namespace, run) -> None:
     from mlla_graph.eval.metrics import result_metrics
 
     cfg = load_config(args.config)
-    ds, chosen = ensure_initial(load_dataset(args.dataset))
+    ds, chosen = ensure_initial(load_dataset(args.dataset), cfg.sources.imu)
     if chosen is not None:
         print(chosen)
     result = run(ds, cfg)

@@ -4,9 +4,9 @@
 found from its first absolute fixes and IMU samples (``align``), and one line saying what
 was chosen and from what (the CLI prints it). The rules:
 
-* start time t0: the first fix at or after the first IMU sample after which the IMU runs
-  without a gap longer than ``max_imu_gap_s`` over the alignment window (later gaps are
-  bridged by the estimators, ``sources.imu_gaps``);
+* start time t0: the first fix at or after the first IMU sample whose alignment window
+  holds no IMU gap (``sources.imu_gaps``: missing or logger-filled samples; later gaps are
+  the estimators' to bridge);
 * position: that fix, with its own sigmas;
 * velocity at t0 and the mean acceleration over the window: a weighted quadratic fit
   ``p(tau) = p0 + v tau + a tau^2 / 2`` per axis of the fixes within ``window_s`` of t0, or
@@ -42,13 +42,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from mlla_graph import MllaError
+from mlla_graph.config import ImuSourceConfig
 from mlla_graph.data.dataset import Dataset
+from mlla_graph.estimators.sources import imu_gaps
 from mlla_graph.types import InitialState, NavState, PositionFix
 
 
 @dataclass(frozen=True)
 class AlignmentOptions:
-    max_imu_gap_s: float = 0.1  # the IMU must run without longer gaps over the window after t0 [s]
     window_s: float = 3.0  # fixes (and IMU) used after t0, stretched to the third fix [s]
     min_speed_mps: float = 0.5  # below it the heading is not taken from the velocity [m/s]
     sideslip_rad: float = math.radians(3.0)  # heading allowance for sideslip and IMU misalignment [rad]
@@ -56,12 +57,14 @@ class AlignmentOptions:
     gyro_bias_sigma_radps: float = 1e-3  # initial gyro bias sigma [rad/s]
 
 
-def ensure_initial(ds: Dataset, options: AlignmentOptions = AlignmentOptions()) -> tuple[Dataset, str | None]:
+def ensure_initial(
+    ds: Dataset, imu: ImuSourceConfig = ImuSourceConfig(), options: AlignmentOptions = AlignmentOptions()
+) -> tuple[Dataset, str | None]:
     """``ds`` with its initial state, and a description of the one chosen (None when the
-    run had one: then ``ds`` is returned as it is)."""
+    run had one: then ``ds`` is returned as it is); ``imu`` says what an IMU gap is."""
     if ds.initial is not None:
         return ds, None
-    initial, text = align(ds, options)
+    initial, text = align(ds, imu, options)
     return replace(ds, initial=initial), text
 
 
@@ -70,19 +73,17 @@ def _need_initial(ds: Dataset, why: str) -> MllaError:
     return MllaError(f"{where}: no initial_state, and {why}: give one in meta.yaml")
 
 
-def _start_fix(ds: Dataset, opts: AlignmentOptions) -> int:
-    """Index of the first fix at or after the first IMU sample around which the IMU runs
-    without a gap longer than ``max_imu_gap_s`` over the alignment window (later gaps are
-    the estimators' to bridge)."""
+def _start_fix(ds: Dataset, imu: ImuSourceConfig, opts: AlignmentOptions) -> int:
+    """Index of the first fix at or after the first IMU sample whose alignment window holds
+    no IMU gap (later gaps are the estimators' to bridge)."""
     t = ds.imu.t_s
+    gaps = imu_gaps(ds.imu, imu)
     for k, fix in enumerate(ds.fixes):
         if not t[0] - 1e-9 <= fix.t_s < t[-1]:
             continue
-        lo = max(int(np.searchsorted(t, fix.t_s, side="right")) - 1, 0)
-        hi = int(np.searchsorted(t, fix.t_s + opts.window_s, side="right"))
-        if np.all(np.diff(t[lo : hi + 1]) <= opts.max_imu_gap_s):
+        if not any(a < fix.t_s + opts.window_s and b > fix.t_s for a, b in gaps):
             return k
-    raise _need_initial(ds, f"no fix inside the IMU's span with {opts.window_s} s of IMU after it free of gaps over {opts.max_imu_gap_s} s")
+    raise _need_initial(ds, f"no fix inside the IMU's span with {opts.window_s} s of measured IMU after it (sources.imu gaps)")
 
 
 def _quadratic_fit(fixes: list[PositionFix], t0: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -129,12 +130,14 @@ def _roll_pitch(f_B: np.ndarray, y_H: np.ndarray) -> tuple[float, float]:
     return roll, math.remainder(math.atan2(y[0], y[2]) - math.atan2(u[0], u[2]), 2.0 * math.pi)
 
 
-def align(ds: Dataset, options: AlignmentOptions = AlignmentOptions()) -> tuple[InitialState, str]:
+def align(
+    ds: Dataset, imu: ImuSourceConfig = ImuSourceConfig(), options: AlignmentOptions = AlignmentOptions()
+) -> tuple[InitialState, str]:
     """The initial state from the run's first fixes and IMU samples (module doc) and its description."""
     opts = options
     if not ds.fixes:
         raise _need_initial(ds, "no fixes to find one from (alignment from visual odometry is not implemented)")
-    k0 = _start_fix(ds, opts)
+    k0 = _start_fix(ds, imu, opts)
     first = ds.fixes[k0]
     t0 = first.t_s
     usable = [f for f in ds.fixes[k0:] if f.t_s <= ds.imu.t_s[-1]]
@@ -180,8 +183,8 @@ def align(ds: Dataset, options: AlignmentOptions = AlignmentOptions()) -> tuple[
     )
     deg = math.degrees
     text = (
-        f"initial state from the data (the run has none): t0 = {t0:.3f} s (the first fix with continuous IMU "
-        f"after it); position = that fix (sigma {sigma_pos.max():.2f} m); velocity {speed:.2f} m/s (sigma "
+        f"initial state from the data (the run has none): t0 = {t0:.3f} s (the first fix with no IMU gap "
+        f"in its window); position = that fix (sigma {sigma_pos.max():.2f} m); velocity {speed:.2f} m/s (sigma "
         f"{np.sqrt(var_v).max():.2f} m/s) and yaw {deg(yaw):.1f} deg from east (sigma {deg(sigma_yaw):.1f} deg) from a "
         f"quadratic fit of {len(window)} fixes over {t1 - t0:.1f} s; roll {deg(roll):.1f} deg, pitch {deg(pitch):.1f} deg "
         f"(sigma {deg(sigma_tilt):.2f} deg) from the mean specific force over the same span less the fitted acceleration; "

@@ -135,14 +135,17 @@ def matched_frames(times: np.ndarray, rate_hz: float | None) -> np.ndarray:
     return out
 
 
-def event_stream(ds, cfg: Config, use_mlla: bool, use_vo: bool, t_start: float, t_end: float) -> list[Event]:
-    """The run's events in [t_start, t_end], in time order, ties in ``Kind`` order."""
+def event_stream(
+    ds, cfg: Config, use_mlla: bool, use_vo: bool, t_start: float, t_end: float, gaps: list[tuple[float, float]]
+) -> list[Event]:
+    """The run's events in [t_start, t_end], in time order, ties in ``Kind`` order; ``gaps``
+    are the run's IMU gaps (``imu_gaps``)."""
     ev: list[Event] = []
     if use_vo and ds.vo:
         for m in ds.vo:
             ev.append(Event(m.t0_s, Kind.VO_START, m))
             ev.append(Event(m.t1_s, Kind.VO_END, m))
-    for a, b in imu_gaps(ds.imu, cfg.sources.imu):
+    for a, b in gaps:
         ev.append(Event(a, Kind.GAP_START, b))
         ev.append(Event(b, Kind.GAP_END))
     ev.extend(Event(f.t_s, Kind.FIX, f) for f in ds.fixes or [])
@@ -176,8 +179,8 @@ def stated_mlla_covariance(cov_fix: np.ndarray, cov_map: np.ndarray, cfg: FixSou
 class Verdict:
     """What a source decided about one fix. ``huber_k`` is the Huber threshold of its graph
     factor in measurement-whitened units (None: no kernel); ``reacquired`` lists the
-    earlier refused fixes (t, index in the source) that agree with this one and should be
-    taken in with it."""
+    earlier refused fixes (their indices in the source's order) that agree with this one
+    and should be taken in with it."""
 
     accepted: bool
     nis: float
@@ -201,7 +204,6 @@ class FixJudge:
     cfg: FixSourceConfig
     n_reacquisitions: int = 0
     longest_refusal_streak: int = 0
-    reacquisition_times: list[float] = field(default_factory=list)
     _streak: list[_Refused] = field(default_factory=list)
     _count: int = 0
 
@@ -238,7 +240,6 @@ class FixJudge:
             earlier = tuple(x.index for x in self._streak[-n:-1])
             self._streak.clear()
             self.n_reacquisitions += 1
-            self.reacquisition_times.append(t_s)
             log.info("source re-acquired at t = %.3f s after %d agreeing refused fixes", t_s, n)
             # Quadratic at insertion: the kernel threshold covers this residual.
             k = None if self.cfg.kernel == "none" else max(self.cfg.huber_k, math.sqrt(d2_meas))

@@ -20,9 +20,10 @@ import numpy as np
 import yaml
 
 from mlla_graph import MllaError
+from mlla_graph.config import ImuSourceConfig
 from mlla_graph.data.dataset import Dataset, ImuCalibration, write_dataset
 
-GAP_FACTOR = 4.0  # an IMU interval over this many times the median is reported as a gap
+GAP_FACTOR = ImuSourceConfig().gap_intervals  # an interval this many times the median is a gap, as the estimators' rule
 # Automotive MEMS (as configs/vehicle_gnss.yaml): accel [m/s^2/sqrt(Hz)], gyro [rad/s/sqrt(Hz)],
 # accel bias random walk [m/s^3/sqrt(Hz)], gyro bias random walk [rad/s^2/sqrt(Hz)].
 DEFAULT_IMU_NOISE = (1e-3, 1e-4, 1e-4, 2e-6)

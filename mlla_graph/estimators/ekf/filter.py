@@ -42,6 +42,7 @@ from mlla_graph.estimators.sources import (
     Kind,
     event_stream,
     gap_densities,
+    imu_gaps,
     stated_covariance,
     stated_mlla_covariance,
 )
@@ -72,7 +73,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     VINS baseline: IMU + visual odometry, plus any external fixes). A run without an
     initial state is aligned from its data first (``alignment.ensure_initial``)."""
     wall0 = time.perf_counter()
-    ds, _ = ensure_initial(ds)
+    ds, _ = ensure_initial(ds, cfg.sources.imu)
     base_noise = noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
     matcher = Matcher.for_run(ds, cfg) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
@@ -94,7 +95,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         return state
 
     t_min, t_max = ds.initial.state.t_s, float(ds.imu.t_s[-1])
-    events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max)
+    events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max, imu_gaps(ds.imu, src.imu))
     if not ds.frames:
         records = [Event(t, Kind.FRAME) for t in _record_times(events, t_min, t_max, ecfg.record_interval_s)]
         events = sorted(events + records, key=lambda e: (e.t_s, e.kind))

@@ -59,8 +59,9 @@ def keyframe_schedule(ds: Dataset, cfg: Config, gaps: list[tuple[float, float]] 
     return np.asarray(out, dtype=float)
 
 
-def check_observable(ds: Dataset, cfg: Config) -> None:
-    """Refuse data that leave the graph without a unique solution (MllaError)."""
+def check_observable(ds: Dataset, cfg: Config) -> list[tuple[float, float]]:
+    """Refuse data that leave the graph without a unique solution (MllaError); returns the
+    run's IMU gaps, which it checked can be bridged."""
     t = ds.imu.t_s
     t0 = float(ds.initial.state.t_s)
     if len(t) < 2:
@@ -74,7 +75,7 @@ def check_observable(ds: Dataset, cfg: Config) -> None:
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0])
         raise MllaError(f"graph: IMU times must increase strictly (sample {i + 1} at t = {t[i + 1]:.6f} s)")
-    imu_gaps(ds.imu, cfg.sources.imu)  # refuses gaps too long to bridge
+    gaps = imu_gaps(ds.imu, cfg.sources.imu)  # refuses gaps too long to bridge
     c = ds.imu_calibration
     dens = (c.accel_noise_density, c.gyro_noise_density, c.accel_bias_random_walk, c.gyro_bias_random_walk)
     if min(dens) <= 0:
@@ -91,6 +92,7 @@ def check_observable(ds: Dataset, cfg: Config) -> None:
             "graph: the initial state's sigmas must be positive and finite: a zero sigma pins a variable exactly, "
             "an infinite one leaves the gauge (position, heading) unobservable"
         )
+    return gaps
 
 
 class ImuFeed:
@@ -244,11 +246,13 @@ def vo_factor(m, i: int, j: int, sigma_scale: float, calibrated: bool) -> gtsam.
     return gtsam.BetweenFactorPose3(X(i), X(j), gtsam.Pose3(gtsam.Rot3(R_rel), p_rel), F.gaussian(cov))
 
 
-def pass_events(ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool) -> list[tuple[float, int, object]]:
+def pass_events(
+    ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool, gaps: list[tuple[float, float]]
+) -> list[tuple[float, int, object]]:
     """Keyframes, external fixes and the frames to match, in time order (``EVENT_FIX`` first
     at one time, so that a fix enters with the keyframe of its time)."""
     ev: list[tuple[float, int, object]] = [(float(t), EVENT_KEYFRAME, None) for t in schedule[1:]]
-    for e in event_stream(ds, cfg, use_mlla, False, schedule[0], schedule[-1]):
+    for e in event_stream(ds, cfg, use_mlla, False, schedule[0], schedule[-1], gaps):
         if e.kind == Kind.FIX:
             ev.append((e.t_s, EVENT_FIX, e.payload))
         elif e.kind == Kind.FRAME and e.match:

@@ -81,7 +81,6 @@ from mlla_graph.estimators.sources import (
     FixJudge,
     gap_at,
     gap_densities,
-    imu_gaps,
     stated_covariance,
     stated_mlla_covariance,
 )
@@ -98,13 +97,12 @@ class GraphEstimator:
 
     def __init__(self, ds: Dataset, cfg: Config, mlla_mode: str, solver: Solver):
         check_mode(mlla_mode)
-        ds, _ = ensure_initial(ds)
-        check_observable(ds, cfg)
+        ds, _ = ensure_initial(ds, cfg.sources.imu)
+        self.gaps = check_observable(ds, cfg)
         self.wall0 = time.perf_counter()
         self.ds, self.cfg, self.solver = ds, cfg, solver
         self.g, self.src = cfg.graph, cfg.sources
         self.gravity = np.asarray(ds.gravity_G, dtype=float)
-        self.gaps = imu_gaps(ds.imu, self.src.imu)
         self._params = self._imu_params()
         self.use_mlla = (
             mlla_mode != "off" and ds.frames is not None and ds.map_landmarks is not None and len(ds.map_landmarks) > 0
@@ -153,7 +151,7 @@ class GraphEstimator:
 
     def run(self) -> ForwardPass:
         self._first_keyframe()
-        for t, kind, payload in pass_events(self.ds, self.cfg, self.schedule, self.use_mlla):
+        for t, kind, payload in pass_events(self.ds, self.cfg, self.schedule, self.use_mlla, self.gaps):
             while (t_kf := self._integrate_to(t)) is not None:  # distance keyframes on the way
                 self._new_keyframe(t_kf)
             if kind == EVENT_KEYFRAME:
