@@ -295,8 +295,8 @@ class DetectorConfig(_Section):
     yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")
     truth_iou: float = Field(
         0.5, gt=0, le=1,
-        description="a YOLO box names the true landmark of the semantic box it overlaps best at this IoU or more "
-        "(evaluation only) [-]"
+        description="a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it "
+        "overlaps best at this IoU or more (evaluation only) [-]"
     )
     omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
     commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")

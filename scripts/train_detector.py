@@ -1,16 +1,16 @@
-"""Train the YOLO26n crater / rock detector on rendered frames, offline, from scratch
-(``yolo26n.yaml``: no pretrained weights can be downloaded), and ship its weights.
+"""One training round of the YOLO26n crater / rock detector, offline: fine-tune the shipped
+weights (``--from scratch``: ``yolo26n.yaml``, nothing can be downloaded) on a data set of
+``scripts/detector_data.py``, validate the new and the shipped weights on its validation
+split (held-out seeds), ship the new ones when their mAP50 is higher, and append a row to
+the rounds table of ``docs/detector.md``.
 
-    .venv/bin/python scripts/train_detector.py [--train-seeds 1 2 3 4 5] [--val-seeds 6]
-        [--every 30] [--epochs 30] [--imgsz 512] [--batch 8] [--device cpu] [--tile PX] [--work DIR]
+    .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
+        [--imgsz 640] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH]
 
-Renders every ``every``-th frame of each seed's paper traverse with its semantic-camera
-labels (``mlla_graph.detect.training``), trains on ``device`` ("cpu", or a CUDA index such
-as "0"), copies the best weights to ``mlla_graph/detect/weights/yolo26n_lunar.pt`` and
-replaces the section "## Detector" of BENCHMARKS.md with the validation figures and the
-time taken. From scratch the model needs many thousands of iterations: on the 2-core CPU
-an epoch of 205 images at 512 px takes ~75 s, and after 7 epochs (182 iterations) the
-validation mAP50 was still below 1e-4; use a GPU and hundreds of epochs.
+``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
+schedule are fitted to it after the first epoch). On a CPU ultralytics sets torch to
+min(8, cores - 1) threads; ``--threads`` sets it. The round's weights and its validation
+plots stay in ``--work``.
 """
 
 from __future__ import annotations
@@ -20,65 +20,90 @@ import shutil
 import sys
 import tempfile
 import time
+from datetime import date
 from pathlib import Path
+
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from benchlib import ROOT, machine_line, replace_section  # noqa: E402
+from benchlib import ROOT  # noqa: E402
 
-from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.detect.training import write_training_set  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, offline_ultralytics  # noqa: E402
 
+DOC = ROOT / "docs" / "detector.md"
+TABLE_HEAD = ("| round | date | from | device | train / val images | epochs | imgsz | minutes | val mAP50 | "
+              "mAP50-95 | AP50 rimmed / flat / rock | shipped |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--train-seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
-    ap.add_argument("--val-seeds", type=int, nargs="+", default=[6])
-    ap.add_argument("--every", type=int, default=30)
-    ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--imgsz", type=int, default=512)
-    ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--tile", type=int, default=None, help="train on square tiles of this size [px] at full resolution")
-    ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
-    ap.add_argument("--work", help="work directory (default: a temporary one)")
-    args = ap.parse_args()
-    work = Path(args.work) if args.work else Path(tempfile.mkdtemp(prefix="mlla_yolo_"))
-    offline_ultralytics(work / "ultralytics")
+
+def validate(weights: Path, data: Path, imgsz: int, device: str, work: Path, name: str):
     from ultralytics import YOLO
 
+    return YOLO(str(weights)).val(data=str(data), imgsz=imgsz, batch=8, device=device, plots=True, project=str(work),
+                                  name=name, exist_ok=True, verbose=False)
+
+
+def append_round(row: str) -> None:
+    """Append a row to the table under '## Rounds' of docs/detector.md (made if missing)."""
+    text = DOC.read_text() if DOC.exists() else "# The image detector\n\n## Rounds\n\n" + TABLE_HEAD
+    if "## Rounds" not in text:
+        text = text.rstrip() + "\n\n## Rounds\n\n" + TABLE_HEAD
+    head, _, tail = text.partition("## Rounds")
+    lines = tail.split("\n")
+    last = max(i for i, line in enumerate(lines) if line.startswith("|"))
+    lines.insert(last + 1, row)
+    DOC.write_text(head + "## Rounds" + "\n".join(lines))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", type=Path, required=True, help="data.yaml of scripts/detector_data.py")
+    ap.add_argument("--hours", type=float, default=None, help="wall-time bound of the training [h]")
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--imgsz", type=int, default=640)
+    ap.add_argument("--batch", type=int, default=8)
+    ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
+    ap.add_argument("--threads", type=int, default=None, help="torch threads on a CPU (default: ultralytics' choice)")
+    ap.add_argument("--from", dest="start", default="shipped", help="shipped | scratch | a checkpoint path")
+    ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
+    ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
+    args = ap.parse_args(argv)
+    work = args.work or Path(tempfile.mkdtemp(prefix="mlla_yolo_"))
+    offline_ultralytics(work / "ultralytics")
+    import torch
+    from ultralytics import YOLO
+    from ultralytics.utils import torch_utils
+
+    if args.threads:
+        torch_utils.NUM_THREADS = args.threads  # ultralytics resets torch's threads to this at training start
+        torch.set_num_threads(args.threads)
+    start = {"shipped": str(WEIGHTS), "scratch": "yolo26n.yaml"}.get(args.start, args.start)
+    spec = yaml.safe_load(args.data.read_text())
+    n_img = {s: len(list((Path(spec["path"]) / spec[s]).glob("*.jpg"))) for s in ("train", "val")}
     t0 = time.perf_counter()
-    counts = write_training_set(Config(), {"train": args.train_seeds, "val": args.val_seeds}, args.every, work / "data",
-                                tile_px=args.tile)
-    t_data = time.perf_counter() - t0
-    model = YOLO("yolo26n.yaml")
-    t1 = time.perf_counter()
-    model.train(
-        data=str(work / "data" / "data.yaml"), epochs=args.epochs, imgsz=args.imgsz, batch=args.batch, device=args.device, workers=2,
-        amp=False, plots=False, project=str(work / "runs"), name="train", exist_ok=True, seed=0, deterministic=True,
-        optimizer="SGD", lr0=0.01,  # from scratch: the "auto" choice (AdamW at ~7e-4 for short runs) learns too slowly
+    YOLO(start).train(
+        data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
+        workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
+        deterministic=True, optimizer="SGD", lr0=0.01, patience=1000, verbose=False,
     )
-    t_train = time.perf_counter() - t1
-    best = work / "runs" / "train" / "weights" / "best.pt"
-    metrics = YOLO(str(best)).val(data=str(work / "data" / "data.yaml"), imgsz=640, batch=args.batch, device=args.device, plots=False,
-                                  project=str(work / "runs"), name="val", exist_ok=True)
-    WEIGHTS.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(best, WEIGHTS)
-    per_class = " / ".join(f"{metrics.box.ap50[i]:.3f}" for i in range(len(metrics.box.ap50)))
-    cmd = (f"python scripts/train_detector.py --train-seeds {' '.join(map(str, args.train_seeds))} --val-seeds "
-           f"{' '.join(map(str, args.val_seeds))} --every {args.every} --epochs {args.epochs} --imgsz {args.imgsz} --batch "
-           f"{args.batch} --device {args.device}" + (f" --tile {args.tile}" if args.tile else ""))
-    body = (
-        f"Command: `{cmd}`  \nMachine: {machine_line()}, training on {args.device}. Training images "
-        f"{counts['train']}, validation {counts['val']} (rendered {t_data:.0f} s); training {t_train / 60:.1f} min; "
-        f"weights `{WEIGHTS.relative_to(ROOT)}` ({WEIGHTS.stat().st_size / 1e6:.1f} MB).\n\n"
-        "| validation at 640 px | mAP50 | mAP50-95 | precision | recall | AP50 rimmed / flat / rock |\n|---|---|---|---|---|---|\n"
-        f"| YOLO26n from scratch | {metrics.box.map50:.3f} | {metrics.box.map:.3f} | {metrics.box.mp:.3f} | "
-        f"{metrics.box.mr:.3f} | {per_class} |\n\nThe paper's YOLO26n (pretrained, real-size data set): mAP50 0.987, "
-        "mAP50-95 0.897.\n"
-    )
-    print(body)
-    replace_section("Detector", body)
+    minutes = (time.perf_counter() - t0) / 60
+    best = work / "train" / "weights" / "best.pt"
+    new = validate(best, args.data, args.imgsz, args.device, work, "val_new")
+    old = validate(WEIGHTS, args.data, args.imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
+    epochs = len((work / "train" / "results.csv").read_text().strip().splitlines()) - 1  # a header, then one row an epoch
+    ship = not args.no_ship and (old is None or new.box.map50 > old.box.map50)
+    if ship:
+        WEIGHTS.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(best, WEIGHTS)
+    n_round = DOC.read_text().count("\n| R") + 1 if DOC.exists() else 1
+    per_class = " / ".join(f"{v:.3f}" for v in new.box.ap50)
+    shipped = ("yes" if ship else "no") + (f" (before: {old.box.map50:.3f})" if old else "")
+    row = (f"| R{n_round} | {date.today()} | {args.start} | {args.device} | {n_img['train']} / {n_img['val']} | {epochs} | "
+           f"{args.imgsz} | {minutes:.0f} | {new.box.map50:.3f} | {new.box.map:.3f} | {per_class} | {shipped} |")
+    if not args.no_ship:
+        append_round(row)
+    print(row)
+    print(f"work: {work}")
 
 
 if __name__ == "__main__":

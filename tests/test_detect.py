@@ -1,4 +1,4 @@
-"""The YOLO detector's plumbing (detect/yolo.py, detect/images.py): weights checks, boxes
+"""The YOLO detector's plumbing (detect/yolo.py, sim/rendered.py): weights checks, boxes
 turned into Detections with stereo range and size, and the render + detect pipeline inside
 ``simulate``. An untrained 3-class YOLO26n (saved here) stands in for trained weights: it
 proposes boxes at a tiny confidence, which is all the plumbing needs."""
@@ -98,7 +98,8 @@ def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
 def test_shipped_weights_find_near_craters(paper):
     """The shipped CPU-trained weights (scripts/train_detector.py: mAP50 0.07 on seed 6) on
     held-out seed-0 frames: some of their boxes are true landmarks, mostly near ones."""
-    from mlla_graph.detect.images import with_true_ids
+    from mlla_graph.sim.labels import image_labels
+    from mlla_graph.sim.rendered import ANY_PIXELS, with_true_ids
     from mlla_graph.detect.yolo import YoloDetector
 
     ds = paper.dataset
@@ -109,7 +110,8 @@ def test_shipped_weights_find_near_craters(paper):
         f = ds.frames[k]
         j = int(np.argmin(np.abs(ds.groundtruth.t_s - f.t_s)))
         img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
-        named = with_true_ids(det.detect(f.t_s, img.image, img.depth_m, np.random.default_rng(k)), f, 0.5)
+        shown = image_labels(img, paper.scene.landmarks, Config().render.sun_elevation_deg, ANY_PIXELS)
+        named = with_true_ids(det.detect(f.t_s, img.image, img.depth_m, np.random.default_rng(k)), shown.id, shown.box_px, 0.5)
         boxes += len(named.detections)
         found += [d for d in named.detections if d.true_id >= 0]
     print(f"\n{boxes} boxes, {len(found)} of true landmarks, ranges {sorted(round(d.range_m) for d in found)}")

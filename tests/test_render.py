@@ -1,6 +1,5 @@
-"""Rendered images (sim/render.py) and the detector's training labels (detect/training.py):
-geometry against the terrain and the camera model, shadows under the low sun, rocks,
-determinism."""
+"""Rendered images (sim/render.py): geometry against the terrain and the camera model,
+shadows under the low sun, rocks, determinism; boxes' IoU and true ids (sim/rendered.py)."""
 
 from __future__ import annotations
 
@@ -8,7 +7,6 @@ import numpy as np
 import pytest
 
 from mlla_graph.config import Config
-from mlla_graph.detect.training import yolo_labels
 from mlla_graph.geometry import quat_to_matrix
 from mlla_graph.sim.render import Renderer, _ray_ellipsoid, sun_direction
 from mlla_graph.types import Detection, Frame, LandmarkClass
@@ -105,21 +103,8 @@ def test_render_is_deterministic_and_noise_is_its_own(rendered):
     assert 0.5 < np.abs(other.image.astype(float) - fr.image).mean() < 4.0  # sensor noise only (2 DN)
 
 
-def test_yolo_labels_normalise_and_filter(paper):
-    cam = paper.dataset.camera
-
-    def det(box, true_id=5, cls=LandmarkClass.CRATER_FLAT):
-        return Detection(cls=cls, bbox_px=box, confidence=0.9, range_m=20.0, size_m=2.0, partial=False, true_id=true_id)
-
-    frame = Frame(t_s=0.0, detections=(det((100.0, 200.0, 164.0, 210.0)), det((0.0, 0.0, 2.0, 10.0)),
-                                       det((10.0, 10.0, 30.0, 11.0)), det((5.0, 5.0, 50.0, 50.0), true_id=-1),
-                                       det((320.0, 240.0, 352.0, 272.0), cls=LandmarkClass.ROCK)))
-    lines = yolo_labels(frame, cam, 3.0, 2.0)
-    assert lines == ["1 0.206250 0.427083 0.100000 0.020833", "2 0.525000 0.533333 0.050000 0.066667"]
-
-
 def test_box_iou_and_true_ids():
-    from mlla_graph.detect.images import box_iou, with_true_ids
+    from mlla_graph.sim.rendered import box_iou, with_true_ids
 
     iou = box_iou(np.array([[0.0, 0.0, 10.0, 10.0]]), np.array([[5.0, 0.0, 15.0, 10.0], [20.0, 20.0, 30.0, 30.0]]))
     np.testing.assert_allclose(iou, [[50.0 / 150.0, 0.0]])
@@ -128,43 +113,10 @@ def test_box_iou_and_true_ids():
         return Detection(cls=LandmarkClass.ROCK, bbox_px=box, confidence=0.5, range_m=10.0, size_m=1.0, partial=False,
                          true_id=true_id)
 
-    semantic = Frame(t_s=1.0, detections=(det((0.0, 0.0, 10.0, 10.0), 7), det((50.0, 50.0, 60.0, 60.0), 8),
-                                          det((0.0, 0.0, 9.0, 10.0), -1)))
+    truth_id, truth_box = np.array([7, 8]), np.array([[0.0, 0.0, 10.0, 10.0], [50.0, 50.0, 60.0, 60.0]])
     yolo = Frame(t_s=1.0, detections=(det((1.0, 0.0, 10.0, 10.0), -1), det((0.0, 0.0, 10.0, 8.5), -1),
                                       det((100.0, 100.0, 110.0, 110.0), -1)))
-    named = with_true_ids(yolo, semantic, 0.5)
-    # The best overlap takes landmark 7; the second box overlaps only 7 (taken) and a false positive.
+    named = with_true_ids(yolo, truth_id, truth_box, 0.5)
+    # The best overlap takes landmark 7; the second box overlaps only 7 (taken).
     assert [d.true_id for d in named.detections] == [7, -1, -1]
     assert named.detections[0].bbox_px == yolo.detections[0].bbox_px
-
-
-def test_tiles_keep_the_boxes_inside_them():
-    from mlla_graph.detect.training import tiles
-
-    img = np.arange(480 * 640, dtype=np.uint32).reshape(480, 640).astype(np.uint8)
-    cls = np.array([0, 1])
-    box = np.array([[10.0, 10.0, 50.0, 30.0], [300.0, 200.0, 330.0, 215.0]])
-    out = list(tiles(img, cls, box, 256))
-    assert [lines for _, lines in out] == [
-        ["0 0.117188 0.078125 0.156250 0.078125"], ["1 0.480469 0.810547 0.117188 0.058594"],
-        ["1 0.480469 0.060547 0.117188 0.058594"],
-    ]
-    np.testing.assert_array_equal(out[1][0], img[0:256, 192:448])  # the second tile starts 3/4 of a tile along
-    assert all(t.shape == (256, 256) for t, _ in out)
-
-
-def test_write_training_set(tmp_path):
-    """One seed, three frames: whole frames for validation, tiles for training, each image
-    with its label file, and data.yaml naming the classes."""
-    import yaml
-
-    from mlla_graph.detect.training import write_training_set
-
-    counts = write_training_set(Config(), {"train": [0], "val": [0]}, 500, tmp_path, tile_px=256)
-    assert counts["val"] == 3 and counts["train"] >= 3
-    for split in ("train", "val"):
-        images = sorted(p.stem for p in (tmp_path / "images" / split).glob("*.png"))
-        assert images == sorted(p.stem for p in (tmp_path / "labels" / split).glob("*.txt")) and len(images) == counts[split]
-    rows = np.loadtxt(tmp_path / "labels" / "val" / "s0_f00000_t0.txt", ndmin=2)
-    assert rows.shape[1] == 5 and np.all((rows[:, 1:] >= 0) & (rows[:, 1:] <= 1)) and set(rows[:, 0]) <= {0, 1, 2}
-    assert yaml.safe_load((tmp_path / "data.yaml").read_text())["names"] == {0: "crater_rimmed", 1: "crater_flat", 2: "rock"}

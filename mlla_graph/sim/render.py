@@ -19,6 +19,13 @@ rotation homography ``K R K^-1`` (camera roll and pitch). Rocks are ray cast exa
 projected bounding box, in front of the terrain depth. Brightness: the Lommel-Seeliger law
 of regolith, ``albedo mu0 / (mu0 + mu)`` (mu0, mu: cosines of incidence and emission),
 scaled by ``exposure`` to 8 bits, plus Gaussian noise of ``noise_dn``. The sky is black.
+
+Beside the image and the depth, each frame carries the buffers a semantic camera gives
+(paper §3.1) and that labelling needs (``sim.labels``): the landmark id of each pixel
+(``instance``: a rock's id on its ray-cast pixels, a crater's id on ground inside its rim
+crest, the smallest crater where craters overlap, looked up at the nearest raster cell;
+-1 elsewhere) and the cosine of the solar incidence (``incidence``: 0 in shadow, NaN in
+the sky).
 """
 
 from __future__ import annotations
@@ -39,6 +46,9 @@ from mlla_graph.world.terrain import gaussian_random_field
 class RenderedFrame:
     image: np.ndarray  # (H, W) uint8
     depth_m: np.ndarray  # (H, W) float32, depth along the optical axis; NaN for the sky
+    instance: np.ndarray  # (H, W) int32, landmark id of the pixel; -1: none
+    incidence: np.ndarray  # (H, W) float32, cosine of the solar incidence (0: shadow); NaN for the sky
+    p_CinG_m: np.ndarray  # (3,) the camera centre in G
 
 
 def sun_direction(cfg: RenderConfig) -> np.ndarray:
@@ -67,6 +77,7 @@ class Renderer:
         sp = cfg.shade_spacing_m
         field = gaussian_random_field(X.shape, (sp, sp), cfg.albedo_variation, cfg.albedo_corr_length_m, rng)
         self._albedo = (cfg.albedo * np.clip(1.0 + field, 0.2, None)).astype(np.float32)
+        self._crater_id = self._crater_raster()
 
     # ---------------------------------------------------------------- per scene
 
@@ -106,6 +117,19 @@ class Renderer:
             hit = _ray_ellipsoid(p.reshape(-1, 3), np.broadcast_to(s, (p.size // 3, 3)), c, a)
             shadow[i0:i1, j0:j1] |= np.isfinite(hit).reshape(xs.shape)
         return shadow
+
+    def _crater_raster(self) -> np.ndarray:
+        """Raster of the id of the crater whose rim crest encloses the cell (the smallest
+        where they overlap; -1: none), float32 so that OpenCV warps it (ids < 2^24)."""
+        craters, sp = self.scene.craters, self.cfg.shade_spacing_m
+        ids = np.full((len(self._x), len(self._y)), -1.0, dtype=np.float32)
+        for k in np.argsort(-craters.size_m[:, 0], kind="stable"):
+            (cx, cy), r = craters.position_m[k, :2], 0.5 * craters.size_m[k, 0]
+            i0, i1 = np.searchsorted(self._x, [cx - r - sp, cx + r + sp])
+            j0, j1 = np.searchsorted(self._y, [cy - r - sp, cy + r + sp])
+            inside = np.hypot(self._x[i0:i1, None] - cx, self._y[None, j0:j1] - cy) < r
+            ids[i0:i1, j0:j1][inside] = craters.id[k]
+        return ids
 
     # ---------------------------------------------------------------- per frame
 
@@ -160,6 +184,11 @@ class Renderer:
         rad = self._radiance(p, self._lookup(self._normal, gx, gy), self._lookup(self._mu0, gx, gy),
                              self._lookup(self._albedo, gx, gy), p_C)
         rad = np.where(ground, rad, 0.0).astype(np.float32)
+        mu0_v = np.where(ground, self._lookup(self._mu0, gx, gy), np.nan).astype(np.float32)
+        sp = self.cfg.shade_spacing_m
+        ci = np.clip(np.rint((gx - self._x[0]) / sp), 0, len(self._x) - 1).astype(int)
+        cj = np.clip(np.rint((gy - self._y[0]) / sp), 0, len(self._y) - 1).astype(int)
+        crater_v = np.where(ground, self._crater_id[ci, cj], -1.0).astype(np.float32)
         ray_len = (depth_v * np.sqrt(1.0 + tan_a[None, :] ** 2 + ((r[:, None] - cy) / f) ** 2)).astype(np.float32)
         # Virtual -> real camera: x_V ~ K_V R_GtoV R_CtoG K^-1 x_C, in OpenCV's pixel index
         # coordinates (index i is the centre of pixel [i, i + 1) of the camera model).
@@ -171,19 +200,24 @@ class Renderer:
         img = cv2.warpPerspective(rad, Hm, size, flags=cv2.INTER_LINEAR | flags, borderValue=0.0)
         length = cv2.warpPerspective(np.nan_to_num(ray_len, nan=np.inf), Hm, size, flags=cv2.INTER_NEAREST | flags,
                                      borderValue=np.inf)
+        nearest = cv2.INTER_NEAREST | flags
+        incidence = cv2.warpPerspective(mu0_v, Hm, size, flags=nearest, borderValue=np.nan)
+        instance = cv2.warpPerspective(crater_v, Hm, size, flags=nearest, borderValue=-1.0)
         uu, vv = np.meshgrid(np.arange(cam.width_px) + 0.5, np.arange(cam.height_px) + 0.5)
         ray_C = np.stack([(uu - cam.cx_px) / f, (vv - cam.cy_px) / f, np.ones_like(uu)], axis=-1)
         depth = length / np.linalg.norm(ray_C, axis=-1)
-        img, depth = self._draw_rocks(img, depth, ray_C, R_CtoG, p_C)
+        self._draw_rocks(img, depth, instance, incidence, ray_C, R_CtoG, p_C)
         dn = np.clip(img * c.exposure * 255.0 + rng.normal(0.0, c.noise_dn, img.shape), 0, 255)
-        return RenderedFrame(image=dn.astype(np.uint8), depth_m=np.where(np.isfinite(depth), depth, np.nan).astype(np.float32))
+        return RenderedFrame(image=dn.astype(np.uint8), depth_m=np.where(np.isfinite(depth), depth, np.nan).astype(np.float32),
+                             instance=instance.astype(np.int32), incidence=incidence, p_CinG_m=p_C)
 
-    def _draw_rocks(self, img, depth, ray_C, R_CtoG, p_C):
+    def _draw_rocks(self, img, depth, instance, incidence, ray_C, R_CtoG, p_C) -> None:
+        """Rocks ray cast into the image, depth, instance and incidence buffers, in place."""
         rocks, cam = self.scene.rocks, self.camera
         rel = (rocks.position_m - p_C) @ R_CtoG  # in C
         radius = 0.5 * rocks.size_m.max(axis=1)
         near = (rel[:, 2] > radius + 0.1) & (np.linalg.norm(rel, axis=1) < self.cfg.max_distance_m)
-        for c, a, pc, rad in zip(rocks.position_m[near], 0.5 * rocks.size_m[near], rel[near], radius[near]):
+        for lid, c, a, pc, rad in zip(rocks.id[near], rocks.position_m[near], 0.5 * rocks.size_m[near], rel[near], radius[near]):
             u = cam.focal_px * pc[0] / pc[2] + cam.cx_px
             v = cam.focal_px * pc[1] / pc[2] + cam.cy_px
             half = cam.focal_px * rad / (pc[2] - rad) + 1
@@ -202,12 +236,14 @@ class Renderer:
             normal = (hit - c) / a**2
             normal /= np.linalg.norm(normal, axis=1, keepdims=True)
             mu0 = np.clip(normal @ self.sun, 0.0, None)
+            shape = (v1 - v0, u1 - u0)
             vals = img[v0:v1, u0:u1].reshape(-1)
             vals[front] = self._radiance(hit, normal, mu0, np.full(len(hit), self.cfg.albedo, np.float32), p_C)
             patch[front] = s[front]
-            img[v0:v1, u0:u1] = vals.reshape(v1 - v0, u1 - u0)
-            depth[v0:v1, u0:u1] = patch.reshape(v1 - v0, u1 - u0)
-        return img, depth
+            img[v0:v1, u0:u1] = vals.reshape(shape)
+            depth[v0:v1, u0:u1] = patch.reshape(shape)
+            instance[v0:v1, u0:u1][front.reshape(shape)] = lid
+            incidence[v0:v1, u0:u1][front.reshape(shape)] = mu0
 
 
 def _ray_ellipsoid(o: np.ndarray, d: np.ndarray, centre: np.ndarray, semi: np.ndarray) -> np.ndarray:

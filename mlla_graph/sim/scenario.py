@@ -68,7 +68,7 @@ def _camera_streams(
     p_BinG = motion.position(t_frames)
     frames = simulate_frames(scene, t_frames, R_BtoG, p_BinG, camera, stereo, cfg.detector, rngs["stereo"], rngs["detector"])
     if cfg.detector.source == "yolo":
-        from mlla_graph.detect.images import detect_rendered  # torch and ultralytics only for this source
+        from mlla_graph.sim.rendered import detect_rendered  # torch and ultralytics only for this source
 
         frames = detect_rendered(scene, frames, R_BtoG, p_BinG, camera, stereo, cfg, rngs["render"], rngs["stereo"])
     vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, cfg.vo), cfg.vo, rngs["vo"])

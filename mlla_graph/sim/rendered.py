@@ -1,7 +1,8 @@
 """Detections from rendered images: each frame rendered (``sim.render``) at its true pose
 and run through the YOLO detector (``detect.yolo``); for evaluation, each YOLO box takes the
-true landmark id of the semantic-camera box it overlaps best, at ``truth_iou`` or more
-(one semantic box names at most one YOLO box; -1 otherwise)."""
+true id of the landmark whose visible pixels' box (``sim.labels``, any landmark with pixels
+in the image) it overlaps best, at ``truth_iou`` or more (one landmark names at most one
+YOLO box; -1 otherwise)."""
 
 from __future__ import annotations
 
@@ -13,10 +14,13 @@ import numpy as np
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
 from mlla_graph.detect.yolo import WEIGHTS, YoloDetector
+from mlla_graph.sim.labels import LabelRule, image_labels
 from mlla_graph.sim.render import Renderer
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Frame
 from mlla_graph.world.scene import Scene
+
+ANY_PIXELS = LabelRule(min_pixels=1, min_signature_px=0)  # truth: every landmark the image has pixels of
 
 
 def box_area(b: np.ndarray) -> np.ndarray:
@@ -34,20 +38,20 @@ def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
 
 
-def with_true_ids(detected: Frame, semantic: Frame, min_iou: float) -> Frame:
-    """``detected`` with true ids from ``semantic`` (module doc), best overlaps first."""
-    truth = [d for d in semantic.detections if d.true_id >= 0]
-    if not detected.detections or not truth:
+def with_true_ids(detected: Frame, truth_id: np.ndarray, truth_box_px: np.ndarray, min_iou: float) -> Frame:
+    """``detected`` with true ids from the boxes ``truth_box_px`` (n, 4) of the landmarks
+    ``truth_id`` (n,) (module doc), best overlaps first."""
+    if not detected.detections or not len(truth_id):
         return detected
-    iou = box_iou([d.bbox_px for d in detected.detections], [d.bbox_px for d in truth])
+    iou = box_iou([d.bbox_px for d in detected.detections], truth_box_px)
     ids = np.full(len(detected.detections), -1)
-    taken = np.zeros(len(truth), dtype=bool)
-    for flat in np.argsort(-iou, axis=None):
-        i, j = divmod(int(flat), len(truth))
+    taken = np.zeros(len(truth_id), dtype=bool)
+    for flat in np.argsort(-iou, axis=None, kind="stable"):
+        i, j = divmod(int(flat), len(truth_id))
         if iou[i, j] < min_iou:
             break
         if ids[i] < 0 and not taken[j]:
-            ids[i], taken[j] = truth[j].true_id, True
+            ids[i], taken[j] = truth_id[j], True
     return replace(detected, detections=tuple(replace(d, true_id=int(t)) for d, t in zip(detected.detections, ids)))
 
 
@@ -55,12 +59,13 @@ def detect_rendered(
     scene: Scene, semantic: list[Frame], R_BtoG: np.ndarray, p_BinG: np.ndarray, camera: PinholeCamera,
     stereo: StereoModel, cfg: Config, rng_render: np.random.Generator, rng_stereo: np.random.Generator,
 ) -> list[Frame]:
-    """One YOLO frame per semantic frame, at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
+    """One YOLO frame per semantic frame (its time), at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
     d = cfg.detector
     detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence)
-    renderer = Renderer(scene, camera, cfg.render, rng_render)
+    renderer, landmarks = Renderer(scene, camera, cfg.render, rng_render), scene.landmarks
     out = []
     for sem, R, p in zip(semantic, R_BtoG, p_BinG):
         img = renderer.render(R, p, rng_render)
-        out.append(with_true_ids(detector.detect(sem.t_s, img.image, img.depth_m, rng_stereo), sem, d.truth_iou))
+        shown = image_labels(img, landmarks, cfg.render.sun_elevation_deg, ANY_PIXELS)
+        out.append(with_true_ids(detector.detect(sem.t_s, img.image, img.depth_m, rng_stereo), shown.id, shown.box_px, d.truth_iou))
     return out

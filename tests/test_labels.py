@@ -1,0 +1,133 @@
+"""Labels from what the image shows: the renderer's instance and incidence buffers
+(sim/render.py), the label rule (sim/labels.py) and the data set writer
+(scripts/detector_data.py)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mlla_graph.config import Config
+from mlla_graph.geometry import quat_to_matrix
+from mlla_graph.sim.labels import LabelRule, image_labels
+from mlla_graph.sim.render import RenderedFrame, Renderer
+from mlla_graph.types import LandmarkClass, Landmarks
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+
+
+@pytest.fixture(scope="module")
+def rendered(paper):
+    ds = paper.dataset
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    k = 100
+    R, p = quat_to_matrix(ds.groundtruth.q_BtoG[k]), ds.groundtruth.p_BinG_m[k]
+    return renderer.render(R, p, np.random.default_rng(2))
+
+
+def test_instance_buffer_names_the_landmark_each_pixel_shows(paper, rendered):
+    """Sky: no id, no incidence. Rock pixels: a rock's id, the rock nearer than the terrain
+    behind it. Crater pixels: the back-projected ground point lies within the crater's rim
+    circle (up to the raster's half cell plus the depth map's own resolution)."""
+    fr, cam, scene = rendered, paper.dataset.camera, paper.scene
+    sky = np.isnan(fr.depth_m)
+    assert sky.any() and np.all(fr.instance[sky] == -1) and np.all(np.isnan(fr.incidence[sky]))
+    assert np.all(np.isfinite(fr.incidence[~sky])) and (fr.incidence[~sky] == 0.0).any()
+    rocks, craters = set(scene.rocks.id.tolist()), {int(i): k for k, i in enumerate(scene.craters.id)}
+    ids = set(np.unique(fr.instance).tolist()) - {-1}
+    assert ids & rocks and len(set(ids) & set(craters)) >= 10
+    R, p = quat_to_matrix(paper.dataset.groundtruth.q_BtoG[100]), paper.dataset.groundtruth.p_BinG_m[100]
+    R_CtoG, p_C = cam.pose_in_G(R, p)
+    np.testing.assert_allclose(fr.p_CinG_m, p_C)
+    v, u = np.nonzero(np.isin(fr.instance, list(craters)) & (fr.depth_m < 30.0))
+    ray = np.stack([(u + 0.5 - cam.cx_px) / cam.focal_px, (v + 0.5 - cam.cy_px) / cam.focal_px, np.ones(len(u))], axis=1)
+    ground = p_C + (ray * fr.depth_m[v, u, None]) @ R_CtoG.T
+    k = np.array([craters[int(i)] for i in fr.instance[v, u]])
+    rho = np.hypot(*(ground[:, :2] - scene.craters.position_m[k, :2]).T) / (0.5 * scene.craters.size_m[k, 0])
+    assert len(rho) > 500 and np.percentile(rho, 99) < 1.1
+
+
+def _frame(instance, incidence):
+    inst = np.asarray(instance, dtype=np.int32)
+    return RenderedFrame(image=np.zeros(inst.shape, np.uint8), depth_m=np.ones(inst.shape, np.float32), instance=inst,
+                         incidence=np.asarray(incidence, np.float32), p_CinG_m=np.zeros(3))
+
+
+def test_the_label_rule_keeps_what_shows_a_signature():
+    """A 40 x 60 frame at a 10 deg sun (level incidence 0.174; lit wall >= 0.347): id 5 (20 px,
+    10 in shadow) is a label with its tight box; id 6 (20 px, lit like level ground) and
+    id 7 (12 px, all in shadow) are not; id 8, a crater around the camera, is not; id 9 (a
+    rock, 16 px, 8 lit walls) is."""
+    inst = np.full((40, 60), -1)
+    mu0 = np.full((40, 60), 0.17)
+    inst[10:12, 20:30] = 5
+    mu0[10:11, 20:30] = 0.0
+    inst[20:22, 0:10] = 6
+    inst[30:32, 40:46] = 7
+    mu0[30:32, 40:46] = 0.0
+    inst[0:2, 0:2] = 8
+    mu0[0:2, 0:2] = 0.0
+    inst[35:39, 50:54] = 9
+    mu0[35:37, 50:54] = 0.5
+    lm = Landmarks(id=np.array([5, 6, 7, 8, 9]), cls=np.array([0, 1, 0, 1, 2], dtype=np.int8),
+                   position_m=np.array([[50.0, 0, 0], [60, 0, 0], [70, 0, 0], [1.0, 1.0, 0], [80, 0, 0]]),
+                   size_m=np.array([[4.0, 4, 0], [4, 4, 0], [4, 4, 0], [3, 3, 0], [1, 1, 1]]))
+    labels = image_labels(_frame(inst, mu0), lm, 10.0, LabelRule(min_pixels=16, min_signature_px=8, lit_ratio=2.0))
+    assert labels.id.tolist() == [5, 9]
+    assert labels.cls.tolist() == [LandmarkClass.CRATER_RIMMED, LandmarkClass.ROCK]
+    np.testing.assert_array_equal(labels.box_px, [[20, 10, 30, 12], [50, 35, 54, 39]])
+    assert labels.n_pixels.tolist() == [20, 16] and labels.n_signature.tolist() == [10, 8]
+    assert 2.0 * math.sin(math.radians(10.0)) > 0.34  # the lit wall of id 9 (0.5) is a signature, level ground (0.17) not
+    assert len(image_labels(_frame(np.full((4, 4), -1), np.zeros((4, 4))), lm, 10.0)) == 0
+    with pytest.raises(ValueError, match=r"instance ids \[11\]"):
+        image_labels(_frame(np.full((4, 4), 11), np.zeros((4, 4))), lm, 10.0)
+    with pytest.raises(ValueError, match="LabelRule"):
+        LabelRule(lit_ratio=1.0)
+
+
+def test_labels_of_a_rendered_frame_are_near_and_visible(paper, rendered):
+    """The paper frame at 20 s: every label has its pixels and a signature; the near
+    semantic-camera craters (< 20 m) that the image shows are labelled."""
+    labels = image_labels(rendered, paper.scene.landmarks, Config().render.sun_elevation_deg)
+    assert len(labels) >= 10 and np.all(labels.n_pixels >= 16) and np.all(labels.n_signature >= 8)
+    w, h = labels.box_px[:, 2] - labels.box_px[:, 0], labels.box_px[:, 3] - labels.box_px[:, 1]
+    assert np.all(w * h >= labels.n_pixels)
+    frame = min(paper.dataset.frames, key=lambda f: abs(f.t_s - paper.dataset.groundtruth.t_s[100]))
+    near = {d.true_id for d in frame.detections if d.true_id >= 0 and d.range_m < 20.0}
+    shown = near & set(np.unique(rendered.instance).tolist())
+    labelled = shown & set(labels.id.tolist())
+    print(f"\n{len(near)} semantic detections within 20 m, {len(shown)} with pixels, {len(labelled)} labelled")
+    assert len(shown) >= 5 and len(labelled) >= 0.8 * len(shown)
+
+
+def test_write_detector_set(tmp_path):
+    """One training and one validation seed, three frames each: JPEG images with label
+    files, the training seed under its own sun, data.yaml naming the classes, and the
+    survival counts per range band."""
+    import yaml
+    from detector_data import label_lines, seed_range, sun_of, write_detector_set
+
+    assert seed_range("3-5,9") == [3, 4, 5, 9]
+    el, az = sun_of(1001)
+    assert 5.0 <= el <= 15.0 and 0.0 <= az < 360.0 and sun_of(1001) == (el, az) != sun_of(1002)
+    counts = write_detector_set(Config(), {"train": [1], "val": [0]}, 500, tmp_path)
+    assert counts == {"train": 3, "val": 3}
+    for split in ("train", "val"):
+        images = sorted(p.stem for p in (tmp_path / "images" / split).glob("*.jpg"))
+        assert images == sorted(p.stem for p in (tmp_path / "labels" / split).glob("*.txt")) and len(images) == 3
+    rows = np.loadtxt(tmp_path / "labels" / "val" / "s0_f00000.txt", ndmin=2)
+    assert rows.shape[0] >= 3 and rows.shape[1] == 5 and np.all((rows[:, 1:] >= 0) & (rows[:, 1:] <= 1))
+    assert set(rows[:, 0]) <= {0, 1, 2}
+    assert yaml.safe_load((tmp_path / "data.yaml").read_text())["names"] == {0: "crater_rimmed", 1: "crater_flat", 2: "rock"}
+    surv = json.loads((tmp_path / "survival.json").read_text())
+    assert len(surv["bands_m"]) == len(surv["semantic"]) == 6 and sum(surv["semantic"]) > 50
+    assert all(0 <= k <= n for k, n in zip(surv["labelled"], surv["semantic"])) and surv["labelled"][0] > 0
+    from mlla_graph.sim.labels import Labels
+
+    one = Labels(np.array([3]), np.array([2], np.int8), np.array([[64.0, 48.0, 128.0, 96.0]]), np.array([9]), np.array([9]))
+    assert label_lines(one, 640, 480) == ["2 0.150000 0.150000 0.100000 0.100000"]
