@@ -117,3 +117,36 @@ def test_shipped_weights_find_near_craters(paper):
     print(f"\n{boxes} boxes, {len(found)} of true landmarks, ranges {sorted(round(d.range_m) for d in found)}")
     assert len(found) >= 5 and len(found) >= 0.1 * boxes
     assert np.median([d.range_m for d in found]) < 30.0
+
+
+def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
+    """scripts/export_detector.py on the untrained model: "auto" then runs ONNX Runtime, with
+    the boxes and confidences of PyTorch (to float32 rounding); a model exported from other
+    weights is not used; asking for ONNX Runtime without an export is a clear error."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    from mlla_graph.detect.yolo import YoloDetector
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from export_detector import export
+
+    ds, w = paper.dataset, tmp_path / "model.pt"
+    shutil.copyfile(weights, w)
+    with pytest.raises(MllaError, match="no ONNX model exported"):
+        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime")
+    assert export(w) == tmp_path / "model.onnx"
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100], np.random.default_rng(2))
+    frames = {}
+    for backend in ("auto", "pytorch"):
+        det = YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=backend)
+        assert det.backend == ("onnxruntime" if backend == "auto" else "pytorch")
+        frames[backend] = det.detect(1.0, img.image, img.depth_m, np.random.default_rng(0))
+    a, b = frames["auto"].detections, frames["pytorch"].detections
+    assert len(a) == len(b) > 10
+    np.testing.assert_allclose([d.bbox_px for d in a], [d.bbox_px for d in b], atol=0.05)
+    np.testing.assert_allclose([d.confidence for d in a], [d.confidence for d in b], atol=1e-4)
+    (tmp_path / "model.onnx.json").write_text('{"source_sha256": "0123"}')
+    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"

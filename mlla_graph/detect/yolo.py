@@ -8,17 +8,26 @@ through the disparity noise of ``StereoModel.measure_depth`` and scaled to the r
 the bearing, as the semantic camera does) and the size ``w r / f``; a box touching the
 image border is partial. ``true_id`` is -1: an image detector does not know the landmark.
 
+Inference backend: ONNX Runtime when the weights have an exported model beside them
+(``NAME.onnx`` from ``scripts/export_detector.py``, with ``NAME.onnx.json`` holding the
+SHA-256 of the checkpoint it was exported from, so a model left behind by retrained weights
+is not used), PyTorch otherwise; ``backend`` chooses one. Both run through ultralytics'
+predictor (the same letterbox, decoding and thresholds) at the image's own size.
+
 Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
 its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
-``YOLO_OFFLINE``. The weights ship in the package (``scripts/train_detector.py`` makes them; the
-shipped ones were trained from scratch on a 2-core CPU and are weak, mAP50 0.07).
+``YOLO_OFFLINE``. The weights ship in the package (``scripts/train_detector.py`` makes them;
+``docs/detector.md`` has their rounds and figures).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
 import shutil
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -28,6 +37,23 @@ from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "yolo26n_lunar.pt"
+
+
+def sha256_of(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def exported_model(weights: Path) -> Path | None:
+    """The ONNX model exported from ``weights`` (module doc), or None when there is none or
+    it was exported from other weights."""
+    onnx, stamp = weights.with_suffix(".onnx"), weights.with_suffix(".onnx.json")
+    if not onnx.is_file() or not stamp.is_file():
+        return None
+    try:
+        source = json.loads(stamp.read_text()).get("source_sha256")
+    except (json.JSONDecodeError, AttributeError):
+        return None
+    return onnx if source == sha256_of(weights) else None
 
 
 def offline_ultralytics(settings_dir: str | Path) -> None:
@@ -45,20 +71,26 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
 
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
-    names are the ``LandmarkClass`` labels), at ``conf`` and above."""
+    names are the ``LandmarkClass`` labels), at ``conf`` and above; ``backend`` "auto" takes
+    the exported ONNX model when there is one for these weights (module doc)."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
-                 settings_dir: str | Path | None = None):
+                 settings_dir: str | Path | None = None, backend: Literal["auto", "onnxruntime", "pytorch"] = "auto"):
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
         offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
         from ultralytics import YOLO
 
+        onnx = exported_model(weights) if backend != "pytorch" else None
+        if backend == "onnxruntime" and onnx is None:
+            raise MllaError(f"{weights}: no ONNX model exported from these weights (make it with scripts/export_detector.py)")
+        model_file = onnx or weights
         try:
-            self.model = YOLO(str(weights))
+            self.model = YOLO(str(model_file), task="detect")
         except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
-            raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
+            raise MllaError(f"{model_file}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
+        self.backend = "onnxruntime" if onnx else "pytorch"
         labels = {c.label: c for c in LandmarkClass}
         names = dict(self.model.names)
         if sorted(names.values()) != sorted(labels):
@@ -71,7 +103,7 @@ class YoloDetector:
         cam = self.camera
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
-        res = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=max(image.shape), conf=self.conf,
+        res = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=self.conf,
                                  device="cpu", verbose=False)[0]
         box = res.boxes.xyxy.cpu().numpy().astype(float).reshape(-1, 4)
         cls = self._cls[res.boxes.cls.cpu().numpy().astype(int)]
