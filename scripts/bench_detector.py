@@ -1,0 +1,76 @@
+"""Benchmark: the image detector's CPU latency per 640 x 480 frame, PyTorch and ONNX Runtime
+(the model exported by ``scripts/export_detector.py``; exported here into a temporary copy
+when the shipped one has none), on rendered frames of the paper traverse.
+
+    .venv/bin/python scripts/bench_detector.py [--frames 20] [--threads N]
+
+Each backend runs ``YoloDetector.detect`` (preprocessing, inference, decoding, stereo
+range) on the same frames after two warm-up frames. Prints a markdown table and replaces
+the "## Detector latency" section of BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from benchlib import machine_line, replace_section  # noqa: E402
+from export_detector import export  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from mlla_graph.config import Config  # noqa: E402
+from mlla_graph.detect.yolo import WEIGHTS, YoloDetector, exported_model, offline_ultralytics  # noqa: E402
+from mlla_graph.geometry import quat_to_matrix  # noqa: E402
+from mlla_graph.sim.render import Renderer  # noqa: E402
+from mlla_graph.sim.scenario import simulate  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice, the cores)")
+    args = ap.parse_args()
+    work = Path(tempfile.mkdtemp(prefix="mlla_bench_det_"))
+    offline_ultralytics(work / "ultralytics")
+    import torch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    weights = WEIGHTS
+    if exported_model(weights) is None:
+        weights = work / WEIGHTS.name
+        shutil.copyfile(WEIGHTS, weights)
+        export(weights)
+    sim = simulate(Config(), 0)
+    ds, gt = sim.dataset, sim.dataset.groundtruth
+    renderer = Renderer(sim.scene, ds.camera, Config().render, np.random.default_rng(0))
+    picks = np.linspace(0, len(gt.t_s) - 1, args.frames + 2).astype(int)
+    frames = [renderer.render(quat_to_matrix(gt.q_BtoG[k]), gt.p_BinG_m[k], np.random.default_rng(int(k))) for k in picks]
+    rows = []
+    for backend in ("pytorch", "onnxruntime"):
+        det = YoloDetector(ds.camera, ds.stereo, weights, backend=backend)
+        ms = []
+        for i, f in enumerate(frames):
+            t0 = time.perf_counter()
+            det.detect(0.0, f.image, f.depth_m, np.random.default_rng(i))
+            ms.append(1e3 * (time.perf_counter() - t0))
+        ms = np.array(ms[2:])
+        rows.append(f"| {backend} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | {ms.max():.1f} |")
+    body = (f"Command: `python scripts/bench_detector.py --frames {args.frames}" + (f" --threads {args.threads}" if args.threads else "")
+            + f"`  \nMachine: {machine_line()}; torch threads {torch.get_num_threads()}. YOLO26n, one 640 x 480 grey frame "
+            f"(as 3 channels) per call, `YoloDetector.detect` end to end, {args.frames} rendered paper frames.\n\n"
+            "| backend | median [ms] | p90 [ms] | max [ms] |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+    print(body)
+    replace_section("Detector latency", body)
+    shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
