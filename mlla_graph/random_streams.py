@@ -1,4 +1,5 @@
-"""One random generator per stream, all spawned from one seed (DESIGN.md §3).
+"""One random generator per named stream, all spawned from the run's seed (the convention of
+docs/architecture.md, "Conventions").
 
 The stream list is fixed and only ever appended to, so switching one stream's use on or
 off (say, detector errors) leaves every other stream bit-identical.

@@ -1,20 +1,30 @@
-"""Plain data that crosses stages (world -> sim -> dataset -> detect -> mlla -> estimators).
+"""Plain data that crosses stages (world -> sim -> dataset -> detect -> mlla -> estimators),
+up to a whole run (``Dataset``) and its calibration.
 
-Conventions (DESIGN.md §3): SI units, float64 seconds, quaternions (x, y, z, w), names that
-carry frames. World G: x east, y north, z up. Body B (IMU): x forward, y left, z up.
-Camera C: x right, y down, z forward.
+Conventions (docs/architecture.md, "Conventions"): SI units, float64 seconds, quaternions
+(x, y, z, w), names that carry frames. World G: x east, y north, z up. Body B (IMU):
+x forward, y left, z up. Camera C: x right, y down, z forward.
 
 Dataclasses holding numpy arrays are frozen (fields cannot be rebound) but compare by
-identity (``eq=False``); use ``numpy`` functions to compare their contents.
+identity (``eq=False``); use ``numpy`` functions to compare their contents. The calibration
+types are pydantic models (meta.yaml's sections, validated where ``data.dataset`` reads them).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+if TYPE_CHECKING:  # annotations only: a run's models, built by data.dataset and sim.scenario
+    from pathlib import Path
+
+    from mlla_graph.camera import PinholeCamera
+    from mlla_graph.config import Config, MapModelConfig
+    from mlla_graph.stereo import StereoModel
 
 
 class LandmarkClass(IntEnum):
@@ -232,3 +242,75 @@ class MatchRow(NamedTuple):
     likelihood_ratio: float
     reprojection_px: float
     true_id: int  # Detection.true_id (-1: false positive or unknown)
+
+
+# ---------------------------------------------------------------- a run
+
+
+Vec3 = tuple[float, float, float]
+Vec4 = tuple[float, float, float, float]
+
+
+class StrictModel(BaseModel):
+    """A pydantic model that refuses unknown keys (the run format's sections)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+
+class CameraCalibration(StrictModel):
+    width_px: int = Field(gt=0)
+    height_px: int = Field(gt=0)
+    focal_px: float = Field(gt=0)
+    cx_px: float
+    cy_px: float
+    q_CtoB: Vec4
+    p_CinB_m: Vec3
+
+
+class StereoCalibration(StrictModel):
+    baseline_m: float = Field(gt=0)
+    disparity_sigma_px: float = Field(gt=0)
+    min_range_m: float = Field(gt=0)
+    max_range_m: float = Field(gt=0)
+    bearing_cone_deg: float = Field(gt=0)
+
+
+class ImuCalibration(StrictModel):
+    rate_hz: float = Field(gt=0)
+    accel_noise_density: float = Field(ge=0)
+    gyro_noise_density: float = Field(ge=0)
+    accel_bias_random_walk: float = Field(ge=0)
+    gyro_bias_random_walk: float = Field(ge=0)
+
+
+class Calibration(StrictModel):
+    camera: CameraCalibration | None = None  # a run without frames (IMU + GNSS, say) has no camera
+    stereo: StereoCalibration | None = None
+    imu: ImuCalibration
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """A run in memory (on disk: docs/dataset.md, read and written by ``data.dataset``).
+    ``config``, ``gravity_G``, ``imu_calibration`` and ``imu`` are always there; everything
+    else may be None: ``camera`` and ``stereo`` when the run has no frames, ``initial`` when
+    meta.yaml has no initial_state (``estimators.alignment.ensure_initial`` then finds one
+    from the data before an estimator runs)."""
+
+    seed: int | None
+    config: Config  # the simulation config (paper defaults for a recorded run without one)
+    gravity_G: np.ndarray
+    camera: PinholeCamera | None
+    stereo: StereoModel | None
+    imu_calibration: ImuCalibration
+    initial: InitialState | None
+    imu: ImuSeries
+    groundtruth: Trajectory | None = None
+    groundtruth_nav: np.ndarray | None = None  # (N, 10): data.dataset.NAV_COLUMNS
+    frames: list[Frame] | None = None
+    vo: list[VoMeasurement] | None = None
+    fixes: list[PositionFix] | None = None
+    map_landmarks: Landmarks | None = None
+    true_landmarks: Landmarks | None = None
+    map_model: MapModelConfig | None = None  # what the map states of its error (meta.yaml map_model)
+    path: Path | None = None

@@ -31,7 +31,7 @@ from mlla_graph.config import Config, config_from_dict  # noqa: E402
 from mlla_graph.estimators.alignment import ensure_initial  # noqa: E402
 from mlla_graph.estimators.ekf import run_ekf  # noqa: E402
 from mlla_graph.estimators.graph import run_batch, run_online  # noqa: E402
-from mlla_graph.estimators.reference import run_reference  # noqa: E402
+from mlla_graph.estimators.graph.reference import run_reference  # noqa: E402
 from mlla_graph.eval.heldout import score_heldout, split_fixes  # noqa: E402
 from mlla_graph.eval.metrics import nees, position_errors, scored_part  # noqa: E402
 from mlla_graph.eval.montecarlo import consistency  # noqa: E402

@@ -1,4 +1,4 @@
-"""The GTSAM reference baseline (mlla_graph/estimators/reference.py: iSAM2, CombinedImuFactor
+"""The GTSAM reference baseline (mlla_graph/estimators/graph/reference.py: iSAM2, CombinedImuFactor
 between fix keyframes, GPSFactor at each fix) over a run, with the same outputs as the
 estimator commands (trajectory.tum, covariance.csv, metrics.json).
 
@@ -26,7 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.config = None  # the reference reads nothing from the estimator config
     from mlla_graph.cli.main import run_estimator
-    from mlla_graph.estimators.reference import run_reference
+    from mlla_graph.estimators.graph.reference import run_reference
 
     try:
         run_estimator(args, lambda ds, cfg: run_reference(ds))

@@ -16,7 +16,7 @@ from mlla_graph import DataError
 from mlla_graph.config import Config
 from mlla_graph.data.dataset import load_dataset
 from mlla_graph.data.gtsam_kitti import GPS_FILE, IMU_FILE, META_FILE, kitti_data_dir, load_kitti
-from mlla_graph.estimators.reference import run_reference
+from mlla_graph.estimators.graph.reference import run_reference
 from mlla_graph.estimators.sources import imu_gaps
 from mlla_graph.eval.heldout import score_heldout, split_fixes
 from mlla_graph.types import ImuSeries

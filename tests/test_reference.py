@@ -1,4 +1,4 @@
-"""The GTSAM reference baseline (estimators/reference.py) on the simulated traverse with
+"""The GTSAM reference baseline (estimators/graph/reference.py) on the simulated traverse with
 synthetic fixes: keyframes at the fixes, accurate and consistent; and its script."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from mlla_graph.data.dataset import write_dataset
-from mlla_graph.estimators.reference import run_reference
+from mlla_graph.estimators.graph.reference import run_reference
 from mlla_graph.eval.heldout import score_heldout, split_fixes
 from mlla_graph.eval.metrics import compute_metrics
 from tests.test_alignment import gnss_run

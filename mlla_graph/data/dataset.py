@@ -1,4 +1,6 @@
-"""The on-disk run format (docs/dataset.md): one directory per run.
+"""The on-disk run format (docs/dataset.md): one directory per run, read into and written
+from a ``types.Dataset`` (defined there with its calibration types, so that the estimators
+need none of this module's YAML, pydantic schema or catalog code; imported here too).
 
 Only ``meta.yaml`` and ``imu.csv`` are mandatory, so recorded (real) runs with, say, GNSS
 fixes replay through the same path as simulated ones. Writing goes to a temporary sibling
@@ -9,34 +11,38 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import ValidationError
 
 from mlla_graph import DataError, data_error
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig, config_from_dict, config_to_dict
 from mlla_graph.data.atomic import atomic_directory
+from mlla_graph.data.catalog import read_catalog, write_craters, write_rocks
 from mlla_graph.data.csvio import read_table, require_increasing, write_table
 from mlla_graph.data.tum import read_tum, write_tum
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import (
+    Calibration,
+    Dataset,
     Detection,
     Frame,
+    ImuCalibration,
     ImuSeries,
     InitialState,
     LandmarkClass,
     Landmarks,
     NavState,
     PositionFix,
-    Trajectory,
+    StrictModel,
+    Vec3,
+    Vec4,
     VoMeasurement,
 )
-from mlla_graph.world.catalog import read_catalog, write_craters, write_rocks
 
 FORMAT_VERSION = 1
 IMU_COLUMNS = ["t", "ax", "ay", "az", "wx", "wy", "wz"]
@@ -46,47 +52,8 @@ _UPPER6 = [(i, j) for i in range(6) for j in range(i, 6)]
 VO_COLUMNS = ["t0", "t1", "x", "y", "z", "qx", "qy", "qz", "qw"] + [f"c{i}{j}" for i, j in _UPPER6]
 _DETECTION_KEYS = {"class", "bbox", "confidence", "range_m", "size_m", "partial", "true_id"}
 
-Vec3 = tuple[float, float, float]
-Vec4 = tuple[float, float, float, float]
 
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-
-
-class CameraCalibration(_Strict):
-    width_px: int = Field(gt=0)
-    height_px: int = Field(gt=0)
-    focal_px: float = Field(gt=0)
-    cx_px: float
-    cy_px: float
-    q_CtoB: Vec4
-    p_CinB_m: Vec3
-
-
-class StereoCalibration(_Strict):
-    baseline_m: float = Field(gt=0)
-    disparity_sigma_px: float = Field(gt=0)
-    min_range_m: float = Field(gt=0)
-    max_range_m: float = Field(gt=0)
-    bearing_cone_deg: float = Field(gt=0)
-
-
-class ImuCalibration(_Strict):
-    rate_hz: float = Field(gt=0)
-    accel_noise_density: float = Field(ge=0)
-    gyro_noise_density: float = Field(ge=0)
-    accel_bias_random_walk: float = Field(ge=0)
-    gyro_bias_random_walk: float = Field(ge=0)
-
-
-class Calibration(_Strict):
-    camera: CameraCalibration | None = None  # a run without frames (IMU + GNSS, say) has no camera
-    stereo: StereoCalibration | None = None
-    imu: ImuCalibration
-
-
-class InitialStateModel(_Strict):
+class InitialStateModel(StrictModel):
     t_s: float
     q_BtoG: Vec4
     p_BinG_m: Vec3
@@ -100,7 +67,7 @@ class InitialStateModel(_Strict):
     sigma_bias_accel_mps2: Vec3
 
 
-class MetaModel(_Strict):
+class MetaModel(StrictModel):
     format_version: int
     seed: int | None = None
     gravity_mps2: Vec3
@@ -108,32 +75,6 @@ class MetaModel(_Strict):
     initial_state: InitialStateModel | None = None  # None: estimators/alignment.py finds one from the data
     map_model: MapModelConfig | None = None  # the orbital map's stated error and look-alike densities
     config: dict | None = None
-
-
-@dataclass(frozen=True, eq=False)
-class Dataset:
-    """A run in memory. ``config``, ``gravity_G``, ``imu_calibration`` and ``imu`` are always
-    there; everything else may be None: ``camera`` and ``stereo`` when the run has no
-    frames, ``initial`` when meta.yaml has no initial_state (``estimators.alignment.ensure_initial``
-    then finds one from the data before an estimator runs)."""
-
-    seed: int | None
-    config: Config  # the simulation config (paper defaults for a recorded run without one)
-    gravity_G: np.ndarray
-    camera: PinholeCamera | None
-    stereo: StereoModel | None
-    imu_calibration: ImuCalibration
-    initial: InitialState | None
-    imu: ImuSeries
-    groundtruth: Trajectory | None = None
-    groundtruth_nav: np.ndarray | None = None  # (N, 10): NAV_COLUMNS
-    frames: list[Frame] | None = None
-    vo: list[VoMeasurement] | None = None
-    fixes: list[PositionFix] | None = None
-    map_landmarks: Landmarks | None = None
-    true_landmarks: Landmarks | None = None
-    map_model: MapModelConfig | None = None  # what the map states of its error (meta.yaml map_model)
-    path: Path | None = None
 
 
 def calibration_from_config(cfg: Config) -> tuple[PinholeCamera, StereoModel, ImuCalibration]:

@@ -29,8 +29,7 @@ import numpy as np
 from mlla_graph import DataError, data_error
 from mlla_graph.config import Config
 from mlla_graph.data.csvio import read_table, require_increasing
-from mlla_graph.data.dataset import Dataset, ImuCalibration
-from mlla_graph.types import ImuSeries, PositionFix
+from mlla_graph.types import Dataset, ImuCalibration, ImuSeries, PositionFix
 
 IMU_FILE, META_FILE, GPS_FILE = "KittiEquivBiasedImu.txt", "KittiEquivBiasedImu_metadata.txt", "KittiGps_converted.txt"
 IMU_COLUMNS = ["Time", "dt", "accelX", "accelY", "accelZ", "omegaX", "omegaY", "omegaZ"]

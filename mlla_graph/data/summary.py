@@ -6,8 +6,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from mlla_graph.data.dataset import Dataset
-from mlla_graph.types import LandmarkClass, Landmarks
+from mlla_graph.types import Dataset, LandmarkClass, Landmarks
 
 
 @dataclass(frozen=True)

@@ -43,9 +43,8 @@ from scipy.spatial.transform import Rotation
 
 from mlla_graph import MllaError
 from mlla_graph.config import ImuSourceConfig
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.sources import imu_gaps
-from mlla_graph.types import InitialState, NavState, PositionFix
+from mlla_graph.types import Dataset, InitialState, NavState, PositionFix
 
 
 @dataclass(frozen=True)

@@ -8,8 +8,7 @@ from dataclasses import replace
 import numpy as np
 
 from mlla_graph import MllaError
-from mlla_graph.data.dataset import Dataset
-from mlla_graph.types import PositionFix, Trajectory
+from mlla_graph.types import Dataset, PositionFix, Trajectory
 
 
 def split_fixes(ds: Dataset, keep_every: int = 2) -> tuple[Dataset, list[PositionFix]]:

@@ -15,10 +15,9 @@ import numpy as np
 from scipy.stats import chi2
 
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
-from mlla_graph.types import Trajectory
+from mlla_graph.types import Dataset, Trajectory
 
 # VO sigma inflation of the filter without calibration states, whose VO errs beyond its
 # stated covariance (as _NOCAL_GRAPH below).

@@ -12,7 +12,7 @@ import numpy as np
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset, calibration_from_config
+from mlla_graph.data.dataset import calibration_from_config
 from mlla_graph.random_streams import spawn_streams
 from mlla_graph.sim.gnss import simulate_gnss
 from mlla_graph.sim.imu import imu_times, simulate_imu
@@ -22,7 +22,7 @@ from mlla_graph.sim.trajectory import TruthMotion, build_motion
 from mlla_graph.sim.vehicle import vehicle_motion
 from mlla_graph.sim.vo import keyframe_times, simulate_vo
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Frame, Landmarks, VoMeasurement
+from mlla_graph.types import Dataset, Frame, Landmarks, VoMeasurement
 from mlla_graph.world.orbital_map import build_orbital_map, stated_map_model
 from mlla_graph.world.scene import Scene, generate_scene
 

@@ -38,10 +38,9 @@ from scipy.spatial.transform import Rotation
 
 from mlla_graph import MllaError, data_error
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.data.importers.common import DEFAULT_IMU_NOISE, Imported, imu_calibration, seconds
 from mlla_graph.geometry import skew
-from mlla_graph.types import ImuSeries, PositionFix, Trajectory, VoMeasurement
+from mlla_graph.types import Dataset, ImuSeries, PositionFix, Trajectory, VoMeasurement
 
 IMU, FIX, ODOM = "sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry"
 POSE, TRANSFORM = "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped"

@@ -21,7 +21,8 @@ import yaml
 
 from mlla_graph import MllaError
 from mlla_graph.config import ImuSourceConfig
-from mlla_graph.data.dataset import Dataset, ImuCalibration, write_dataset
+from mlla_graph.data.dataset import write_dataset
+from mlla_graph.types import Dataset, ImuCalibration
 
 GAP_FACTOR = ImuSourceConfig().gap_intervals  # an interval this many times the median is a gap, as the estimators' rule
 # Automotive MEMS (as configs/vehicle_gnss.yaml): accel [m/s^2/sqrt(Hz)], gyro [rad/s/sqrt(Hz)],

@@ -26,9 +26,8 @@ import yaml
 
 from mlla_graph import DataError, data_error
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset, ImuCalibration
 from mlla_graph.data.importers.common import Imported, seconds
-from mlla_graph.types import ImuSeries, InitialState, NavState, Trajectory
+from mlla_graph.types import Dataset, ImuCalibration, ImuSeries, InitialState, NavState, Trajectory
 
 GRAVITY_MPS2 = 9.81
 IMU_CSV, SENSOR_YAML = Path("mav0/imu0/data.csv"), Path("mav0/imu0/sensor.yaml")

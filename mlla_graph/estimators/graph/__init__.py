@@ -5,6 +5,8 @@ poses, visual odometry as between factors, MLLA fixes in batches as relative-tra
 ``run_online`` (iSAM2, one update per keyframe) and ``run_batch`` (Levenberg-Marquardt over
 the whole traverse) add the same factors, made by ``estimator.GraphEstimator`` (the
 forward pass) from ``builder`` (its building blocks) and ``fixes`` (fix batches).
+``reference.run_reference`` is the plain GTSAM IMU + GPS loop built from the same parts,
+a baseline.
 """
 
 from mlla_graph.estimators.graph.batch import BatchOutput, run_batch, smooth

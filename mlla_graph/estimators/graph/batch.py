@@ -27,11 +27,11 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.estimators.graph.builder import ForwardPass, result_from_states
 from mlla_graph.estimators.graph.keys import B, V, X
 from mlla_graph.estimators.graph.online import online_pass
+from mlla_graph.types import Dataset
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,4 +1,5 @@
-"""Variable keys of the graph (DESIGN.md §3: from ``gtsam.symbol_shorthand``, no key arithmetic).
+"""Variable keys of the graph: the letters of ``gtsam.symbol_shorthand`` and no key arithmetic
+(a variable is named by its letter and index, never by an offset into a key range).
 
 Keyframe k has a pose ``X(k)`` (``Pose3``: R_BtoG, p_BinG), a velocity ``V(k)`` (v_BinG, in
 G) and an IMU bias ``B(k)`` (``imuBias.ConstantBias``: accelerometer, gyroscope). In the

@@ -16,11 +16,11 @@ import gtsam
 import numpy as np
 
 from mlla_graph.config import Config, GraphConfig
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.estimators.graph.builder import ForwardPass, result_from_states
 from mlla_graph.estimators.graph.estimator import forward_pass
 from mlla_graph.estimators.graph.keys import B, V, X
+from mlla_graph.types import Dataset
 
 log = logging.getLogger(__name__)
 

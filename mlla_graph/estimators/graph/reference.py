@@ -28,13 +28,13 @@ import gtsam
 import numpy as np
 
 from mlla_graph import MllaError
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.builder import result_from_states
 from mlla_graph.estimators.graph.keys import B, V, X
 from mlla_graph.geometry import quat_to_matrix
+from mlla_graph.types import Dataset
 
 _TOL_S = 1e-6
 
