@@ -45,14 +45,13 @@ def validate(weights: Path, data: Path, imgsz: int, device: str, work: Path, nam
 
 def append_round(row: str) -> None:
     """Append a row to the table under '## Rounds' of docs/detector.md (made if missing)."""
-    text = DOC.read_text() if DOC.exists() else "# The image detector\n\n## Rounds\n\n" + TABLE_HEAD
-    if "## Rounds" not in text:
+    text = DOC.read_text() if DOC.exists() else "# The image detector\n"
+    if "\n## Rounds\n" not in text:
         text = text.rstrip() + "\n\n## Rounds\n\n" + TABLE_HEAD
-    head, _, tail = text.partition("## Rounds")
-    lines = tail.split("\n")
-    last = max(i for i, line in enumerate(lines) if line.startswith("|"))
-    lines.insert(last + 1, row)
-    DOC.write_text(head + "## Rounds" + "\n".join(lines))
+    head, _, tail = text.partition("\n## Rounds\n")
+    section, sep, rest = tail.partition("\n## ")
+    lines = section.rstrip("\n").split("\n") + [row]
+    DOC.write_text(head + "\n## Rounds\n" + "\n".join(lines) + "\n" + (sep + rest if sep else ""))
 
 
 def main(argv: list[str] | None = None) -> None:
