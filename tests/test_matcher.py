@@ -23,7 +23,7 @@ from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3
 from mlla_graph.eval.matching import MatchScenario, match_from_truth, match_statistics, range_table, scenario_from_dataset
 from mlla_graph.mlla import Matcher, RejectReason
-from mlla_graph.mlla import matcher as matcher_module
+from mlla_graph.mlla import index as index_module
 from mlla_graph.mlla.consistency import (
     chi_square_test,
     chi_square_threshold,
@@ -313,7 +313,7 @@ def test_tree_pairing_equals_the_dense_one(scenario, monkeypatch):
     distance matrix: the same outcomes."""
     att = np.radians([0.05, 0.05, 0.2])
     dense = match_from_truth(scenario, 10.0 / 3.0, att, seed=2)
-    monkeypatch.setattr(matcher_module, "_DENSE_PAIRS", 0)
+    monkeypatch.setattr(index_module, "_DENSE_PAIRS", 0)
     tree = match_from_truth(scenario, 10.0 / 3.0, att, seed=2)
     for a, b in zip(dense, tree):
         fa, fb = _outcome_fields(a), _outcome_fields(b)

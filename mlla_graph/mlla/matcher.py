@@ -52,193 +52,49 @@ Every detection ends matched or rejected with a ``RejectReason``.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from enum import Enum
-from functools import cached_property, partial
-from itertools import repeat
+from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
+from mlla_graph.geometry import skew_batch
+from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
+from mlla_graph.mlla.index import MapGrid, RegionCandidates
 from mlla_graph.mlla.measurement import (
     StereoObservations,
     detection_arrays,
     landmark_in_B,
+    lever_arm_cov,
     position_fixes,
     ray_covariance,
-    skew_rows,
     state_cov_at_landmark,
     stereo_observations,
 )
-from mlla_graph.mlla.pnp import PoseFix, solve_pose_pnp
+from mlla_graph.mlla.outcomes import CODE, NO_REASON, FrameMatchResult, OutcomeColumns, RejectReason
+from mlla_graph.mlla.pnp import solve_pose_pnp
 from mlla_graph.mlla.search_region import SearchRegion, search_region
+from mlla_graph.mlla.unmapped import UnmappedPrior
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks, MatchRow, PositionFix
+from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
 from mlla_graph.world.orbital_map import map_covariance
 
 # The second pass runs only when the refined horizontal covariance plus the map's has at
 # most this share of the prior's plus the map's trace: below, the gates barely change.
 _REFINE_MIN_GAIN = 0.5
-# Cost of leaving a detection unassigned in the joint assignment, far above any gated
-# -log L, so that an assignment only leaves a detection out when another needs its landmark.
-_UNASSIGNED_COST = 1e6
 
 
-class RejectReason(str, Enum):
-    """Why a detection produced no match, in pipeline order (GATE also covers "none near")."""
-
-    PARTIAL = "partial"  # box touches the image border (paper §3.2)
-    RANGE = "range"  # no usable stereo range (missing, not positive, nearer than min_range_m)
-    NO_CANDIDATE = "no_candidate"  # no map landmark of its class in the search region
-    GATE = "gate"  # none near enough, or none inside the 3- and 4-dof chi-square gates
-    SIZE = "size"  # the near ones all fail the size gate
-    UNMAPPED = "unmapped"  # gated ones are no likelier than an unmapped look-alike
-    ASSIGNMENT = "assignment"  # joint assignment gave its eligible candidates to other detections
-    AMBIGUITY = "ambiguity"  # chosen / best other likelihood below ambiguity_ratio
-    REPROJECTION = "reprojection"  # stage-1 check (reprojection or fix) against the other matches failed
-
-
-# Reasons as int8 codes inside match_frame; -1 = still a match.
-_REASONS = list(RejectReason)
 _ROCK = int(LandmarkClass.ROCK)  # a plain int compares with int arrays far faster than the enum
-_CODE = {r: np.int8(k) for k, r in enumerate(_REASONS)}
-_NO_REASON = np.int8(-1)
 # Reason by the number of preselection stages a detection passed (each implies the one
 # before): class in the region, a candidate near, size, chi-square gates, unmapped test.
 _STAGE_REASON = np.array(
-    [_CODE[RejectReason.NO_CANDIDATE], _CODE[RejectReason.GATE], _CODE[RejectReason.SIZE], _CODE[RejectReason.GATE],
-     _CODE[RejectReason.UNMAPPED], _NO_REASON],
+    [CODE[RejectReason.NO_CANDIDATE], CODE[RejectReason.GATE], CODE[RejectReason.SIZE], CODE[RejectReason.GATE],
+     CODE[RejectReason.UNMAPPED], NO_REASON],
     dtype=np.int8,
 )
-
-
-@dataclass(frozen=True, eq=False)
-class DetectionOutcome:
-    """The fate of one detection. Scores refer to the chosen candidate, or for a detection
-    rejected at the gate to its best one; NaN where no candidate was scored."""
-
-    index: int  # position in Frame.detections
-    detection: Detection
-    landmark_id: int = -1  # matched map id, -1 when rejected
-    reason: RejectReason | None = None
-    n_candidates: int = 0  # map landmarks of its class in the search region
-    mahalanobis: float = math.nan  # position Mahalanobis distance of the candidate (eq. 5)
-    log_likelihood: float = math.nan  # log of its position density (eq. 5) [log 1/m^3]
-    likelihood_ratio: float = math.nan  # chosen / best other candidate, 4D (inf: no other)
-    reprojection_px: float = math.nan  # stage-1 reprojection residual
-    fix: PositionFix | None = None  # eq. 6-12, for a match
-
-    @property
-    def matched(self) -> bool:
-        return self.reason is None
-
-    @property
-    def likelihood(self) -> float:
-        return math.exp(self.log_likelihood)
-
-
-@dataclass(frozen=True, eq=False)
-class FrameMatchResult:
-    """All outcomes of one frame; ``fixes`` are the position fixes of the matches.
-
-    The outcomes are held as per-detection columns and each ``DetectionOutcome`` is built
-    once, when first asked for: ``fixes``, ``matched`` and ``reason_counts`` cost only what
-    they return, ``outcomes`` builds them all. The PnP ``pose_fix`` is likewise solved
-    only when first read (an estimator with map error states never reads it)."""
-
-    t_s: float
-    region: SearchRegion
-    n_region_landmarks: int  # map landmarks of any class in the search region
-    _columns: _OutcomeColumns = field(repr=False)
-    # solve_pose_pnp bound to the frame's matches, or None below min_pnp_landmarks
-    _pose_problem: Callable[[], PoseFix | None] | None = field(default=None, repr=False)
-    refined: bool = False  # the second pass, from the position refined by the first's fixes
-
-    @cached_property
-    def pose_fix(self) -> PoseFix | None:
-        """The PnP pose fix of the matches (``solve_pose_pnp``), solved on first access:
-        None below ``min_pnp_landmarks`` matches or when PnP gives none."""
-        return None if self._pose_problem is None else self._pose_problem()
-
-    @cached_property
-    def outcomes(self) -> tuple[DetectionOutcome, ...]:
-        return tuple(self._columns.outcomes(range(len(self._columns.codes))))
-
-    @property
-    def fixes(self) -> list[PositionFix]:
-        return list(self._columns.fixes)
-
-    @property
-    def matched(self) -> list[DetectionOutcome]:
-        return self._columns.outcomes(self._columns.matched)
-
-    def rows(self) -> list[MatchRow]:
-        """Every outcome as a ``MatchRow`` (from the columns, without building outcomes)."""
-        return self._columns.rows(self.t_s)
-
-    def reason_counts(self) -> dict[str, int]:
-        """Outcomes by reason: ``"matched"`` or a ``RejectReason`` value -> count, for the
-        reasons that occur."""
-        counts = np.bincount(self._columns.codes.astype(np.intp) + 1, minlength=len(_REASONS) + 1).tolist()
-        keys = ["matched"] + [r.value for r in _REASONS]
-        return {k: c for k, c in zip(keys, counts) if c}
-
-
-class _OutcomeColumns:
-    """A frame's outcomes as per-detection columns: the detections, map ids, reason codes
-    (int8, ``_NO_REASON`` for a match) and the scores (arrays in ``DetectionOutcome``'s
-    field order, from n_candidates on); the matched detections (ascending) and their
-    position fixes. ``outcomes`` builds each ``DetectionOutcome`` once."""
-
-    def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
-                 fixes: list[PositionFix]):
-        self.codes = codes
-        self.matched = matched
-        self.fixes = fixes
-        self._detections = detections
-        self._landmark_id = landmark_id
-        self._scores = scores
-        self._built: list[DetectionOutcome | None] = [None] * len(codes)
-
-    def outcomes(self, index) -> list[DetectionOutcome]:
-        """The outcomes of the detections ``index`` (an iterable of ints)."""
-        index = list(index)
-        todo = [i for i in index if self._built[i] is None]
-        if todo:
-            fix_of = dict(zip(self.matched, self.fixes))
-            built = map(
-                DetectionOutcome,
-                todo,
-                [self._detections[i] for i in todo],
-                self._landmark_id[todo].tolist(),
-                [None if k < 0 else _REASONS[k] for k in self.codes[todo].tolist()],
-                *(a[todo].tolist() for a in self._scores),
-                map(fix_of.get, todo),
-            )
-            for i, o in zip(todo, built):
-                self._built[i] = o
-        return [self._built[i] for i in index]
-
-
-    def rows(self, t_s: float) -> list[MatchRow]:
-        dets = self._detections
-        n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
-        return list(map(
-            MatchRow, repeat(t_s), range(len(dets)), [_LABELS[d.cls] for d in dets], [d.confidence for d in dets],
-            [d.range_m for d in dets], [_OUTCOMES[k + 1] for k in self.codes.tolist()], self._landmark_id.tolist(),
-            n_cand, maha, ratio, reproj, [d.true_id for d in dets],
-        ))
-
-
-# MatchRow labels: a class's, and an outcome's by reason code + 1 (0: matched).
-_LABELS = {c: c.label for c in LandmarkClass}
-_OUTCOMES = ["matched"] + [r.value for r in _REASONS]
 
 
 def _checked(a, shape: tuple[int, ...], name: str, covariance: bool = False) -> np.ndarray:
@@ -288,7 +144,7 @@ def refined_position(
     p_f = P_f @ eta
     if P_att is None:
         return p_f, P_f, None
-    M = np.sum(C_inv @ skew_rows(w_G), axis=0)
+    M = np.sum(C_inv @ skew_batch(w_G), axis=0)
     inner = M @ P_att @ M.T
     cross = (P_att @ M.T) @ P_f
     if P_att_pos is not None:
@@ -331,7 +187,7 @@ class Matcher:
         self._hsize = hsize
         self._size_xy = np.ascontiguousarray(np.asarray(landmarks_map.size_m, dtype=float)[:, :2])
         self._ids = np.asarray(landmarks_map.id, dtype=np.int64)
-        self._grid = _MapGrid(self._xy)
+        self._grid = MapGrid(self._xy)
         self._gate_d2 = chi_square_threshold(self.cfg.gate_probability, 3)
         self._gate_d2_4 = chi_square_threshold(self.cfg.gate_probability, 4)
         self._size_var_map = mm.size_sigma_rel**2
@@ -341,7 +197,7 @@ class Matcher:
         self._box_var_px2 = 2.0 * self.cfg.box_edge_sigma_px**2
         self._log_ambiguity = math.log(self.cfg.ambiguity_ratio)
         self._alt_d2 = self._gate_d2_4 + 2.0 * self._log_ambiguity
-        self._unmapped = _unmapped_prior(mm)
+        self._unmapped = UnmappedPrior(mm)
         # Pixel sigma of the box centre implied by the bearing cone (eq. 8), for PnP.
         self._sigma_px = self.camera.focal_px * math.tan(0.5 * self.stereo.bearing_cone_rad) / 3.0
 
@@ -420,7 +276,7 @@ class Matcher:
         fo = self._observe(frame, R_BtoG)
         prior = (p_BinG, P_pos)
         region = self.search_region(R_BtoG, p_BinG, P_pos, P_att)
-        rc = _RegionCandidates(region, self.region_candidates(region), self._xy, self._cls)
+        rc = RegionCandidates(region, self.region_candidates(region), self._xy, self._cls)
         dec = self._decide(fo, rc, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior)
         refined = False
         map_xy, prior_xy = self.cov_map[0, 0] + self.cov_map[1, 1], P_pos[0, 0] + P_pos[1, 1]
@@ -443,9 +299,9 @@ class Matcher:
         box, range_raw, size_raw, is_partial, cls = detection_arrays(dets)
         obs = stereo_observations(self.camera.box_centre_px(box), range_raw, self.camera, self.stereo)
         is_partial |= self.camera.touches_border(box)
-        reason = np.where(obs.valid, _NO_REASON, _CODE[RejectReason.RANGE])
-        reason = np.where(is_partial, _CODE[RejectReason.PARTIAL], reason)
-        live = reason == _NO_REASON
+        reason = np.where(obs.valid, NO_REASON, CODE[RejectReason.RANGE])
+        reason = np.where(is_partial, CODE[RejectReason.PARTIAL], reason)
+        live = reason == NO_REASON
         w_B = landmark_in_B(self.camera, obs.p_LinC_m)
         v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
         sigma_r, rel_range = obs.sigma_range_m, obs.sigma_range_m / obs.range_m
@@ -467,7 +323,7 @@ class Matcher:
             size_var=s_det**2 * (var_rel + self._size_var_map),
         )
 
-    def _decide(self, fo: _FrameObs, rc: _RegionCandidates, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior) -> _Decision:
+    def _decide(self, fo: _FrameObs, rc: RegionCandidates, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior) -> _Decision:
         """One matching pass over the region candidates from the position estimate
         (p_BinG, P_pos): preselection, likelihoods, assignment, ambiguity and the stage-1
         check, which always fuses against ``prior`` (the caller's estimate)."""
@@ -478,11 +334,11 @@ class Matcher:
         S = state_cov_at_landmark(w_G, P_pos, P_att, P_att_pos) + fo.cov_meas_G + self.cov_map
         p_CinG = p_BinG + R_BtoG @ self.camera.p_CinB_m
         pairs = self._score_pairs(fo, rc, p_CinG, p_BinG + w_G, S, reason)
-        chosen = self._assign(pairs, n)
-        ratio = self._ambiguity(pairs, chosen, reason)
+        chosen = assign(pairs, n, self.cfg.joint_assignment)
+        ratio = ambiguity(pairs, chosen, reason, self._log_ambiguity)
 
         # Stage-1 consistency of the surviving matches against the frame's other fixes.
-        acc = (reason == _NO_REASON).nonzero()[0]
+        acc = (reason == NO_REASON).nonzero()[0]
         points = self._pos.take(pairs.row[chosen[acc]], axis=0)
         w_acc = w_G.take(acc, axis=0)
         fix_p = points - w_acc  # eq. 6
@@ -491,10 +347,7 @@ class Matcher:
         ok = np.zeros(len(acc), dtype=bool)
         if len(acc):
             # The attitude error moves a landmark's reprojection and its fix by [w]_x dtheta.
-            att = np.zeros((len(acc), 3, 3))
-            if P_att is not None:
-                Wx = skew_rows(w_acc)
-                att = Wx @ P_att @ Wx.transpose(0, 2, 1)
+            att = np.zeros((len(acc), 3, 3)) if P_att is None else lever_arm_cov(w_acc, P_att)[0]
             cov_points = self.cov_map + att
             ok, reproj[acc] = frame_consistency(
                 self.camera,
@@ -509,7 +362,7 @@ class Matcher:
                 self.cfg.reprojection_gate_px,
                 self.cfg.gate_probability,
             )
-            reason[acc[~ok]] = _CODE[RejectReason.REPROJECTION]
+            reason[acc[~ok]] = CODE[RejectReason.REPROJECTION]
         # Scores of the chosen candidate, or of the best one where none was chosen (NaN
         # without a size-gated candidate).
         d2 = np.where(chosen >= 0, pairs.d2[chosen] if len(pairs.d2) else np.nan, pairs.best_d2)
@@ -521,7 +374,7 @@ class Matcher:
         )
 
     def _result(
-        self, frame: Frame, fo: _FrameObs, rc: _RegionCandidates, dec: _Decision, R_BtoG, p_BinG, refined: bool
+        self, frame: Frame, fo: _FrameObs, rc: RegionCandidates, dec: _Decision, R_BtoG, p_BinG, refined: bool
     ) -> FrameMatchResult:
         """Outcomes, position fixes (eq. 6-12) and the PnP problem of the pose fix (solved
         on first read of ``pose_fix``)."""
@@ -552,7 +405,7 @@ class Matcher:
         landmark_id = np.full(n, -1, dtype=np.int64)
         landmark_id[keep] = self._ids[rows_k]
         scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
-        columns = _OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), fixes)
+        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), fixes)
         return FrameMatchResult(
             t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns,
             _pose_problem=pose_problem, refined=refined,
@@ -574,7 +427,7 @@ class Matcher:
         var_rel = self._size_var_rel[cls] + self._box_var_px2 / np.maximum(width_px, 1.0) ** 2 + rel_range**2
         return s_det, var_rel
 
-    def _score_pairs(self, fo: _FrameObs, rc: _RegionCandidates, p_CinG, p_pred, S, reason) -> _Pairs:
+    def _score_pairs(self, fo: _FrameObs, rc: RegionCandidates, p_CinG, p_pred, S, reason) -> Pairs:
         """The (detection, candidate) pairs of the frame that pass class and size gates,
         scored at once; a pair is eligible ("gated") inside both chi-square gates and, with
         the unmapped test, when likelier than an unmapped look-alike. Sets NO_CANDIDATE /
@@ -629,7 +482,11 @@ class Matcher:
         n_inside = np.bincount(det[gated], minlength=n)
         if c.unmapped_test:
             g = gated.nonzero()[0]
-            gated[g[self._unmapped_likelier(fo, det[g], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0))]] = False
+            dg = det[g]
+            unmapped = self._unmapped.likelier(
+                fo.cls[dg], fo.s_det[dg], fo.var_rel[dg], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), self._log_ambiguity
+            )
+            gated[g[unmapped]] = False
         n_gated = np.bincount(det[gated], minlength=n)
         # Each stage passed implies the ones before it; the first one failed names the reason.
         n_class = np.where(fo.live, rc.counts[fo.cls], 0)
@@ -639,130 +496,11 @@ class Matcher:
         best_d2 = np.full(n, np.nan)
         if len(has):
             best_d2[has] = np.minimum.reduceat(d2, start)
-        return _Pairs(
+        return Pairs(
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
             logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
         )
 
-    def _assign(self, pairs: _Pairs, n: int) -> np.ndarray:
-        """Chosen pair per detection (n,), -1 for none, among the gated pairs: the 4D most
-        likely each, or, with joint_assignment, the most detections assigned with no map
-        row used twice and, among those assignments, the least total 4D -log L (which is
-        the 4D most likely each when no two detections share a gated map row)."""
-        chosen = np.full(n, -1, dtype=np.intp)
-        g = pairs.gated.nonzero()[0]
-        if not len(g):
-            return chosen
-        det_g, row_g = pairs.det[g], pairs.row[g]
-        by_row = row_g.argsort(kind="stable")
-        rows_sorted = row_g[by_row]
-        new_row = _run_starts(rows_sorted)
-        if not self.cfg.joint_assignment or new_row.all():
-            g = g[np.lexsort((pairs.d2_4[g], det_g))]
-            det_g = pairs.det[g]
-            first = _run_starts(det_g)
-            chosen[det_g[first]] = g[first]
-            return chosen
-        # np.unique(..., return_inverse=True) of det_g (ascending) and row_g by hand from the
-        # sorted runs: 2 x 10 us -> 2 x 2 us per frame.
-        new_det = _run_starts(det_g)
-        dets, r = det_g[new_det], new_det.cumsum() - 1
-        rows, cidx = rows_sorted[new_row], np.empty(len(g), dtype=np.intp)
-        cidx[by_row] = new_row.cumsum() - 1
-        m, k = len(dets), len(rows)
-        cost = np.full((m, k + m), np.inf)
-        cost[np.arange(m), k + np.arange(m)] = _UNASSIGNED_COST
-        cost[r, cidx] = 0.5 * pairs.d2_4[g]
-        pair_of = np.full((m, k), -1, dtype=np.intp)
-        pair_of[r, cidx] = g
-        rr, cc = linear_sum_assignment(cost)
-        hit = cc < k
-        chosen[dets[rr[hit]]] = pair_of[rr[hit], cc[hit]]
-        return chosen
-
-    def _ambiguity(self, pairs: _Pairs, chosen: np.ndarray, reason: np.ndarray) -> np.ndarray:
-        """Likelihood ratio of each chosen pair to the detection's best other size-gated
-        candidate (4D); sets ASSIGNMENT / AMBIGUITY in ``reason``. Returns the ratios (n,)."""
-        n = len(chosen)
-        ratio = np.full(n, np.nan)
-        reason[(reason == _NO_REASON) & (chosen < 0)] = _CODE[RejectReason.ASSIGNMENT]
-        has = (chosen >= 0).nonzero()[0]
-        if not len(has):
-            return ratio
-        others = pairs.d2_4.copy()
-        others[chosen[has]] = np.inf
-        alt = np.minimum.reduceat(others, pairs.start)  # per detection with pairs
-        alt = alt[pairs.has.searchsorted(has)]
-        log_ratio = 0.5 * (alt - pairs.d2_4[chosen[has]])
-        ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
-        reason[has[log_ratio < self._log_ambiguity]] = _CODE[RejectReason.AMBIGUITY]
-        return ratio
-
-    def _unmapped_likelier(
-        self, fo: _FrameObs, det: np.ndarray, d2_4: np.ndarray, z2: np.ndarray, z3: np.ndarray, L: np.ndarray
-    ) -> np.ndarray:
-        """True where the unmapped hypothesis (beyond the paper) wins for pairs of detections
-        ``det``: the detection may show a landmark too small for the map. A candidate must
-        be ``ambiguity_ratio`` times likelier: its Gaussian density in (x, y, size)
-        [1/(m^2 m)] (the 4D covariance's marginal; the height is left to the gates) against
-        the density of unmapped landmarks of the class at the detected size
-        (``_unmapped_size_density``).
-
-        From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size], their 4D distances
-        ``d2_4 = |z|^2`` and the last two components z2, z3 of ``z = L^-1 r``: with
-        ``c = L^-1 e_z``, the marginal's quadratic form is ``|z|^2 - (c . z)^2 / |c|^2``
-        and its determinant ``det(L L^T) |c|^2``."""
-        l22, l32, l33 = L[:, 2, 2], L[:, 3, 2], L[:, 3, 3]
-        c2, c3 = 1.0 / l22, -l32 / (l22 * l33)
-        cc, cz = c2 * c2 + c3 * c3, c2 * z2 + c3 * z3
-        quad = d2_4 - cz * cz / cc
-        log_det = 2.0 * np.log(L[:, 0, 0] * L[:, 1, 1] * l22 * l33) + np.log(cc)
-        log_match = -0.5 * (3.0 * math.log(2.0 * math.pi) + log_det + quad)
-        with np.errstate(divide="ignore"):
-            log_unmapped = np.log(self._unmapped_size_density(fo.cls[det], fo.s_det[det], fo.var_rel[det]))
-        return log_match < log_unmapped + self._log_ambiguity
-
-    def _unmapped_size_density(self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray) -> np.ndarray:
-        """Density [1/(m^2 m)] of unmapped landmarks of each class seen with size s_det:
-        the differential size-frequency law below the map's size limit, convolved with the
-        detected size's relative sigma (trapezoid rule on the tabulated sizes)."""
-        D, w_n = self._unmapped[0][cls], self._unmapped[1][cls]
-        sd = np.sqrt(var_rel)[:, None] * D
-        z = (s_det[:, None] - D) / sd
-        return np.sum(w_n * np.exp(-0.5 * z * z) / (math.sqrt(2.0 * math.pi) * sd), axis=1)
-
-
-def _unmapped_prior(mm: MapModelConfig, n_grid: int = 33) -> tuple[np.ndarray, np.ndarray]:
-    """Per class value (rows), sizes D (K,) and quadrature weight x differential density
-    n(D) (K,) [1/m^2] of the landmarks too small for the orbital map, from the map model's
-    size-frequency laws: craters N(>=D) = c D^-k on [min_diameter, map limit) split by the
-    rimmed fraction, rocks N(>=s) = rho (s / s_min)^-k on [min_size, map limit). A class
-    without such landmarks has zero weights (and D = 1 m)."""
-    cd, f = mm.crater_density_coeff_per_m2, mm.rimmed_fraction
-    laws = {
-        int(LandmarkClass.CRATER_RIMMED): (mm.crater_min_diameter_m, mm.min_crater_diameter_m, cd * f, mm.crater_slope_index),
-        int(LandmarkClass.CRATER_FLAT): (mm.crater_min_diameter_m, mm.min_crater_diameter_m, cd * (1.0 - f), mm.crater_slope_index),
-        int(LandmarkClass.ROCK): (mm.rock_min_size_m, mm.min_rock_size_m,
-                                  mm.rock_density_per_m2 * mm.rock_min_size_m**mm.rock_slope_index, mm.rock_slope_index),
-    }
-    D_all, w_all = np.ones((len(LandmarkClass), n_grid)), np.zeros((len(LandmarkClass), n_grid))
-    for c, (lo, hi, coeff, k) in laws.items():
-        if hi <= lo or coeff <= 0:
-            continue
-        # Trapezoid rule in ln D (exact to O(du^2) for a power law): dD = D du.
-        D = np.geomspace(lo, hi, n_grid)
-        w = np.full(n_grid, math.log(hi / lo) / (n_grid - 1))
-        w[[0, -1]] *= 0.5
-        D_all[c], w_all[c] = D, w * D * coeff * k * D ** (-k - 1.0)
-    return D_all, w_all
-
-
-def _run_starts(a: np.ndarray) -> np.ndarray:
-    """True where a sorted array (m >= 1,) starts a run of equal values."""
-    start = np.empty(len(a), dtype=bool)
-    start[0] = True
-    np.not_equal(a[1:], a[:-1], out=start[1:])
-    return start
 
 
 def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
@@ -777,23 +515,13 @@ def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
     return z
 
 
-# The map grid: cell side [m], at most this many cells (coarser for a huge sparse map), and
-# the margin a box is grown by before its cells are read [m].
-_GRID_CELL_M = 10.0
-_GRID_MAX_CELLS = 1 << 22
-_GRID_PAD_M = 1e-3
-# Region candidates x detections up to this many are paired by a dense distance matrix
-# (a few MB), beyond by a k-d tree over the region's rows of the class.
-_DENSE_PAIRS = 1 << 17
-
-
 @dataclass(frozen=True, eq=False)
 class _FrameObs:
     """A frame's detections as the matcher sees them, independent of the position estimate."""
 
     dets: tuple[Detection, ...]
     obs: StereoObservations
-    reason: np.ndarray  # (n,) int8: PARTIAL / RANGE codes, else _NO_REASON
+    reason: np.ndarray  # (n,) int8: PARTIAL / RANGE codes, else NO_REASON
     live: np.ndarray  # (n,) bool: neither partial nor without range
     w_B: np.ndarray  # (n, 3) body -> landmark in B (eq. 6, 12)
     w_G: np.ndarray  # (n, 3) the same in G with the estimated attitude
@@ -811,9 +539,9 @@ class _FrameObs:
 class _Decision:
     """One matching pass over a frame."""
 
-    pairs: _Pairs
+    pairs: Pairs
     chosen: np.ndarray  # (n,) chosen pair per detection, -1 for none
-    reason: np.ndarray  # (n,) int8 reason codes, _NO_REASON for a match
+    reason: np.ndarray  # (n,) int8 reason codes, NO_REASON for a match
     d2: np.ndarray  # (n,) position Mahalanobis^2 of the chosen (or best) candidate
     log_lik: np.ndarray  # (n,) its position log-likelihood (eq. 5)
     ratio: np.ndarray  # (n,) likelihood ratio to the best alternative
@@ -821,90 +549,3 @@ class _Decision:
     fix_idx: np.ndarray  # (k,) detections matched after the stage-1 check
     fix_p: np.ndarray  # (k, 3) their position fixes (eq. 6)
     fix_cov: np.ndarray  # (k, 3, 3) and covariances (eq. 6-9)
-
-
-class _MapGrid:
-    """The map's x, y bucketed in square cells, for the rows near a box: per cell
-    (row-major) its map rows, in map order."""
-
-    def __init__(self, xy: np.ndarray):
-        self.lo = xy.min(axis=0)
-        extent = xy.max(axis=0) - self.lo
-        self.cell = _GRID_CELL_M
-        while np.prod(extent // self.cell + 1) > _GRID_MAX_CELLS:  # a huge sparse map
-            self.cell *= 2.0
-        self.nx, self.ny = ((extent // self.cell).astype(int) + 1).tolist()
-        cell = ((xy[:, 1] - self.lo[1]) // self.cell).astype(np.intp) * self.nx
-        cell += ((xy[:, 0] - self.lo[0]) // self.cell).astype(np.intp)
-        self.rows = cell.argsort(kind="stable")
-        self.start = np.zeros(self.nx * self.ny + 1, dtype=np.intp)
-        np.cumsum(np.bincount(cell, minlength=self.nx * self.ny), out=self.start[1:])
-
-    def rows_in(self, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-        """Map rows in the cells that meet the box [lo, hi] (grown by _GRID_PAD_M): all the
-        rows inside it, and more."""
-        (i0, j0), (i1, j1) = ((np.array([lo, hi]) - self.lo + [[-_GRID_PAD_M], [_GRID_PAD_M]]) // self.cell).tolist()
-        i0, j0, i1, j1 = max(int(i0), 0), max(int(j0), 0), min(int(i1), self.nx - 1), min(int(j1), self.ny - 1)
-        if i0 > i1 or j0 > j1:
-            return np.zeros(0, dtype=np.intp)
-        start = self.start
-        return np.concatenate(
-            [self.rows[start[j * self.nx + i0]:start[j * self.nx + i1 + 1]] for j in range(j0, j1 + 1)]
-        )
-
-
-class _RegionCandidates:
-    """The frame's search region, the map rows inside it, and per class those rows with
-    their x, y (shared by both passes)."""
-
-    def __init__(self, region: SearchRegion, rows: np.ndarray, xy: np.ndarray, cls: np.ndarray):
-        self.region = region
-        self.rows = rows
-        cls_rows = cls[rows]
-        self.counts = np.bincount(cls_rows, minlength=len(LandmarkClass))  # rows per class value
-        # Rows grouped by class (stable: in region order within a class), as slices.
-        by_class = rows[cls_rows.argsort(kind="stable")]
-        x, y = xy.take(by_class, axis=0).T
-        ends = self.counts.cumsum().tolist()
-        self.by_cls = {}
-        self._xy = {}
-        for k, (lo, hi) in enumerate(zip([0] + ends[:-1], ends)):
-            if hi > lo:
-                self.by_cls[k] = by_class[lo:hi]
-                self._xy[k] = (x[lo:hi], y[lo:hi])
-        self._trees: dict[int, cKDTree] = {}
-
-    def near(self, k: int, x: np.ndarray, y: np.ndarray, radius2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pairs (i, j) of points (x_i, y_i) and the rows of class k (j: position in
-        ``by_cls[k]``) with ``|p_i - xy_j|^2 <= radius2_i``, ordered by i, then j: by a
-        dense distance matrix, or a k-d tree (built once) for more than ``_DENSE_PAIRS``
-        combinations."""
-        xk, yk = self._xy[k]
-        if len(x) * len(xk) <= _DENSE_PAIRS:
-            d2 = np.subtract.outer(x, xk)
-            d2 *= d2
-            dy = np.subtract.outer(y, yk)
-            dy *= dy
-            d2 += dy
-            # Flat indices split by divmod replace np.nonzero of the 2-D mask (~10 us -> ~4 us).
-            return np.divmod(np.flatnonzero(d2 <= radius2[:, None]), len(xk))
-        if k not in self._trees:
-            self._trees[k] = cKDTree(np.column_stack([xk, yk]))
-        lists = self._trees[k].query_ball_point(np.column_stack([x, y]), np.sqrt(radius2))
-        return np.arange(len(x)).repeat([len(v) for v in lists]), np.concatenate(lists).astype(np.intp)
-
-
-@dataclass(frozen=True, eq=False)
-class _Pairs:
-    """Scored (detection, map row) pairs of one frame, after the class and size gates."""
-
-    det: np.ndarray  # (m,) detection index, ascending
-    row: np.ndarray  # (m,) map row
-    d2: np.ndarray  # (m,) position Mahalanobis^2 (3 dof)
-    d2_4: np.ndarray  # (m,) position + size Mahalanobis^2 (4 dof)
-    gated: np.ndarray  # (m,) eligible: inside both chi-square gates, likelier than unmapped
-    n_class: np.ndarray  # (n,) candidates of the detection's class in the region
-    best_d2: np.ndarray  # (n,) smallest d2 per detection, NaN without pairs
-    has: np.ndarray  # detections that have pairs (ascending)
-    start: np.ndarray  # first pair of each of them
-    logdet_S: np.ndarray  # log det S of each of them

@@ -35,6 +35,7 @@ from operator import attrgetter
 import numpy as np
 
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.geometry import skew_batch
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, PositionFix
 
@@ -160,31 +161,35 @@ def position_fixes(
 def state_cov_at_landmark(
     w_G: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray | None = None, P_att_pos: np.ndarray | None = None
 ) -> np.ndarray:
-    """Covariance of the landmark position predicted from the state (n, 3, 3).
-
-    ``p_L = p_BinG + R_BtoG w_B``; with the attitude error a rotation vector about the axes
-    of G (``R = Exp(dtheta) R_hat``), ``dp_L = dp - [w_G]_x dtheta``. ``P_att`` (3x3, rad^2)
-    and the cross-covariance ``P_att_pos = E[dtheta dp^T]`` (3x3) are optional.
+    """Covariance of the landmark position predicted from the state (n, 3, 3): ``P_pos``
+    plus the attitude error's share through the lever arms (``lever_arm_cov``). ``P_att``
+    (3x3, rad^2) and the cross-covariance ``P_att_pos = E[dtheta dp^T]`` (3x3) are optional.
     """
     if P_att is None:
         return np.repeat(np.asarray(P_pos, dtype=float)[None], len(w_G), axis=0)
-    Wx = skew_rows(w_G)
-    out = Wx @ P_att @ Wx.transpose(0, 2, 1) + P_pos
-    if P_att_pos is not None:
-        cross = -Wx @ P_att_pos  # E[(-[w] dtheta) dp^T]
+    att, cross = lever_arm_cov(w_G, P_att, P_att_pos)
+    out = att + P_pos
+    if cross is not None:
         out += cross + cross.transpose(0, 2, 1)
     return out
 
 
-def skew_rows(w: np.ndarray) -> np.ndarray:
-    """Cross-product matrices of the rows of w (n, 3) -> (n, 3, 3)."""
-    S = np.zeros((len(w), 9))
-    S[:, _SKEW_AT] = w.take(_SKEW_OF, axis=1) * _SKEW_SIGN
-    return S.reshape(-1, 3, 3)
+def lever_arm_cov(
+    w_G: np.ndarray, P_att: np.ndarray, P_att_pos: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """What the attitude error adds to the covariance of points ``p_BinG + R_BtoG w_B`` at
+    lever arms ``w_G = R_BtoG w_B`` (n, 3) in G, the one model of it that the matcher and
+    both estimators share.
+
+    With the attitude error a rotation vector about the axes of G (``R = Exp(dtheta)
+    R_hat``), ``d(p + R w_B) = dp - [w_G]_x dtheta``: the attitude term
+    ``[w_G]_x P_att [w_G]_x^T`` (n, 3, 3) and, given ``P_att_pos = E[dtheta dp^T]``, the
+    cross term ``E[(-[w_G]_x dtheta) dp^T] = -[w_G]_x P_att_pos`` (n, 3, 3), else None;
+    the covariance is ``P_pos + attitude + cross + cross^T``.
+    """
+    Wx = skew_batch(w_G)
+    att = Wx @ P_att @ Wx.transpose(0, 2, 1)
+    return att, (None if P_att_pos is None else -Wx @ P_att_pos)
 
 
 _I3 = np.eye(3)
-# [w]_x, flattened: entries 1, 2, 3, 5, 6, 7 are -w2, w1, w2, -w0, -w1, w0.
-_SKEW_AT = np.array([1, 2, 3, 5, 6, 7])
-_SKEW_OF = np.array([2, 1, 2, 0, 1, 0])
-_SKEW_SIGN = np.array([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0])

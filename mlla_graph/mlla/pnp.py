@@ -27,8 +27,8 @@ import cv2
 import numpy as np
 
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.geometry import skew_batch
 from mlla_graph.mlla.consistency import chi_square_threshold
-from mlla_graph.mlla.measurement import skew_rows
 
 _MAX_ITERATIONS = 20
 _STEP_TOL = 1e-9  # converged when the step norm (rad, m) is below this,
@@ -75,7 +75,7 @@ def _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px):
     r = camera.focal_px * xy_z + (camera.cx_px, camera.cy_px) - uv_px
     A = (camera.focal_px * inv_z)[:, None, None] * (R_GtoC[:2] - xy_z[:, :, None] * R_GtoC[2])
     J = np.empty((len(d), 2, 6))
-    np.matmul(A, skew_rows(d), out=J[:, :, :3])
+    np.matmul(A, skew_batch(d), out=J[:, :, :3])
     np.negative(A, out=J[:, :, 3:])
     C = A @ cov_points @ A.transpose(0, 2, 1)  # + sigma_px^2 I: positive definite
     l00 = np.sqrt(C[:, 0, 0] + sigma_px**2)

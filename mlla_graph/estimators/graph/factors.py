@@ -40,7 +40,8 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from mlla_graph.geometry import skew, skew_batch
+from mlla_graph.geometry import skew
+from mlla_graph.mlla.measurement import lever_arm_cov
 
 # ---------------------------------------------------------------- noise models
 
@@ -356,8 +357,8 @@ def fix_innovation_covs(
     cov_fix: np.ndarray, w_G: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray, P_att_pos: np.ndarray
 ) -> np.ndarray:
     """Covariances (m, 3, 3) of ``p_fix - p_hat`` for fixes with levers ``w_G`` (m, 3) in G:
-    each fix's own covariance plus the state's at its landmark, ``dp - [w]x dtheta``."""
-    Wx = skew_batch(w_G)
-    cross = -Wx @ P_att_pos
-    S = cov_fix + P_pos + Wx @ P_att @ Wx.transpose(0, 2, 1) + cross + cross.transpose(0, 2, 1)
+    each fix's own covariance plus the state's at its landmark, ``dp - [w]x dtheta``
+    (``mlla.measurement.lever_arm_cov``)."""
+    att, cross = lever_arm_cov(w_G, P_att, P_att_pos)
+    S = cov_fix + P_pos + att + cross + cross.transpose(0, 2, 1)
     return 0.5 * (S + S.transpose(0, 2, 1))

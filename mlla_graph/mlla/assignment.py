@@ -1,0 +1,100 @@
+"""The choice among a frame's gated (detection, map row) pairs (step 4 of ``matcher``,
+beyond the paper): the joint assignment of the frame's detections (linear_sum_assignment
+over the 4D -log L with a dummy column per detection: as many detections as possible get
+an eligible candidate, none shares one) and the ambiguity test against the detection's
+best other size-gated candidate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from mlla_graph.mlla.outcomes import CODE, NO_REASON, RejectReason
+
+# Cost of leaving a detection unassigned in the joint assignment, far above any gated
+# -log L, so that an assignment only leaves a detection out when another needs its landmark.
+_UNASSIGNED_COST = 1e6
+
+
+@dataclass(frozen=True, eq=False)
+class Pairs:
+    """Scored (detection, map row) pairs of one frame, after the class and size gates."""
+
+    det: np.ndarray  # (m,) detection index, ascending
+    row: np.ndarray  # (m,) map row
+    d2: np.ndarray  # (m,) position Mahalanobis^2 (3 dof)
+    d2_4: np.ndarray  # (m,) position + size Mahalanobis^2 (4 dof)
+    gated: np.ndarray  # (m,) eligible: inside both chi-square gates, likelier than unmapped
+    n_class: np.ndarray  # (n,) candidates of the detection's class in the region
+    best_d2: np.ndarray  # (n,) smallest d2 per detection, NaN without pairs
+    has: np.ndarray  # detections that have pairs (ascending)
+    start: np.ndarray  # first pair of each of them
+    logdet_S: np.ndarray  # log det S of each of them
+
+
+def assign(pairs: Pairs, n: int, joint: bool) -> np.ndarray:
+    """Chosen pair per detection (n,), -1 for none, among the gated pairs: the 4D most
+    likely each, or, with ``joint`` (``joint_assignment``), the most detections assigned with no map
+    row used twice and, among those assignments, the least total 4D -log L (which is
+    the 4D most likely each when no two detections share a gated map row)."""
+    chosen = np.full(n, -1, dtype=np.intp)
+    g = pairs.gated.nonzero()[0]
+    if not len(g):
+        return chosen
+    det_g, row_g = pairs.det[g], pairs.row[g]
+    by_row = row_g.argsort(kind="stable")
+    rows_sorted = row_g[by_row]
+    new_row = _run_starts(rows_sorted)
+    if not joint or new_row.all():
+        g = g[np.lexsort((pairs.d2_4[g], det_g))]
+        det_g = pairs.det[g]
+        first = _run_starts(det_g)
+        chosen[det_g[first]] = g[first]
+        return chosen
+    # np.unique(..., return_inverse=True) of det_g (ascending) and row_g by hand from the
+    # sorted runs: 2 x 10 us -> 2 x 2 us per frame.
+    new_det = _run_starts(det_g)
+    dets, r = det_g[new_det], new_det.cumsum() - 1
+    rows, cidx = rows_sorted[new_row], np.empty(len(g), dtype=np.intp)
+    cidx[by_row] = new_row.cumsum() - 1
+    m, k = len(dets), len(rows)
+    cost = np.full((m, k + m), np.inf)
+    cost[np.arange(m), k + np.arange(m)] = _UNASSIGNED_COST
+    cost[r, cidx] = 0.5 * pairs.d2_4[g]
+    pair_of = np.full((m, k), -1, dtype=np.intp)
+    pair_of[r, cidx] = g
+    rr, cc = linear_sum_assignment(cost)
+    hit = cc < k
+    chosen[dets[rr[hit]]] = pair_of[rr[hit], cc[hit]]
+    return chosen
+
+
+def ambiguity(pairs: Pairs, chosen: np.ndarray, reason: np.ndarray, log_ambiguity: float) -> np.ndarray:
+    """Likelihood ratio of each chosen pair to the detection's best other size-gated
+    candidate (4D); sets ASSIGNMENT / AMBIGUITY (log ratio below ``log_ambiguity``) in
+    ``reason``. Returns the ratios (n,)."""
+    n = len(chosen)
+    ratio = np.full(n, np.nan)
+    reason[(reason == NO_REASON) & (chosen < 0)] = CODE[RejectReason.ASSIGNMENT]
+    has = (chosen >= 0).nonzero()[0]
+    if not len(has):
+        return ratio
+    others = pairs.d2_4.copy()
+    others[chosen[has]] = np.inf
+    alt = np.minimum.reduceat(others, pairs.start)  # per detection with pairs
+    alt = alt[pairs.has.searchsorted(has)]
+    log_ratio = 0.5 * (alt - pairs.d2_4[chosen[has]])
+    ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
+    reason[has[log_ratio < log_ambiguity]] = CODE[RejectReason.AMBIGUITY]
+    return ratio
+
+
+def _run_starts(a: np.ndarray) -> np.ndarray:
+    """True where a sorted array (m >= 1,) starts a run of equal values."""
+    start = np.empty(len(a), dtype=bool)
+    start[0] = True
+    np.not_equal(a[1:], a[:-1], out=start[1:])
+    return start

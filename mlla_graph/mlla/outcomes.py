@@ -1,0 +1,161 @@
+"""What the matcher returns for a frame: per detection its ``DetectionOutcome`` (matched
+with a landmark id and position fix, or rejected with a ``RejectReason``), held in a
+``FrameMatchResult`` as per-detection columns and built when first asked for.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import Enum
+from functools import cached_property
+from itertools import repeat
+
+import numpy as np
+
+from mlla_graph.mlla.pnp import PoseFix
+from mlla_graph.mlla.search_region import SearchRegion
+from mlla_graph.types import Detection, LandmarkClass, MatchRow, PositionFix
+
+
+class RejectReason(str, Enum):
+    """Why a detection produced no match, in pipeline order (GATE also covers "none near")."""
+
+    PARTIAL = "partial"  # box touches the image border (paper §3.2)
+    RANGE = "range"  # no usable stereo range (missing, not positive, nearer than min_range_m)
+    NO_CANDIDATE = "no_candidate"  # no map landmark of its class in the search region
+    GATE = "gate"  # none near enough, or none inside the 3- and 4-dof chi-square gates
+    SIZE = "size"  # the near ones all fail the size gate
+    UNMAPPED = "unmapped"  # gated ones are no likelier than an unmapped look-alike
+    ASSIGNMENT = "assignment"  # joint assignment gave its eligible candidates to other detections
+    AMBIGUITY = "ambiguity"  # chosen / best other likelihood below ambiguity_ratio
+    REPROJECTION = "reprojection"  # stage-1 check (reprojection or fix) against the other matches failed
+
+
+# Reasons as int8 codes inside match_frame; NO_REASON (-1) = still a match.
+REASONS = list(RejectReason)
+CODE = {r: np.int8(k) for k, r in enumerate(REASONS)}
+NO_REASON = np.int8(-1)
+
+
+@dataclass(frozen=True, eq=False)
+class DetectionOutcome:
+    """The fate of one detection. Scores refer to the chosen candidate, or for a detection
+    rejected at the gate to its best one; NaN where no candidate was scored."""
+
+    index: int  # position in Frame.detections
+    detection: Detection
+    landmark_id: int = -1  # matched map id, -1 when rejected
+    reason: RejectReason | None = None
+    n_candidates: int = 0  # map landmarks of its class in the search region
+    mahalanobis: float = math.nan  # position Mahalanobis distance of the candidate (eq. 5)
+    log_likelihood: float = math.nan  # log of its position density (eq. 5) [log 1/m^3]
+    likelihood_ratio: float = math.nan  # chosen / best other candidate, 4D (inf: no other)
+    reprojection_px: float = math.nan  # stage-1 reprojection residual
+    fix: PositionFix | None = None  # eq. 6-12, for a match
+
+    @property
+    def matched(self) -> bool:
+        return self.reason is None
+
+    @property
+    def likelihood(self) -> float:
+        return math.exp(self.log_likelihood)
+
+
+@dataclass(frozen=True, eq=False)
+class FrameMatchResult:
+    """All outcomes of one frame; ``fixes`` are the position fixes of the matches.
+
+    The outcomes are held as per-detection columns and each ``DetectionOutcome`` is built
+    once, when first asked for: ``fixes``, ``matched`` and ``reason_counts`` cost only what
+    they return, ``outcomes`` builds them all. The PnP ``pose_fix`` is likewise solved
+    only when first read (an estimator with map error states never reads it)."""
+
+    t_s: float
+    region: SearchRegion
+    n_region_landmarks: int  # map landmarks of any class in the search region
+    _columns: OutcomeColumns = field(repr=False)
+    # solve_pose_pnp bound to the frame's matches, or None below min_pnp_landmarks
+    _pose_problem: Callable[[], PoseFix | None] | None = field(default=None, repr=False)
+    refined: bool = False  # the second pass, from the position refined by the first's fixes
+
+    @cached_property
+    def pose_fix(self) -> PoseFix | None:
+        """The PnP pose fix of the matches (``solve_pose_pnp``), solved on first access:
+        None below ``min_pnp_landmarks`` matches or when PnP gives none."""
+        return None if self._pose_problem is None else self._pose_problem()
+
+    @cached_property
+    def outcomes(self) -> tuple[DetectionOutcome, ...]:
+        return tuple(self._columns.outcomes(range(len(self._columns.codes))))
+
+    @property
+    def fixes(self) -> list[PositionFix]:
+        return list(self._columns.fixes)
+
+    @property
+    def matched(self) -> list[DetectionOutcome]:
+        return self._columns.outcomes(self._columns.matched)
+
+    def rows(self) -> list[MatchRow]:
+        """Every outcome as a ``MatchRow`` (from the columns, without building outcomes)."""
+        return self._columns.rows(self.t_s)
+
+    def reason_counts(self) -> dict[str, int]:
+        """Outcomes by reason: ``"matched"`` or a ``RejectReason`` value -> count, for the
+        reasons that occur."""
+        counts = np.bincount(self._columns.codes.astype(np.intp) + 1, minlength=len(REASONS) + 1).tolist()
+        keys = ["matched"] + [r.value for r in REASONS]
+        return {k: c for k, c in zip(keys, counts) if c}
+
+
+class OutcomeColumns:
+    """A frame's outcomes as per-detection columns: the detections, map ids, reason codes
+    (int8, ``NO_REASON`` for a match) and the scores (arrays in ``DetectionOutcome``'s
+    field order, from n_candidates on); the matched detections (ascending) and their
+    position fixes. ``outcomes`` builds each ``DetectionOutcome`` once."""
+
+    def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
+                 fixes: list[PositionFix]):
+        self.codes = codes
+        self.matched = matched
+        self.fixes = fixes
+        self._detections = detections
+        self._landmark_id = landmark_id
+        self._scores = scores
+        self._built: list[DetectionOutcome | None] = [None] * len(codes)
+
+    def outcomes(self, index) -> list[DetectionOutcome]:
+        """The outcomes of the detections ``index`` (an iterable of ints)."""
+        index = list(index)
+        todo = [i for i in index if self._built[i] is None]
+        if todo:
+            fix_of = dict(zip(self.matched, self.fixes))
+            built = map(
+                DetectionOutcome,
+                todo,
+                [self._detections[i] for i in todo],
+                self._landmark_id[todo].tolist(),
+                [None if k < 0 else REASONS[k] for k in self.codes[todo].tolist()],
+                *(a[todo].tolist() for a in self._scores),
+                map(fix_of.get, todo),
+            )
+            for i, o in zip(todo, built):
+                self._built[i] = o
+        return [self._built[i] for i in index]
+
+    def rows(self, t_s: float) -> list[MatchRow]:
+        dets = self._detections
+        n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
+        return list(map(
+            MatchRow, repeat(t_s), range(len(dets)), [_LABELS[d.cls] for d in dets], [d.confidence for d in dets],
+            [d.range_m for d in dets], [_OUTCOMES[k + 1] for k in self.codes.tolist()], self._landmark_id.tolist(),
+            n_cand, maha, ratio, reproj, [d.true_id for d in dets],
+        ))
+
+
+# MatchRow labels: a class's, and an outcome's by reason code + 1 (0: matched).
+_LABELS = {c: c.label for c in LandmarkClass}
+_OUTCOMES = ["matched"] + [r.value for r in REASONS]
