@@ -137,7 +137,7 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   size_gate_rel: 0.5  # size gate: |s_det - s_map| <= size_gate_rel * s_map + size_gate_abs_m + ellipse_sigma * s_det * sigma_r / r (the last term: the stereo range error the size inherits) [-]
   size_gate_abs_m: 0.3  # absolute part of the size gate [m]
   size_sigma_rel_crater: 0.08  # relative sigma of a crater's detected size besides stereo range and box-edge noise, for the size term of the likelihood [-] (chosen: a crater's box width is its diameter; 5% detector size noise + perspective margin)
-  size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: the matcher predicts the width across the line of sight from size_x, size_y; irregular outlines and the exposed part spread it by ~20%, p10-p90 0.75-1.25 in the simulator)
+  size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: the matcher predicts the width across the line of sight from size_x, size_y; irregular outlines and the exposed part spread it by ~20%: RESULTS.md, tuning record)
   box_edge_sigma_px: 0.5  # sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)
   gate_probability: 0.999  # chi-square probability of the gates: position 3 dof (eq. 5), position + size 4 dof, reprojection 2 dof, PnP residual 2n-6 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity, unmapped and stage-1 tests keep the false ones out)
   ambiguity_ratio: 3.0  # reject when best / second-best likelihood (or best / unmapped look-alike) is below this [-]
@@ -186,7 +186,7 @@ ekf:  # Error-state EKF (paper §3.6.2).
   landmark_window_s: 60.0  # a landmark state unseen this long is marginalised [s]; a marginalised landmark is not added again, its later fixes are refused (chosen: RESULTS.md, tuning record)
   max_landmarks: 60  # most landmark states kept; the longest unseen go first [-]
   landmark_random_walk: 0.02  # random walk of the landmark states [m/sqrt(s)] (chosen: sighting errors that vary slowly along the traverse, which neither the constant map error nor white noise covers)
-  vo_sigma_scale: 1.0  # inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; without them, ekf-nocal, the Monte Carlo uses 4; RESULTS.md, tuning record)
+  vo_sigma_scale: 1.0  # inflation of the VO sigmas in the filter [-] (1: the VO's systematic errors are the calibration states below; the Monte Carlo's ekf-nocal, without them, sets its own: eval/montecarlo.py NOCAL_EKF_VO_SIGMA_SCALE; RESULTS.md, tuning record)
   vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, a filter state (beyond the paper, as an odometer scale factor; 0: not estimated) [-]
   vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, a filter state (0: not estimated) [deg]
 graph:  # GTSAM factor graph (paper §3.6.1).
@@ -194,15 +194,15 @@ graph:  # GTSAM factor graph (paper §3.6.1).
   keyframe_distance_m: null  # also start a keyframe when the predicted distance since the last one reaches this [m] (None: off; at the paper's 1 m/s and 1 s VO keyframes time alone suffices)
   absolute_form: landmarks  # absolute mode: map landmarks as variables with the map position as prior (a landmark's map error shared by all its sightings, as in the data), or each (keyframe, landmark) as a position factor on the fixed map point (map error counted once per sighting: overconfident when a landmark is seen often)
   use_vo: true  # visual odometry between keyframes as BetweenFactorPose3 (the SLAM baseline)
-  vo_sigma_scale: 1.0  # inflation of the visual odometry's stated sigmas in its factors [-] (1 with the VO calibration, which takes up the VO's scale and heading biases; without it the VO states 2 cm/m per axis but errs ~10 cm/m horizontally, a bias that grows with every step, and x8 was best for the Monte Carlo's graph-nocal estimators: RESULTS.md, tuning record)
+  vo_sigma_scale: 1.0  # inflation of the visual odometry's stated sigmas in its factors [-] (1 with the VO calibration, which takes up the VO's scale and heading biases; without it the VO errs beyond its stated sigmas by a bias that grows with every step, and the Monte Carlo's graph-nocal estimators set their own: eval/montecarlo.py NOCAL_GRAPH_VO_SIGMA_SCALE; RESULTS.md, tuning record)
   vo_scale_sigma: 0.1  # prior sigma of the VO translation scale error, as ekf.vo_scale_sigma, on the first keyframe's VO calibration variable C(0) (beyond the paper; 0 with vo_heading_sigma_deg 0: plain BetweenFactorPose3, the SLAM baseline) [-]
   vo_heading_sigma_deg: 5.0  # prior sigma of the VO translation direction bias about body z, beside vo_scale_sigma [deg]
   vo_scale_random_walk: 0.0002  # random walk of the VO scale error between keyframes, one calibration variable C(k) per keyframe [1/sqrt(s)] (chosen: a chain keeps iSAM2's updates local, as the IMU bias chain does; 0.3 % over the paper's 244 s; RESULTS.md, tuning record)
   vo_heading_random_walk_deg: 0.005  # random walk of the VO heading bias between keyframes [deg/sqrt(s)] (with vo_scale_random_walk; 0.08 deg over 244 s)
-  integration_sigma: 0.001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe interval, above the second-order scheme's error; with 1e-4 the inertial position block is so tight that Cholesky finds the stationary end of the paper traverse indeterminate)
-  isam2_factorization: CHOLESKY  # iSAM2 factorisation (CHOLESKY ~8x faster with landmark variables; on an indeterminate system the online solver rebuilds itself once with QR, which works on the square-root information)
+  integration_sigma: 0.001  # position integration noise of the preintegration [m/s/sqrt(Hz)] (chosen: 1 mm per 1 s keyframe interval, above the second-order scheme's error; a much tighter one leaves Cholesky an indeterminate system: RESULTS.md, tuning record)
+  isam2_factorization: CHOLESKY  # iSAM2 factorisation (CHOLESKY the faster with landmark variables: RESULTS.md, tuning record; on an indeterminate system the online solver rebuilds itself once with QR, which works on the square-root information)
   isam2_relinearize_threshold: 0.1  # iSAM2 relinearises a variable whose delta exceeds this [rad, m/s, bias units, VO calibration units] (GTSAM's default; with the partial check, only cliques whose variables moved that much); positions have their own threshold
-  isam2_relinearize_threshold_position_m: 0.5  # the same for keyframe and landmark positions [m] (chosen: with the calibrated VO a better calibration moves the whole trajectory by decimetres, and at 0.1 m iSAM2 relinearised and re-eliminated all of it; RESULTS.md, tuning record)
+  isam2_relinearize_threshold_position_m: 0.5  # the same for keyframe and landmark positions [m] (chosen: with the calibrated VO a better calibration moves the whole trajectory by decimetres, which a lower threshold relinearises and re-eliminates whole; RESULTS.md, tuning record)
   isam2_relinearize_skip: 1  # iSAM2 checks relinearisation every this many updates [-]
   batch_robust: huber  # outliers in the batch smoother: the fixes' Huber kernels as the online pass made them, or graduated non-convexity (gtsam.GncOptimizer, truncated least squares) over the fix factors without kernels, every other factor a known inlier, fixes of weight < 0.5 left out of the marginals
   gnc_inlier_probability: 0.99  # GNC: a fix factor is an inlier below the chi-square of its dimension at this probability [-]

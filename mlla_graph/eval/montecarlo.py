@@ -19,9 +19,16 @@ from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
 from mlla_graph.types import Dataset, Trajectory
 
-# VO sigma inflation of the filter without calibration states, whose VO errs beyond its
-# stated covariance (as _NOCAL_GRAPH below).
-_UNCALIBRATED_VO_SIGMA_SCALE = 4.0
+# The paper's VINS and SLAM baselines (the "-nocal" estimators) estimate no VO scale or
+# heading bias, so their VO errs beyond the covariance it states (a bias that grows with every
+# step): they inflate its sigmas by these, chosen from seed sweeps (RESULTS.md, tuning record;
+# the estimators with VO calibration keep the config's ekf / graph.vo_sigma_scale).
+NOCAL_EKF_VO_SIGMA_SCALE = 4.0  # ekf.vo_sigma_scale of ekf-nocal
+NOCAL_GRAPH_VO_SIGMA_SCALE = 8.0  # graph.vo_sigma_scale of graph-nocal and graph-nocal+mlla-relative
+
+# Their overrides of the ekf and graph sections: no VO calibration states, the inflation above.
+_NOCAL_EKF = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": NOCAL_EKF_VO_SIGMA_SCALE}
+_NOCAL_GRAPH = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": NOCAL_GRAPH_VO_SIGMA_SCALE}
 
 
 def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
@@ -32,19 +39,16 @@ def _ekf(mlla: bool, vo_calibration: bool = True) -> Callable[[Dataset, Config],
         from mlla_graph.estimators.ekf import run_ekf
 
         if not vo_calibration:
-            nocal = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": _UNCALIBRATED_VO_SIGMA_SCALE}
-            cfg = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update=nocal)})
+            cfg = cfg.model_copy(update={"ekf": cfg.ekf.model_copy(update=_NOCAL_EKF)})
         return run_ekf(ds, cfg, use_mlla=mlla)
 
     return run
 
 
-# The graph without VO calibration (the paper's SLAM): plain BetweenFactorPose3 VO factors
-# with the inflation that served it best, every frame matched (graph.vo_sigma_scale doc).
-_NOCAL_GRAPH = {"vo_scale_sigma": 0.0, "vo_heading_sigma_deg": 0.0, "vo_sigma_scale": 8.0}
-
-
 def _graph(mode: str, batch: bool = False, vo_calibration: bool = True) -> Callable[[Dataset, Config], EstimatorResult]:
+    """``vo_calibration=False`` is the paper's SLAM: plain BetweenFactorPose3 VO factors
+    (``_NOCAL_GRAPH``), every frame matched."""
+
     def run(ds: Dataset, cfg: Config) -> EstimatorResult:
         from mlla_graph.estimators.graph import run_batch, run_online
 
