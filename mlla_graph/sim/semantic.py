@@ -369,7 +369,7 @@ def _visible(
     """Which candidates (landmark indices ``cand``, pre-selected by ``keep``) are visible:
     indices into ``cand``, their clipped boxes (M, 4) and extent-cut flags (M,).
     Cheap per-landmark tests first, then sight lines, and boxes only for what is seen."""
-    w_px, h_px, f_px = float(camera.width_px), float(camera.height_px), camera.focal_px
+    f_px = camera.focal_px
     crater = ~geo.is_rock[cand]
     keep = keep & (~crater | ((p_CinG[2] - geo.centre[cand, 2]) / dist_cand >= sin_min_elev))
     # Drop landmarks that cannot reach min_box_px: the image width of the bounding sphere
@@ -416,11 +416,27 @@ def _visible(
             geo.id[occ],
         )
         sel = sel[~hidden]
-    # Boxes of the visible ones: exact for a crater rim wholly in front of the camera,
-    # else from extent samples; then clipped to the image and the min_box_px test.
+    return _visible_boxes(geo, cand, sel, crater[sel], xyz_cand, R_CtoG, p_CinG, camera, det_cfg)
+
+
+def _visible_boxes(
+    geo: _SceneGeometry,
+    cand: np.ndarray,
+    sel: np.ndarray,
+    is_crater: np.ndarray,
+    xyz_cand: np.ndarray,
+    R_CtoG: np.ndarray,
+    p_CinG: np.ndarray,
+    camera: PinholeCamera,
+    det_cfg: DetectorConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``_visible``'s last step, over the seen candidates ``sel`` (indices into ``cand``;
+    ``is_crater`` per entry of ``sel``): their boxes, exact for a crater rim wholly in front
+    of the camera, else from extent samples; then clipped to the image and the min_box_px
+    test. Returns what passes: indices into ``cand``, boxes (M, 4), extent-cut flags (M,)."""
+    w_px, h_px = float(camera.width_px), float(camera.height_px)
     box = np.full((len(sel), 4), np.nan)
     cut = np.zeros(len(sel), dtype=bool)
-    is_crater = crater[sel]
     craters = np.flatnonzero(is_crater)
     if len(craters):
         ci = cand[sel[craters]]
