@@ -17,8 +17,8 @@ from mlla_graph import MllaError
 from mlla_graph.config import Config, ConfigError, config_from_dict
 from mlla_graph.estimators.graph import run_batch, run_online, smooth
 from mlla_graph.estimators.graph import keys
-from mlla_graph.estimators.graph.keys import C
-from mlla_graph.estimators.graph.online import online_pass, online_result, relinearize_thresholds
+from mlla_graph.estimators.graph.keys import C, L
+from mlla_graph.estimators.graph.online import Isam2Solver, online_pass, online_result, relinearize_thresholds
 from mlla_graph.eval.metrics import compute_metrics, position_errors, truth_at
 from mlla_graph.types import PositionFix
 
@@ -133,6 +133,41 @@ def test_vo_calibration_config_and_relinearisation_thresholds():
     assert not _cfg(use_vo=False).graph.vo_calibrated and Config().graph.vo_calibrated
     # One threshold vector per kind of key (iSAM2 looks every variable's letter up).
     assert relinearize_thresholds(Config().graph).size() == len(keys.__all__)
+
+
+def _point_updates() -> list[tuple[gtsam.NonlinearFactorGraph, gtsam.Values]]:
+    """Three updates on landmark points; the second leaves L(3)'s z unconstrained, which
+    Cholesky cannot eliminate and QR can."""
+    iso, prec = gtsam.noiseModel.Isotropic.Sigma, gtsam.noiseModel.Diagonal.Precisions
+    out = []
+    for factors, values in (
+        ([gtsam.PriorFactorPoint3(L(1), np.zeros(3), iso(3, 1.0))], {1: np.zeros(3)}),
+        ([gtsam.BetweenFactorPoint3(L(1), L(2), np.ones(3), iso(3, 0.2)),
+          gtsam.PriorFactorPoint3(L(3), np.zeros(3), prec(np.array([1.0, 1.0, 0.0])))], {2: np.full(3, 0.5), 3: np.full(3, 0.25)}),
+        ([gtsam.BetweenFactorPoint3(L(2), L(4), np.ones(3), iso(3, 0.5))], {4: np.full(3, 2.1)}),
+    ):
+        graph, init = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        for f in factors:
+            graph.add(f)
+        for k, x in values.items():
+            init.insert(L(k), x)
+        out.append((graph, init))
+    return out
+
+
+def test_isam2_falls_back_to_qr_with_every_factor():
+    """An indeterminate update under Cholesky: the solver rebuilds itself with QR from all the
+    factors so far (iSAM2's own list, the failed update's included once) and goes on; its
+    estimate is that of a QR solver from the start."""
+    solver, qr = Isam2Solver(Config().graph), Isam2Solver(_cfg(isam2_factorization="QR").graph)
+    for graph, values in _point_updates():
+        solver.update(graph, values)
+        qr.update(graph, values)
+    assert (solver.fallbacks, solver.factorization, qr.fallbacks) == (1, "QR", 0)
+    assert solver.isam.getFactorsUnsafe().size() == qr.isam.getFactorsUnsafe().size() == 4
+    for k in (1, 2, 4):
+        np.testing.assert_allclose(solver.vector(L(k)), qr.vector(L(k)), atol=1e-9)
+    np.testing.assert_allclose(solver.vector(L(3))[:2], qr.vector(L(3))[:2], atol=1e-9)
 
 
 def test_external_fixes_anchor_the_graph(with_fixes, paper):

@@ -40,15 +40,16 @@ class Isam2Solver:
 
     Cholesky by default (fast); should an update meet a numerically indeterminate system,
     the solver rebuilds itself once from all factors so far with QR factorisation, starting
-    from the last estimate, and goes on with QR (``fallbacks`` counts this).
+    from the last estimate, and goes on with QR (``fallbacks`` counts this). The factors
+    are iSAM2's own (``getFactorsUnsafe``); the solver keeps no copy of the graph.
     """
 
     def __init__(self, g: GraphConfig):
         self.g = g
         self.factorization = g.isam2_factorization
         self.isam = self._make(self.factorization)
-        self.graph = gtsam.NonlinearFactorGraph()
         self.fallbacks = 0
+        self._n_factors = 0  # factors in iSAM2 after the last update that succeeded
 
     def _make(self, factorization: str) -> gtsam.ISAM2:
         params = gtsam.ISAM2Params()
@@ -71,13 +72,23 @@ class Isam2Solver:
                 if estimate.exists(key):
                     missing.erase(key)
             estimate.insert(missing)
-            self.graph.push_back(graph)
+            factors = self._factors_with(graph)
             self.factorization = "QR"
             self.fallbacks += 1
             self.isam = self._make("QR")
-            self.isam.update(self.graph, estimate)
-            return
-        self.graph.push_back(graph)
+            self.isam.update(factors, estimate)
+        self._n_factors += graph.size()
+
+    def _factors_with(self, graph: gtsam.NonlinearFactorGraph) -> gtsam.NonlinearFactorGraph:
+        """Every factor so far, ``graph`` (the failed update's) last, as a graph of its own.
+        iSAM2 adds an update's factors before it eliminates, so they are in its list already
+        unless the update failed before adding them."""
+        held = self.isam.getFactorsUnsafe()
+        factors = gtsam.NonlinearFactorGraph()
+        factors.push_back(held)
+        if held.size() == self._n_factors:
+            factors.push_back(graph)
+        return factors
 
     def state(self, k: int):
         isam = self.isam
