@@ -16,9 +16,9 @@ from mlla_graph.data.dataset import write_dataset
 from mlla_graph.estimators.ekf import run_ekf
 from mlla_graph.estimators.ekf.state import DIM, EkfState, add_landmarks, keep_landmarks
 from mlla_graph.estimators.ekf.updates import (
-    landmark_fix_model,
+    landmark_measurement_model,
     position_fix_model,
-    update_landmark_fixes,
+    update_landmark_measurements,
     update_position_fixes,
     vo_model,
 )
@@ -26,6 +26,7 @@ from mlla_graph.eval.metrics import position_errors, result_metrics
 from mlla_graph.eval.montecarlo import ESTIMATORS
 from mlla_graph.geometry import exp_so3, matrix_to_quat
 from mlla_graph.mlla import RejectReason
+from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.sim.scenario import simulate
 from mlla_graph.types import PositionFix, VoMeasurement
 from tests.test_cli import mlla
@@ -77,15 +78,16 @@ def test_vo_jacobian_matches_numerical():
 def test_landmark_fix_jacobian_matches_numerical():
     rng = np.random.default_rng(1)
     s = add_landmarks(_state(rng), [7], np.array([[30.0, -4.0, 1.0]]), np.eye(3) * 0.25)
-    fix = PositionFix(1.0, rng.normal(size=3), np.eye(3) * 0.3, "mlla", 7, p_LinB_m=np.array([25.0, 3.0, -0.5]))
-    _, H, _ = landmark_fix_model(s, fix, 0, np.eye(3) * 0.25)
+    cov_map = np.eye(3) * 0.25
+    fix = LandmarkMeasurement(1.0, 7, rng.normal(size=3), cov_map, np.array([25.0, 3.0, -0.5]), np.eye(3) * 0.3 - cov_map, s.R_BtoG)
+    _, H, _ = landmark_measurement_model(s, fix, 0)
     n = len(s.P)
     num = np.zeros_like(H)
     for k in range(n):
         d = np.zeros(n)
         d[k] = 1e-6
-        num[:, k] = (landmark_fix_model(_perturbed(s, -d), fix, 0, np.eye(3) * 0.25)[0]
-                     - landmark_fix_model(_perturbed(s, d), fix, 0, np.eye(3) * 0.25)[0]) / 2e-6
+        num[:, k] = (landmark_measurement_model(_perturbed(s, -d), fix, 0)[0]
+                     - landmark_measurement_model(_perturbed(s, d), fix, 0)[0]) / 2e-6
     np.testing.assert_allclose(H, num, atol=1e-6)
     assert np.abs(H[:, 0:3]).max() > 1.0  # the attitude enters through the 25 m lever
 
@@ -265,14 +267,14 @@ def test_fixes_on_a_retired_landmark_are_refused():
     assert s.landmark_ids == (8,) and s.retired_ids == frozenset({7})
 
     def fix(lid, x_map):
-        return PositionFix(1.0, x_map - s.R_BtoG @ w_B, np.eye(3) * 0.3, "mlla", lid, p_LinB_m=w_B)
+        return LandmarkMeasurement(1.0, lid, x_map, cov_map, w_B, np.eye(3) * 0.3 - cov_map, s.R_BtoG)
 
-    new, outs = update_landmark_fixes(s, [fix(7, seen), fix(8, seen + 0.05)], cov_map, 0.99)
+    new, outs = update_landmark_measurements(s, [fix(7, seen), fix(8, seen + 0.05)], 0.99)
     assert [o.accepted for o in outs] == [False, True]
     assert np.isnan(outs[0].nis)
     assert new.landmark_ids == (8,)
     assert np.trace(new.P[3:6, 3:6]) < np.trace(s.P[3:6, 3:6])
-    only_retired, outs = update_landmark_fixes(s, [fix(7, seen)], cov_map, 0.99)
+    only_retired, outs = update_landmark_measurements(s, [fix(7, seen)], 0.99)
     assert not outs[0].accepted and only_retired.landmark_ids == (8,)
     np.testing.assert_array_equal(only_retired.P, s.P)
 

@@ -265,18 +265,20 @@ def test_every_detection_has_an_outcome(scenario):
         assert res.n_region_landmarks > 0 and res.region.area_m2 > 0
         ids = [o.landmark_id for o in res.matched]
         assert len(ids) == len(set(ids)), "joint assignment uses a landmark at most once"
-        assert len(res.fixes) == len(res.matched)
+        assert len(res.measurements) == len(res.matched)
         for o in res.outcomes:
             assert o.detection is frame.detections[o.index]
             if o.matched:
-                assert o.fix is not None and o.fix.landmark_id == o.landmark_id
+                assert o.measurement is not None and o.measurement.landmark_id == o.landmark_id
                 assert np.isfinite([o.mahalanobis, o.log_likelihood, o.reprojection_px]).all()
                 assert o.mahalanobis**2 <= matcher._gate_d2
                 assert o.likelihood_ratio >= scenario.cfg.mlla.ambiguity_ratio
                 x = scenario.landmarks_map.position_m[row[o.landmark_id]]
-                np.testing.assert_allclose(o.fix.p_BinG_m, x - R @ o.fix.p_LinB_m)
+                fix = o.measurement.position_fix()
+                np.testing.assert_allclose(fix.p_BinG_m, x - R @ fix.p_LinB_m)
+                np.testing.assert_array_equal(o.measurement.p_map_G_m, x)
             else:
-                assert isinstance(o.reason, RejectReason) and o.fix is None and o.landmark_id == -1
+                assert isinstance(o.reason, RejectReason) and o.measurement is None and o.landmark_id == -1
             if o.detection.partial:
                 assert o.reason is RejectReason.PARTIAL
 
@@ -303,7 +305,7 @@ def test_independent_assignment_runs_and_reports(scenario):
 def _outcome_fields(res):
     return [
         (o.index, o.landmark_id, o.reason, o.n_candidates, o.mahalanobis, o.log_likelihood, o.likelihood_ratio,
-         o.reprojection_px, None if o.fix is None else tuple(o.fix.p_BinG_m))
+         o.reprojection_px, None if o.measurement is None else tuple(o.measurement.position_fix().p_BinG_m))
         for o in res.outcomes
     ]
 
@@ -329,7 +331,7 @@ def test_outcomes_are_built_once_and_counted(scenario):
         assert all(a is b for a, b in zip(res.matched, matched))
         assert matched == [o for o in res.outcomes if o.matched]  # the same objects (eq is identity)
         assert res.outcomes is res.outcomes
-        assert res.fixes == [o.fix for o in res.outcomes if o.fix is not None]
+        assert res.measurements == [o.measurement for o in res.outcomes if o.measurement is not None]
         counts = {}
         for o in res.outcomes:
             key = "matched" if o.matched else o.reason.value
@@ -394,7 +396,7 @@ def test_twin_landmarks_are_ambiguous_and_class_matters():
     det0 = _detection_of(cfg, np.array([30.0, 0.0, 0.0]), R, p)
     out = single.match_frame(Frame(t_s=1.0, detections=(det0,)), R, p, 1e-4 * np.eye(3)).outcomes[0]
     assert out.matched and out.landmark_id == 5
-    np.testing.assert_allclose(out.fix.p_BinG_m, p, atol=0.05)  # 2 cm: the stereo bias correction of an exact range
+    np.testing.assert_allclose(out.measurement.position_fix().p_BinG_m, p, atol=0.05)  # 2 cm: the stereo bias correction of an exact range
     # Far from it (prior 10 m off with a tight covariance): outside the gate.
     far = single.match_frame(Frame(t_s=1.0, detections=(det0,)), R, p + [0.0, 0.0, 10.0], 1e-4 * np.eye(3))
     assert far.outcomes[0].reason is RejectReason.GATE
@@ -404,7 +406,7 @@ def test_empty_frame_and_match_statistics():
     cfg = Config()
     m = Matcher(_two_twin_map(), cfg)
     res = m.match_frame(Frame(t_s=0.0, detections=()), np.eye(3), np.zeros(3), np.eye(3))
-    assert res.outcomes == () and res.fixes == [] and res.pose_fix is None
+    assert res.outcomes == () and res.measurements == [] and res.pose_fix is None
     stats = match_statistics([res], np.array([5, 6]))
     assert stats.n_detections == 0 and math.isnan(stats.precision)
 

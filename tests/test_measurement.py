@@ -13,6 +13,7 @@ from mlla_graph.mlla import Matcher
 from mlla_graph.mlla.measurement import (
     detection_arrays,
     landmark_in_B,
+    landmark_measurements,
     measurement_cov_G,
     position_fixes,
     state_cov_at_landmark,
@@ -110,12 +111,45 @@ def test_fix_recovers_the_rover_position_exactly():
     p_C = cam.world_to_camera(x_map[None], R, p)
     obs = _observations([_detection_at(cam.project(p_C)[0], np.linalg.norm(p_C))], cam, st)
     w_B = landmark_in_B(cam, obs.p_LinC_m)
-    fix = position_fixes(3.0, x_map[None], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2), map_covariance(cfg.orbital_map), np.array([42]))[0]
+    cov_G = measurement_cov_G(cam, R, obs.cov_C_m2)
+    m = landmark_measurements(3.0, x_map[None], w_B, R, cov_G, map_covariance(cfg.orbital_map), np.array([42]))[0]
+    fix = position_fixes([m])[0]
     np.testing.assert_allclose(fix.p_BinG_m, p, atol=1e-9)
     np.testing.assert_allclose(fix.p_BinG_m, x_map - R @ fix.p_LinB_m)
     assert (fix.source, fix.landmark_id, fix.t_s) == ("mlla", 42, 3.0)
     np.testing.assert_allclose(fix.cov_m2, fix.cov_m2.T)
     assert np.all(np.linalg.eigvalsh(fix.cov_m2) > 0)
+
+
+def test_landmark_measurement_holds_the_parts_of_the_fix():
+    """A match's measurement: the map point and Sigma_map as they are, w_B with its
+    covariance in B and in G; the fixes are built from it, a frame's in one batch."""
+    cfg = Config()
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    R = exp_so3(np.array([0.01, 0.02, -0.4]))
+    x_map = np.array([[40.0, 10.0, 0.5], [25.0, -3.0, -0.2], [60.0, 2.0, 1.0]])
+    p_C = cam.world_to_camera(x_map, R, np.zeros(3))
+    obs = _observations([_detection_at(uv, r) for uv, r in zip(cam.project(p_C), np.linalg.norm(p_C, axis=1))], cam, st)
+    w_B = landmark_in_B(cam, obs.p_LinC_m)
+    cov_map = map_covariance(cfg.orbital_map)
+    ms = landmark_measurements(2.0, x_map, w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2), cov_map, np.array([4, 5, 6]))
+    assert [m.landmark_id for m in ms] == [4, 5, 6] and all(m.t_s == 2.0 for m in ms)
+    for k, m in enumerate(ms):
+        np.testing.assert_array_equal(m.p_map_G_m, x_map[k])
+        np.testing.assert_array_equal(m.p_LinB_m, w_B[k])
+        assert m.cov_map_m2 is cov_map
+        np.testing.assert_allclose(m.cov_LinB_m2, cam.R_CtoB @ obs.cov_C_m2[k] @ cam.R_CtoB.T, atol=1e-15)
+    fixes = position_fixes(ms)
+    for k, (m, f) in enumerate(zip(ms, fixes)):
+        np.testing.assert_allclose(f.p_BinG_m, x_map[k] - R @ w_B[k], atol=1e-12)
+        np.testing.assert_array_equal(f.cov_m2, m.cov_meas_G_m2 + cov_map)
+        assert (f.source, f.landmark_id, f.t_s) == ("mlla", m.landmark_id, 2.0) and f.p_LinB_m is m.p_LinB_m
+        np.testing.assert_allclose(m.position_fix().p_BinG_m, f.p_BinG_m, atol=1e-12)
+    assert position_fixes([]) == []
+    other = landmark_measurements(2.0, x_map[:1], w_B[:1], exp_so3(np.array([0.0, 0.0, 0.3])), ms[0].cov_meas_G_m2[None],
+                                  cov_map, np.array([7]))
+    with pytest.raises(ValueError, match="one attitude"):
+        position_fixes(ms + other)
 
 
 def test_state_cov_at_landmark_matches_monte_carlo():
@@ -154,7 +188,9 @@ def _fix_mahalanobis_sq(sc, noise_free: bool, seed: int) -> np.ndarray:
         obs = _observations(dets, cam, st)
         ok = obs.valid
         w_B = landmark_in_B(cam, obs.p_LinC_m[ok])
-        fixes = position_fixes(0.0, x_map[ok], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2[ok]), cov_map, rows[ok])
+        fixes = position_fixes(
+            landmark_measurements(0.0, x_map[ok], w_B, R, measurement_cov_G(cam, R, obs.cov_C_m2[ok]), cov_map, rows[ok])
+        )
         for f in fixes:
             e = f.p_BinG_m - p
             out.append(e @ np.linalg.solve(f.cov_m2, e))

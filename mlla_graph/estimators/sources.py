@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 
 import numpy as np
@@ -26,6 +26,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.config import Config, ExternalSourceConfig, FixSourceConfig, ImuSourceConfig
 from mlla_graph.mlla.consistency import chi_square_threshold
+from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.types import ImuSeries
 
 log = logging.getLogger(__name__)
@@ -169,10 +170,11 @@ def stated_covariance(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
     return (V * np.maximum(w, cfg.sigma_floor_m**2)) @ V.T
 
 
-def stated_mlla_covariance(cov_fix: np.ndarray, cov_map: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
-    """An MLLA fix's covariance as its source models it: the measurement part (the fix's
-    covariance less the map's) scaled and floored, the map's added back unchanged."""
-    return stated_covariance(np.asarray(cov_fix, dtype=float) - cov_map, cfg) + cov_map
+def stated_measurement(m: LandmarkMeasurement, cfg: FixSourceConfig) -> LandmarkMeasurement:
+    """An MLLA measurement as its source models it, the same in both estimators: the
+    measurement's covariance scaled and floored (``stated_covariance``), the map point's
+    (Sigma_map) unchanged."""
+    return replace(m, cov_meas_G_m2=stated_covariance(m.cov_meas_G_m2, cfg))
 
 
 @dataclass(frozen=True)

@@ -43,8 +43,14 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    position covariance plus the map's at least twofold (a prior sigma above ~0.6 m with
    many fixes), steps 2-5 run again from the position fused with them
    (``refined_position``, common attitude error included), over the same region;
-7. position fixes (eq. 6-12) and, from ``min_pnp_landmarks`` matches, a PnP pose fix
-   (solved when ``FrameMatchResult.pose_fix`` is first read).
+7. per match a ``LandmarkMeasurement`` (the map point and its covariance, the measured
+   body -> landmark vector and its covariance; ``measurement.position_fixes`` turns them
+   into the position fixes of eq. 6-12) and, from ``min_pnp_landmarks`` matches, a PnP
+   pose fix (solved when ``FrameMatchResult.pose_fix`` is first read).
+
+The result types are in ``outcomes``, the map's grid index and the region's candidates in
+``index``, the joint assignment and the ambiguity test in ``assignment``, the unmapped
+hypothesis in ``unmapped``.
 
 Every detection ends matched or rejected with a ``RejectReason``.
 """
@@ -68,8 +74,8 @@ from mlla_graph.mlla.measurement import (
     StereoObservations,
     detection_arrays,
     landmark_in_B,
+    landmark_measurements,
     lever_arm_cov,
-    position_fixes,
     ray_covariance,
     state_cov_at_landmark,
     stereo_observations,
@@ -376,19 +382,20 @@ class Matcher:
     def _result(
         self, frame: Frame, fo: _FrameObs, rc: RegionCandidates, dec: _Decision, R_BtoG, p_BinG, refined: bool
     ) -> FrameMatchResult:
-        """Outcomes, position fixes (eq. 6-12) and the PnP problem of the pose fix (solved
-        on first read of ``pose_fix``)."""
+        """Outcomes, landmark measurements (eq. 6-12) and the PnP problem of the pose fix
+        (solved on first read of ``pose_fix``)."""
         n = len(fo.dets)
         keep = dec.fix_idx
         rows_k = dec.pairs.row[dec.chosen[keep]]
         points = self._pos.take(rows_k, axis=0)
-        fixes = position_fixes(
+        # Copies of the pose: the caller may reuse its arrays before the result is read.
+        R_BtoG = R_BtoG.copy()
+        measurements = landmark_measurements(
             frame.t_s, points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
             self._ids[rows_k],
         )
         pose_problem = None
         if len(keep) >= self.cfg.min_pnp_landmarks:
-            # Copies of the pose: the caller may reuse its arrays before pose_fix is read.
             pose_problem = partial(
                 solve_pose_pnp,
                 frame.t_s,
@@ -398,14 +405,14 @@ class Matcher:
                 self._ids[rows_k],
                 self.cov_map,
                 self._sigma_px,
-                R_BtoG.copy(),
+                R_BtoG,
                 p_BinG.copy(),
                 self.cfg.gate_probability,
             )
         landmark_id = np.full(n, -1, dtype=np.int64)
         landmark_id[keep] = self._ids[rows_k]
         scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
-        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), fixes)
+        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), measurements)
         return FrameMatchResult(
             t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns,
             _pose_problem=pose_problem, refined=refined,

@@ -1,5 +1,5 @@
-"""Optical measurement of a detected landmark and the position fix it gives (paper §3.5,
-eq. 6-12).
+"""Optical measurement of a detected landmark, the ``LandmarkMeasurement`` of a match and
+the position fix it gives (paper §3.5, eq. 6-12).
 
 A detection's box centre (``PinholeCamera.box_centre_px``: the bisector of the edge rays,
 which the box's pixel midpoint is not off the optical axis) gives the unit bearing ``v``
@@ -21,7 +21,10 @@ vector points body -> landmark: ``w_B = p_CinB + R_CtoB p_LinC`` and
 covariance is the measurement covariance rotated by ``R_BtoG R_CtoB`` plus the map
 covariance (eq. 7, 9); the attitude uncertainty of the estimate is left to the
 estimator, which gets ``w_B`` as ``PositionFix.p_LinB_m`` for the Jacobian
-``d p_BinG / d theta_G = [R_BtoG w_B]_x``.
+``d p_BinG / d theta_G = [R_BtoG w_B]_x`` (``lever_arm_cov``: what the attitude error adds
+through it). The matcher returns the parts instead of the fix (``LandmarkMeasurement``):
+the map point and its covariance, the measured ``w_B`` and its covariance; an estimator
+that carries the map error as states reads them as they are.
 """
 
 from __future__ import annotations
@@ -130,7 +133,37 @@ def measurement_cov_G(camera: PinholeCamera, R_BtoG: np.ndarray, cov_C_m2: np.nd
     return R_CtoG @ cov_C_m2 @ R_CtoG.T
 
 
-def position_fixes(
+@dataclass(frozen=True, eq=False)
+class LandmarkMeasurement:
+    """A matched detection as a measurement of its map landmark (eq. 6-12): the landmark's
+    id and map point with its covariance, and what the camera measured of it, the vector
+    ``w_B`` from the body to the landmark in B with its covariance.
+
+    The measurement covariance is held in G as the matcher formed it, rotated with the
+    attitude estimate the detection was matched with (``R_BtoG``, shared by the frame's
+    measurements); ``cov_LinB_m2`` is the same in B. A ``PositionFix`` is built only
+    where one is wanted: ``position_fixes`` (a frame's, in one batch) or ``position_fix``.
+    """
+
+    t_s: float
+    landmark_id: int
+    p_map_G_m: np.ndarray  # (3,) the map point: the landmark's position in G
+    cov_map_m2: np.ndarray  # (3, 3) its covariance, Sigma_map (eq. 9)
+    p_LinB_m: np.ndarray  # (3,) the measured body -> landmark vector w_B in B (eq. 6, 12)
+    cov_meas_G_m2: np.ndarray  # (3, 3) the covariance of R_BtoG w_B, ``R Sigma_C R^T`` (eq. 7-8)
+    R_BtoG: np.ndarray  # (3, 3) the attitude estimate it was matched with
+
+    @property
+    def cov_LinB_m2(self) -> np.ndarray:
+        """The covariance of ``p_LinB_m`` in B, ``R_CtoB Sigma_C R_CtoB^T`` (3, 3)."""
+        return self.R_BtoG.T @ self.cov_meas_G_m2 @ self.R_BtoG
+
+    def position_fix(self) -> PositionFix:
+        """The rover position this measurement alone gives (``position_fixes``)."""
+        return position_fixes([self])[0]
+
+
+def landmark_measurements(
     t_s: float,
     x_map_G: np.ndarray,
     w_B: np.ndarray,
@@ -138,23 +171,41 @@ def position_fixes(
     cov_meas_G: np.ndarray,
     cov_map: np.ndarray,
     landmark_ids: np.ndarray,
-) -> list[PositionFix]:
-    """Rover positions from matched landmarks, ``p_BinG = x_p - R_BtoG w_B`` (eq. 6), with
-    covariance ``R Sigma_C R^T + Sigma_map`` (eq. 6-9; no attitude term), one PositionFix
-    per match; ``p_LinB_m = w_B`` lets an estimator model the attitude dependence."""
-    w_B = np.atleast_2d(w_B)
-    p = np.atleast_2d(x_map_G) - w_B @ R_BtoG.T
-    cov = cov_meas_G + cov_map
+) -> list[LandmarkMeasurement]:
+    """One ``LandmarkMeasurement`` per match: map points (k, 3), body -> landmark vectors
+    w_B (k, 3), their measurement covariances in G with the attitude ``R_BtoG`` (k, 3, 3)
+    (``measurement_cov_G``), the map covariance (3, 3) and the map ids (k,)."""
+    w_B, x_map_G = np.atleast_2d(w_B), np.atleast_2d(x_map_G)
+    t_s = float(t_s)
+    return [
+        LandmarkMeasurement(t_s, int(lid), x, cov_map, w, c, R_BtoG)
+        for lid, x, w, c in zip(np.asarray(landmark_ids).tolist(), x_map_G, w_B, cov_meas_G)
+    ]
+
+
+def position_fixes(measurements: Sequence[LandmarkMeasurement]) -> list[PositionFix]:
+    """Rover positions from one frame's measurements (one attitude estimate), ``p_BinG =
+    x_p - R_BtoG w_B`` (eq. 6), with covariance ``R Sigma_C R^T + Sigma_map`` (eq. 6-9; no
+    attitude term), one PositionFix per measurement; ``p_LinB_m = w_B`` lets an estimator
+    model the attitude dependence. The frame's fixes are one product (k, 3) @ R^T: the
+    same bits whichever of them an estimator reads."""
+    if not measurements:
+        return []
+    R = measurements[0].R_BtoG
+    if any(m.R_BtoG is not R and not np.array_equal(m.R_BtoG, R) for m in measurements):
+        raise ValueError("position_fixes: the measurements of one frame, matched with one attitude estimate")
+    w_B = np.array([m.p_LinB_m for m in measurements])
+    p = np.array([m.p_map_G_m for m in measurements]) - w_B @ R.T
     return [
         PositionFix(
-            t_s=float(t_s),
+            t_s=m.t_s,
             p_BinG_m=p[i],
-            cov_m2=cov[i],
+            cov_m2=m.cov_meas_G_m2 + m.cov_map_m2,
             source="mlla",
-            landmark_id=int(landmark_ids[i]),
-            p_LinB_m=w_B[i],
+            landmark_id=m.landmark_id,
+            p_LinB_m=m.p_LinB_m,
         )
-        for i in range(len(p))
+        for i, m in enumerate(measurements)
     ]
 
 

@@ -1,6 +1,7 @@
-"""What the matcher returns for a frame: per detection its ``DetectionOutcome`` (matched
-with a landmark id and position fix, or rejected with a ``RejectReason``), held in a
-``FrameMatchResult`` as per-detection columns and built when first asked for.
+"""What the matcher returns for a frame: per detection its ``DetectionOutcome`` (matched,
+with the ``LandmarkMeasurement`` of its map landmark, or rejected with a
+``RejectReason``), held in a ``FrameMatchResult`` as per-detection columns and built when
+first asked for.
 """
 
 from __future__ import annotations
@@ -14,9 +15,10 @@ from itertools import repeat
 
 import numpy as np
 
+from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.mlla.pnp import PoseFix
 from mlla_graph.mlla.search_region import SearchRegion
-from mlla_graph.types import Detection, LandmarkClass, MatchRow, PositionFix
+from mlla_graph.types import Detection, LandmarkClass, MatchRow
 
 
 class RejectReason(str, Enum):
@@ -53,7 +55,7 @@ class DetectionOutcome:
     log_likelihood: float = math.nan  # log of its position density (eq. 5) [log 1/m^3]
     likelihood_ratio: float = math.nan  # chosen / best other candidate, 4D (inf: no other)
     reprojection_px: float = math.nan  # stage-1 reprojection residual
-    fix: PositionFix | None = None  # eq. 6-12, for a match
+    measurement: LandmarkMeasurement | None = None  # of the matched landmark (eq. 6-12), for a match
 
     @property
     def matched(self) -> bool:
@@ -66,11 +68,12 @@ class DetectionOutcome:
 
 @dataclass(frozen=True, eq=False)
 class FrameMatchResult:
-    """All outcomes of one frame; ``fixes`` are the position fixes of the matches.
+    """All outcomes of one frame; ``measurements`` are the landmark measurements of the
+    matches (``measurement.position_fixes`` makes them position fixes).
 
     The outcomes are held as per-detection columns and each ``DetectionOutcome`` is built
-    once, when first asked for: ``fixes``, ``matched`` and ``reason_counts`` cost only what
-    they return, ``outcomes`` builds them all. The PnP ``pose_fix`` is likewise solved
+    once, when first asked for: ``measurements``, ``matched`` and ``reason_counts`` cost
+    only what they return, ``outcomes`` builds them all. The PnP ``pose_fix`` is likewise solved
     only when first read (an estimator with map error states never reads it)."""
 
     t_s: float
@@ -92,8 +95,9 @@ class FrameMatchResult:
         return tuple(self._columns.outcomes(range(len(self._columns.codes))))
 
     @property
-    def fixes(self) -> list[PositionFix]:
-        return list(self._columns.fixes)
+    def measurements(self) -> list[LandmarkMeasurement]:
+        """The matches' measurements, in detection order."""
+        return list(self._columns.measurements)
 
     @property
     def matched(self) -> list[DetectionOutcome]:
@@ -115,13 +119,13 @@ class OutcomeColumns:
     """A frame's outcomes as per-detection columns: the detections, map ids, reason codes
     (int8, ``NO_REASON`` for a match) and the scores (arrays in ``DetectionOutcome``'s
     field order, from n_candidates on); the matched detections (ascending) and their
-    position fixes. ``outcomes`` builds each ``DetectionOutcome`` once."""
+    landmark measurements. ``outcomes`` builds each ``DetectionOutcome`` once."""
 
     def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
-                 fixes: list[PositionFix]):
+                 measurements: list[LandmarkMeasurement]):
         self.codes = codes
         self.matched = matched
-        self.fixes = fixes
+        self.measurements = measurements
         self._detections = detections
         self._landmark_id = landmark_id
         self._scores = scores
@@ -132,7 +136,7 @@ class OutcomeColumns:
         index = list(index)
         todo = [i for i in index if self._built[i] is None]
         if todo:
-            fix_of = dict(zip(self.matched, self.fixes))
+            measurement_of = dict(zip(self.matched, self.measurements))
             built = map(
                 DetectionOutcome,
                 todo,
@@ -140,7 +144,7 @@ class OutcomeColumns:
                 self._landmark_id[todo].tolist(),
                 [None if k < 0 else REASONS[k] for k in self.codes[todo].tolist()],
                 *(a[todo].tolist() for a in self._scores),
-                map(fix_of.get, todo),
+                map(measurement_of.get, todo),
             )
             for i, o in zip(todo, built):
                 self._built[i] = o

@@ -31,7 +31,7 @@ from mlla_graph.estimators.ekf.updates import (
     inflation_to_admit,
     kalman_update,
     position_fix_model,
-    update_landmark_fixes,
+    update_landmark_measurements,
     update_pose_fix,
     update_position_fixes,
     update_vo,
@@ -44,10 +44,11 @@ from mlla_graph.estimators.sources import (
     gap_densities,
     imu_gaps,
     stated_covariance,
-    stated_mlla_covariance,
+    stated_measurement,
 )
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
+from mlla_graph.mlla.measurement import position_fixes
 from mlla_graph.types import MatchRow, Trajectory
 
 
@@ -173,16 +174,16 @@ def _mlla_update(state, frame, matcher, cfg: Config, fix_log, match_rows) -> Ekf
     match_rows.extend(res.rows())
     matched = res.matched
     ecfg, mlla, pnp = cfg.ekf, cfg.sources.mlla, cfg.sources.pnp
-    fixes = [replace(o.fix, cov_m2=stated_mlla_covariance(o.fix.cov_m2, matcher.cov_map, mlla)) for o in matched]
+    measurements = [stated_measurement(m, mlla) for m in res.measurements]
     if ecfg.map_error_states:
-        state, outs = update_landmark_fixes(state, fixes, matcher.cov_map, mlla.gate_probability)
+        state, outs = update_landmark_measurements(state, measurements, mlla.gate_probability)
         state = _prune_landmarks(state, ecfg)
     elif ecfg.use_pose_fixes and res.pose_fix is not None:
         pf = res.pose_fix
         state, out = update_pose_fix(state, pf.R_BtoG, pf.p_BinG_m, pf.cov, pnp.gate_probability)
         outs = [out] * len(matched)  # one pose update carries all of the frame's matches
     else:
-        state, outs = update_position_fixes(state, fixes, mlla.gate_probability)
+        state, outs = update_position_fixes(state, position_fixes(measurements), mlla.gate_probability)
     fix_log.extend(
         FixRecord(frame.t_s, "mlla", o.landmark_id, o.detection.true_id, out.accepted, out.nis)
         for o, out in zip(matched, outs)

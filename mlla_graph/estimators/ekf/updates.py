@@ -15,6 +15,7 @@ import numpy as np
 from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, TH, VH, VS, EkfState, P, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
 from mlla_graph.mlla.consistency import chi_square_threshold
+from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.types import PositionFix, VoMeasurement
 
 
@@ -92,16 +93,16 @@ def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, n
     return fix.p_BinG_m - state.p_BinG, H, fix.cov_m2
 
 
-def landmark_fix_model(state: EkfState, fix: PositionFix, i: int, cov_map: np.ndarray):
-    """A fix on landmark ``i`` of the state: the landmark at x_L = p + R p_LinB + n, so with
-    the landmark's estimate r = x_L_hat - R_hat p_LinB - p_hat = dp - [R_hat p_LinB]x dtheta
-    - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
-    w_G = state.R_BtoG @ fix.p_LinB_m
+def landmark_measurement_model(state: EkfState, m: LandmarkMeasurement, i: int):
+    """A sighting of landmark ``i`` of the state: the landmark at x_L = p + R p_LinB + n, so
+    with the landmark's estimate r = x_L_hat - R_hat p_LinB - p_hat = dp - [R_hat p_LinB]x
+    dtheta - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
+    w_G = state.R_BtoG @ m.p_LinB_m
     H = np.zeros((3, len(state.P)))
     H[:, P] = np.eye(3)
     H[:, TH] = -skew(w_G)
     H[:, state.landmark_slice(i)] = -np.eye(3)
-    return state.landmark_pos[i] - w_G - state.p_BinG, H, fix.cov_m2 - cov_map
+    return state.landmark_pos[i] - w_G - state.p_BinG, H, m.cov_meas_G_m2
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
@@ -131,56 +132,70 @@ def _apply_gated(state: EkfState, items: list, threshold: float) -> tuple[EkfSta
     return state, outcomes
 
 
-def update_landmark_fixes(
-    state: EkfState, fixes: list[PositionFix], cov_map: np.ndarray, gate_probability: float | None,
+def update_landmark_measurements(
+    state: EkfState, measurements: list[LandmarkMeasurement], gate_probability: float | None,
 ) -> tuple[EkfState, list[UpdateOutcome]]:
-    """MLLA fixes with the map error carried in the state: landmarks not yet in it are
-    added at their map positions with prior Sigma_map; each fix is gated alone (chi-square,
-    3 dof), the accepted ones are applied together, and landmarks added only for rejected
-    fixes are taken out again. Accepted sightings refresh a landmark's last-seen time.
-    Fixes on retired (marginalised) landmarks are refused: added again with the prior
-    Sigma_map, their map error would count twice."""
-    if any(f.landmark_id in state.retired_ids for f in fixes):
-        live = [f.landmark_id not in state.retired_ids for f in fixes]
-        state, outs = update_landmark_fixes(
-            state, [f for f, ok in zip(fixes, live) if ok], cov_map, gate_probability
+    """MLLA measurements with the map error carried in the state: landmarks not yet in it
+    are added at their map points with prior Sigma_map; each sighting is gated alone
+    (chi-square, 3 dof), the accepted ones are applied together, and landmarks added only
+    for rejected sightings are taken out again. Accepted sightings refresh a landmark's
+    last-seen time. Sightings of retired (marginalised) landmarks are refused: added again
+    with the prior Sigma_map, their map error would count twice."""
+    if any(m.landmark_id in state.retired_ids for m in measurements):
+        live = [m.landmark_id not in state.retired_ids for m in measurements]
+        state, outs = update_landmark_measurements(
+            state, [m for m, ok in zip(measurements, live) if ok], gate_probability
         )
         it = iter(outs)
         return state, [next(it) if ok else UpdateOutcome(math.nan, 3, False) for ok in live]
     known = set(state.landmark_ids)
-    new = {}
-    for fix in fixes:
-        if fix.landmark_id not in known and fix.landmark_id not in new:
-            new[fix.landmark_id] = fix.p_BinG_m + state.R_BtoG @ fix.p_LinB_m  # the map position
+    new: dict[int, LandmarkMeasurement] = {}
+    for m in measurements:
+        if m.landmark_id not in known and m.landmark_id not in new:
+            new[m.landmark_id] = m
     n_before = len(state.landmark_ids)
-    state = add_landmarks(state, list(new), np.array(list(new.values())), cov_map)
+    state = _add_new_landmarks(state, list(new.values()))
     index = {lid: i for i, lid in enumerate(state.landmark_ids)}
-    if not fixes:
+    if not measurements:
         return state, []
-    models = [landmark_fix_model(state, fix, index[fix.landmark_id], cov_map) for fix in fixes]
-    # NIS of every fix at once: H is zero outside attitude, position and its landmark.
-    lm = np.array([index[f.landmark_id] for f in fixes])
-    cols = np.concatenate([np.broadcast_to(np.arange(6), (len(fixes), 6)), DIM + 3 * lm[:, None] + np.arange(3)], axis=1)
+    models = [landmark_measurement_model(state, m, index[m.landmark_id]) for m in measurements]
+    # NIS of every sighting at once: H is zero outside attitude, position and its landmark.
+    lm = np.array([index[m.landmark_id] for m in measurements])
+    cols = np.concatenate([np.broadcast_to(np.arange(6), (len(lm), 6)), DIM + 3 * lm[:, None] + np.arange(3)], axis=1)
     Hc = np.take_along_axis(np.stack([H for _, H, _ in models]), np.repeat(cols[:, None, :], 3, axis=1), axis=2)
     Rm = np.stack([R for _, _, R in models])
     S = Hc @ state.P[cols[:, :, None], cols[:, None, :]] @ Hc.transpose(0, 2, 1) + Rm
     r = np.stack([r for r, _, _ in models])
     d2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[:, :, None])[:, :, 0])
-    items = [(r[k], models[k][1], Rm[k], float(d2[k])) for k in range(len(fixes))]
+    items = [(r[k], models[k][1], Rm[k], float(d2[k])) for k in range(len(lm))]
     state, outcomes = _apply_gated(state, items, gate(gate_probability, 3))
     used = np.zeros(len(state.landmark_ids), dtype=bool)
-    used[[index[f.landmark_id] for f, out in zip(fixes, outcomes) if out.accepted]] = True
+    used[[index[m.landmark_id] for m, out in zip(measurements, outcomes) if out.accepted]] = True
     state = replace(state, landmark_seen_s=np.where(used, state.t_s, state.landmark_seen_s))
     keep = np.ones(len(used), dtype=bool)
     keep[n_before:] = used[n_before:]
     return keep_landmarks(state, keep), outcomes
 
 
+def _add_new_landmarks(state: EkfState, new: list[LandmarkMeasurement]) -> EkfState:
+    """The landmarks first seen now, at their map points with their prior Sigma_map (one
+    ``add_landmarks`` for each run of measurements that share it: all of one matcher's)."""
+    i = 0
+    while i < len(new):
+        j = i + 1
+        while j < len(new) and np.array_equal(new[j].cov_map_m2, new[i].cov_map_m2):
+            j += 1
+        group = new[i:j]
+        state = add_landmarks(state, [m.landmark_id for m in group], np.array([m.p_map_G_m for m in group]), group[0].cov_map_m2)
+        i = j
+    return state
+
+
 def update_position_fixes(
     state: EkfState, fixes: list[PositionFix], gate_probability: float | None
 ) -> tuple[EkfState, list[UpdateOutcome]]:
-    """Independent fixes (external, or MLLA without map-error states): each gated alone
-    (chi-square, 3 dof), the accepted ones applied together."""
+    """Independent fixes (external, or MLLA without map-error states: ``position_fixes``):
+    each gated alone (chi-square, 3 dof), the accepted ones applied together."""
     items = []
     for fix in fixes:
         r, H, Rm = position_fix_model(state, fix)

@@ -21,7 +21,8 @@ from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, V, X
 from mlla_graph.estimators.sources import Kind, event_stream, imu_gaps
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
-from mlla_graph.types import MatchRow, PositionFix, Trajectory
+from mlla_graph.mlla.measurement import LandmarkMeasurement
+from mlla_graph.types import MatchRow, Trajectory
 
 MODES = ("off", "relative", "absolute")
 _TOL_S = 1e-6  # times closer than this are the same instant
@@ -152,22 +153,11 @@ class MatcherAdapter:
 
         self.matcher = Matcher.for_run(ds, cfg)
         self.cov_map = self.matcher.cov_map
-        lm = ds.map_landmarks
-        self._pos = {int(i): np.asarray(p, dtype=float) for i, p in zip(lm.id, lm.position_m)}
 
-    def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos):
-        """(fixes with their map points, true ids, every detection's MatchRow)."""
+    def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos) -> tuple[list[LandmarkMeasurement], list[int], list[MatchRow]]:
+        """(the matches' landmark measurements, their true ids, every detection's MatchRow)."""
         res = self.matcher.match_frame(frame, R_BtoG, p_BinG, P_pos, P_att=P_att, P_att_pos=P_att_pos)
-        matched = res.matched
-        fixes = [o.fix for o in matched]
-        p_maps = [self.map_point(f, R_BtoG) for f in fixes]
-        return fixes, p_maps, [o.detection.true_id for o in matched], res.rows()
-
-    def map_point(self, fix: PositionFix, R_BtoG: np.ndarray) -> np.ndarray:
-        """The map landmark of a fix: ``p_fix + R p_LinB`` (or the map entry of its id)."""
-        if fix.p_LinB_m is not None:
-            return np.asarray(fix.p_BinG_m, dtype=float) + R_BtoG @ np.asarray(fix.p_LinB_m, dtype=float)
-        return self._pos[int(fix.landmark_id)]
+        return res.measurements, [o.detection.true_id for o in res.matched], res.rows()
 
 
 # ---------------------------------------------------------------- solver protocol and the pass

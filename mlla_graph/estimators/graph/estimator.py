@@ -82,7 +82,7 @@ from mlla_graph.estimators.sources import (
     gap_at,
     gap_densities,
     stated_covariance,
-    stated_mlla_covariance,
+    stated_measurement,
 )
 from mlla_graph.geometry import skew
 from mlla_graph.types import Frame, PositionFix
@@ -294,18 +294,20 @@ class GraphEstimator:
         out, mlla = self.out, self.src.mlla
         R, p, P_pos, P_att, P_att_pos = self._predicted()
         t_m = time.perf_counter()
-        fixes, p_maps, true_ids, rows = self.matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
+        measurements, true_ids, rows = self.matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
         out.match_ms.append(1e3 * (time.perf_counter() - t_m))
         out.match_rows.extend(rows)
-        if not fixes:
+        if not measurements:
             return
-        p_fix = np.array([f.p_BinG_m for f in fixes], dtype=float)
-        p_map = np.array(p_maps, dtype=float)
-        cov = np.array([stated_mlla_covariance(f.cov_m2, self.cov_map, mlla) for f in fixes], dtype=float)
-        w_G = p_map - p_fix  # R p_LinB: the measurement itself
+        ms = [stated_measurement(m, mlla) for m in measurements]
+        p_map = np.array([m.p_map_G_m for m in ms])
+        w_G = np.array([m.p_LinB_m for m in ms]) @ R.T  # R p_LinB: the measurement itself, in G
+        p_fix = p_map - w_G  # the fixes (eq. 6), as measurement.position_fixes makes them
+        cov_meas = np.array([m.cov_meas_G_m2 for m in ms])
+        cov = cov_meas + np.array([m.cov_map_m2 for m in ms])
         S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
-        verdicts = [self.mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i], mlla.gate_in_graph) for i in range(len(fixes))]
-        lids = np.array([f.landmark_id for f in fixes], dtype=np.int64)
+        verdicts = [self.mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i], mlla.gate_in_graph) for i in range(len(ms))]
+        lids = np.array([m.landmark_id for m in ms], dtype=np.int64)
         out.fixes.extend(
             FixRecord(t, "mlla", int(lid), int(tid), v.accepted, v.nis) for lid, tid, v in zip(lids, true_ids, verdicts)
         )
@@ -316,7 +318,7 @@ class GraphEstimator:
         for i, v in enumerate(verdicts):
             if v.accepted:
                 self.batcher.add(AttachedFix(
-                    self.k, t, p_map[i], levers[i], cov[i], cov[i] - self.cov_map, R_k, int(lids[i]), int(true_ids[i]),
+                    self.k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, int(lids[i]), int(true_ids[i]),
                     "mlla", v.nis, v.huber_k,
                 ))
 
