@@ -355,10 +355,12 @@ class Matcher:
             # The attitude error moves a landmark's reprojection and its fix by [w]_x dtheta.
             att = np.zeros((len(acc), 3, 3)) if P_att is None else lever_arm_cov(w_acc, P_att)[0]
             cov_points = self.cov_map + att
+            p_prior, P_prior = prior
             ok, reproj[acc] = frame_consistency(
                 self.camera,
                 R_BtoG,
-                *prior,
+                p_prior,
+                P_prior,
                 fix_p,
                 fix_cov + att,
                 points,
@@ -513,7 +515,7 @@ class Matcher:
 def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
     """The components of ``L^-1 r`` for lower-triangular factors L (m, k, k) and vectors r
     (m, k), k (m,) arrays, by forward substitution: ``r^T (L L^T)^-1 r = |L^-1 r|^2``."""
-    z = []
+    z: list[np.ndarray] = []
     for i in range(r.shape[1]):
         acc = r[:, i]
         for j, z_j in enumerate(z):

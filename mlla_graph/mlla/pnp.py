@@ -83,17 +83,25 @@ def _residuals(camera, R, p, points_G, uv_px, cov_points, sigma_px):
     return r, J, (l00, l10, np.sqrt(C[:, 1, 1] + sigma_px**2 - l10 * l10))
 
 
-def _whitened(L, r: np.ndarray, J: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray | None]:
-    """``L^-1 r`` (2n,) and, given J, ``L^-1 J`` (2n, 6), stacked over the points, for the
-    factors ``L = (l00, l10, l11)`` of ``_residuals``: the weighted cost is ``|L^-1 r|^2``
-    and the Gauss-Newton information ``(L^-1 J)^T L^-1 J``."""
+def _forward(L, x: np.ndarray) -> np.ndarray:
+    """``L^-1 x`` stacked over the points, for the factors ``L = (l00, l10, l11)`` of
+    ``_residuals`` and x (n, 2, k): (2n, k)."""
     l00, l10, l11 = (v[:, None] for v in L)
-    x = r[:, :, None] if J is None else np.concatenate([J, r[:, :, None]], axis=2)
     out = np.empty_like(x)
     out[:, 0] = x[:, 0] / l00
     out[:, 1] = (x[:, 1] - l10 * out[:, 0]) / l11
-    out = out.reshape(-1, x.shape[2])
-    return out[:, -1], (None if J is None else out[:, :-1])
+    return out.reshape(-1, x.shape[2])
+
+
+def _whitened(L, r: np.ndarray) -> np.ndarray:
+    """``L^-1 r`` (2n,): the weighted cost is ``|L^-1 r|^2``."""
+    return _forward(L, r[:, :, None])[:, -1]
+
+
+def _whitened_jacobian(L, r: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``L^-1 r`` (2n,) and ``L^-1 J`` (2n, 6): the Gauss-Newton information is ``(L^-1 J)^T L^-1 J``."""
+    out = _forward(L, np.concatenate([J, r[:, :, None]], axis=2))
+    return out[:, -1], out[:, :-1]
 
 
 def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | None:
@@ -104,7 +112,7 @@ def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | 
     if out is None:
         return None
     r, J, L = out
-    e, Je = _whitened(L, r, J)
+    e, Je = _whitened_jacobian(L, r, J)
     H = Je.T @ Je
     for _ in range(_MAX_ITERATIONS):
         cost = float(e @ e)
@@ -119,14 +127,14 @@ def _refine(camera, R, p, points_G, uv_px, cov_points, sigma_px) -> _Solution | 
             R_new, p_new = cv2.Rodrigues(step[:3])[0] @ R, p + step[3:]
             out_new = _residuals(camera, R_new, p_new, points_G, uv_px, cov_points, sigma_px)
             if out_new is not None:
-                e_new = _whitened(L, out_new[0])[0]
+                e_new = _whitened(L, out_new[0])
                 if float(e_new @ e_new) <= cost:
                     break
             step *= 0.5
         else:
             break  # no descent: (R, p) is the minimum to numerical precision
         R, p, (r, J, L) = R_new, p_new, out_new
-        e, Je = _whitened(L, r, J)
+        e, Je = _whitened_jacobian(L, r, J)
         H = Je.T @ Je
     return _Solution(R_BtoG=R, p_BinG=p, info=H, chi2=float(e @ e), rms_px=math.sqrt(float(np.vdot(r, r)) / len(r)))
 
