@@ -144,6 +144,7 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   joint_assignment: true  # assign a frame's detections jointly (no landmark used twice)
   refine_pass: true  # when a frame's fixes shrink the horizontal position covariance plus the map's at least twofold, match the frame again from the position fused with them (beyond the paper: recovers matches a loose prior made ambiguous)
   unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)
+  confidence_calibration: auto  # P(true landmark | class, confidence, range) of the detector (detect/calibration.py) in the unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio: 'auto' (the calibration beside the YOLO weights when the run's detections are YOLO's), a calibration JSON file, or null (none)
   reprojection_gate_px: 20.0  # stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty projected to the image widen it (mlla/consistency.py)
   min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
   map_model: null  # the map model the matcher and the estimators assume (null: the run's own, meta.yaml map_model; the paper's values when the run states none)

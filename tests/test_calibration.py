@@ -48,3 +48,29 @@ def test_calibration_file_belongs_to_its_weights(tmp_path):
     calibration_path(w).write_text('{"source_sha256": "x", "classes": {}}')
     with pytest.raises(MllaError, match=r"model.calibration.json: not a confidence calibration"):
         load_calibration(w)
+
+
+def test_the_run_names_its_calibration(tmp_path):
+    """'auto': none for the semantic camera, the one beside the YOLO weights for YOLO runs
+    (none when those weights have none); a path: that file, or a clear error; null: none."""
+    from types import SimpleNamespace
+
+    from mlla_graph.config import config_from_dict
+    from mlla_graph.detect.calibration import run_calibration
+
+    w = tmp_path / "model.pt"
+    w.write_bytes(b"weights")
+    calib = ConfidenceCalibration(np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]]), np.array([10, 0, 5]))
+    semantic = SimpleNamespace(config=config_from_dict({}, "test"))
+    yolo = SimpleNamespace(config=config_from_dict({"detector": {"source": "yolo", "yolo_weights": str(w)}}, "test"))
+    auto = config_from_dict({}, "test")
+    assert run_calibration(semantic, auto) is None and run_calibration(yolo, auto) is None
+    calibration_path(w).write_text(calib.to_json(sha256_of(w)))
+    np.testing.assert_array_equal(run_calibration(yolo, auto).weights, calib.weights)
+    assert run_calibration(semantic, auto) is None
+    named = config_from_dict({"mlla": {"confidence_calibration": str(calibration_path(w))}}, "test")
+    np.testing.assert_array_equal(run_calibration(semantic, named).weights, calib.weights)
+    assert run_calibration(yolo, config_from_dict({"mlla": {"confidence_calibration": None}}, "test")) is None
+    missing = config_from_dict({"mlla": {"confidence_calibration": str(tmp_path / "none.json")}}, "test")
+    with pytest.raises(MllaError, match="mlla.confidence_calibration: .*none.json: no such file"):
+        run_calibration(semantic, missing)

@@ -12,6 +12,7 @@ plugs in through ``eval.matching.scenario_from_dataset`` (a simulated or recorde
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from functools import lru_cache
 
 import numpy as np
@@ -550,3 +551,30 @@ def test_frame_consistency_drops_the_outlier():
     ok, res = frame_consistency(cam, R, p, 100.0 * np.eye(3), fix, cov, pts_bad, cov, uv, p_C, 20.0, 0.999)
     np.testing.assert_array_equal(ok, [True, True, False, True, True, True])
     assert res[2] > 50.0
+
+
+def test_a_weak_box_needs_a_clearer_likelihood_ratio():
+    """The 3.5 m crater of the look-alike test, matched from the loose prior when every box
+    is taken for a landmark; with a confidence calibration, the same box at P(true) = 0.5
+    still matches, at P(true) ~ 1e-4 it is rejected as a likely false positive (the false
+    hypothesis's density is ~1e-6 per m^2 m, the match's ~4e-4 from a 3 m prior)."""
+    from mlla_graph.detect.calibration import ConfidenceCalibration
+
+    cfg = Config()
+    R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
+    lm = Landmarks(id=np.array([9]), cls=np.full(1, LandmarkClass.CRATER_FLAT, np.int8),
+                   position_m=np.array([[40.0, 0.0, 0.0]]), size_m=np.array([[3.5, 3.5, 0.0]]))
+    det = _detection_of(cfg, np.array([40.0, 0.0, 0.0]), R, p, size_m=3.5)
+    identity = ConfidenceCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, dtype=int))  # P = confidence
+
+    def outcome(conf, calibration):
+        d = replace(det, confidence=conf)
+        m = Matcher(lm, cfg, calibration=calibration)
+        return m.match_frame(Frame(t_s=0.0, detections=(d,)), R, p, 9.0 * np.eye(3)).outcomes[0]
+
+    assert outcome(1e-4, None).matched and outcome(0.5, identity).matched
+    weak = outcome(1e-4, identity)
+    assert weak.reason is RejectReason.UNMAPPED
+    # At P = 1 the test is the one without a calibration, to the bit.
+    a, b = outcome(1.0, identity), outcome(1.0, None)
+    assert a.matched and a.likelihood_ratio == b.likelihood_ratio

@@ -92,6 +92,26 @@ def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_t
     return ConfidenceCalibration(W, N)
 
 
+def run_calibration(ds, cfg) -> ConfidenceCalibration | None:
+    """The calibration ``cfg.mlla.confidence_calibration`` names for a run (a ``Dataset``):
+    "auto": the one beside the YOLO weights when the run's detections are YOLO's (its
+    config's ``detector.source``), a path: that file (for any weights), None: none."""
+    choice = cfg.mlla.confidence_calibration
+    if choice is None:
+        return None
+    if choice != "auto":
+        path = Path(choice)
+        if not path.is_file():
+            raise MllaError(f"mlla.confidence_calibration: {path}: no such file")
+        return ConfidenceCalibration.from_json(path.read_text(), path)[0]
+    det = getattr(getattr(ds, "config", None), "detector", None)
+    if det is None or det.source != "yolo":
+        return None
+    from mlla_graph.detect.yolo import WEIGHTS
+
+    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS)
+
+
 def calibration_path(weights: Path) -> Path:
     return Path(weights).with_suffix(".calibration.json")
 

@@ -66,6 +66,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
+from mlla_graph.detect.calibration import ConfidenceCalibration, run_calibration
 from mlla_graph.geometry import skew_batch
 from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
@@ -165,10 +166,12 @@ class Matcher:
 
     def __init__(
         self, landmarks_map: Landmarks, cfg: Config, camera: PinholeCamera | None = None, stereo: StereoModel | None = None,
-        map_model: MapModelConfig | None = None,
+        map_model: MapModelConfig | None = None, calibration: ConfidenceCalibration | None = None,
     ):
         """``camera`` and ``stereo`` default to the config's, ``map_model`` to
-        ``cfg.mlla.map_model`` or the paper's; ``for_run`` takes all three from a run."""
+        ``cfg.mlla.map_model`` or the paper's; ``for_run`` takes all three from a run, and
+        the detector's confidence ``calibration`` (``unmapped``; None: every box is taken
+        for a landmark)."""
         n = len(landmarks_map)
         if n == 0:
             raise MllaError("MLLA matcher: the orbital map is empty; it needs at least one landmark to match against")
@@ -204,6 +207,13 @@ class Matcher:
         self._log_ambiguity = math.log(self.cfg.ambiguity_ratio)
         self._alt_d2 = self._gate_d2_4 + 2.0 * self._log_ambiguity
         self._unmapped = UnmappedPrior(mm)
+        self.calibration = calibration
+        # A false positive's density per class value: the detectable area, sizes up to the largest mapped one.
+        area = math.radians(self.cfg.sector_fov_deg) * 0.5 * self.cfg.sector_range_m**2
+        if self.cfg.detectable_area == "circle":
+            area = math.pi * self.cfg.sector_range_m**2
+        largest = np.array([hsize[self._cls == k].max(initial=0.0) for k in range(len(LandmarkClass))])
+        self._false_density = 1.0 / (area * np.maximum(largest, 1e-3))
         # Pixel sigma of the box centre implied by the bearing cone (eq. 8), for PnP.
         self._sigma_px = self.camera.focal_px * math.tan(0.5 * self.stereo.bearing_cone_rad) / 3.0
 
@@ -211,7 +221,8 @@ class Matcher:
     def for_run(cls, ds, cfg: Config) -> "Matcher":
         """The matcher of a run (a ``Dataset``): its map, camera and stereo calibration, and
         the map model the config names, else the one the run states."""
-        return cls(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo, map_model=cfg.mlla.map_model or ds.map_model)
+        return cls(ds.map_landmarks, cfg, camera=ds.camera, stereo=ds.stereo, map_model=cfg.mlla.map_model or ds.map_model,
+                   calibration=run_calibration(ds, cfg))
 
     def search_region(
         self, R_BtoG: np.ndarray, p_BinG: np.ndarray, P_pos: np.ndarray, P_att: np.ndarray | None = None
@@ -312,6 +323,11 @@ class Matcher:
         v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
         sigma_r, rel_range = obs.sigma_range_m, obs.sigma_range_m / obs.range_m
         s_det, var_rel = self._sizes(box, range_raw, size_raw, cls, obs.range_m, rel_range)
+        false_odds = None
+        if self.calibration is not None:
+            conf = np.fromiter((d.confidence for d in dets), dtype=float, count=len(dets))
+            p_true = np.clip(self.calibration.probability(cls, conf, obs.range_m), 1e-9, 1.0)
+            false_odds = (1.0 - p_true) / p_true
         return _FrameObs(
             dets=dets,
             obs=obs,
@@ -327,6 +343,7 @@ class Matcher:
             size_margin=self.cfg.ellipse_sigma * s_det * rel_range,
             size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
             size_var=s_det**2 * (var_rel + self._size_var_map),
+            false_odds=false_odds,
         )
 
     def _decide(self, fo: _FrameObs, rc: RegionCandidates, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior) -> _Decision:
@@ -493,7 +510,8 @@ class Matcher:
             g = gated.nonzero()[0]
             dg = det[g]
             unmapped = self._unmapped.likelier(
-                fo.cls[dg], fo.s_det[dg], fo.var_rel[dg], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), self._log_ambiguity
+                fo.cls[dg], fo.s_det[dg], fo.var_rel[dg], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), self._log_ambiguity,
+                None if fo.false_odds is None else fo.false_odds[dg], self._false_density,
             )
             gated[g[unmapped]] = False
         n_gated = np.bincount(det[gated], minlength=n)
@@ -542,6 +560,7 @@ class _FrameObs:
     size_margin: np.ndarray  # (n,) k s_det sigma_r / r, the size gate's range term [m]
     size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
     size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
+    false_odds: np.ndarray | None  # (n,) (1 - P) / P of the calibrated confidence; None: no calibration
 
 
 @dataclass(frozen=True, eq=False)

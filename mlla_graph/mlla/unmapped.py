@@ -1,7 +1,11 @@
 """The unmapped hypothesis (step 4 of ``matcher``, beyond the paper): a detection may show a
 landmark too small for the orbital map. A candidate stays eligible only if its density in
 (x, y, size) is ``ambiguity_ratio`` times that of unmapped look-alikes, from the crater and
-rock size-frequency laws of the map model below the orbital map's limits.
+rock size-frequency laws of the map model below the orbital map's limits. With a
+detector's confidence calibration (``detect.calibration``: P = P(true landmark) per box),
+the box may also show nothing at all: the alternative density becomes
+``f_unmapped + (1 - P) / P f_false``, a false positive's apparent landmark spread evenly
+over the detectable area and over sizes up to the largest mapped landmark of its class.
 """
 
 from __future__ import annotations
@@ -22,14 +26,16 @@ class UnmappedPrior:
 
     def likelier(
         self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray, d2_4: np.ndarray, z2: np.ndarray, z3: np.ndarray,
-        L: np.ndarray, log_ambiguity: float,
+        L: np.ndarray, log_ambiguity: float, false_odds: np.ndarray | None = None, false_density: np.ndarray | None = None,
     ) -> np.ndarray:
         """True where the unmapped hypothesis wins for pairs of detections of classes
         ``cls``, detected sizes ``s_det`` and their relative variances ``var_rel``: a
         candidate must be ``exp(log_ambiguity)`` (``ambiguity_ratio``) times likelier: its
         Gaussian density in (x, y, size) [1/(m^2 m)] (the 4D covariance's marginal; the
         height is left to the gates) against the density of unmapped landmarks of the
-        class at the detected size (``size_density``).
+        class at the detected size (``size_density``), plus, given the pairs' odds
+        ``(1 - P) / P`` that the box is a false positive, those odds times the density
+        ``false_density`` [1/(m^2 m)] per class value of a false positive (module doc).
 
         From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size], their 4D distances
         ``d2_4 = |z|^2`` and the last two components z2, z3 of ``z = L^-1 r``: with
@@ -41,8 +47,11 @@ class UnmappedPrior:
         quad = d2_4 - cz * cz / cc
         log_det = 2.0 * np.log(L[:, 0, 0] * L[:, 1, 1] * l22 * l33) + np.log(cc)
         log_match = -0.5 * (3.0 * math.log(2.0 * math.pi) + log_det + quad)
+        density = self.size_density(cls, s_det, var_rel)
+        if false_odds is not None and false_density is not None:
+            density = density + false_odds * false_density[cls]
         with np.errstate(divide="ignore"):
-            log_unmapped = np.log(self.size_density(cls, s_det, var_rel))
+            log_unmapped = np.log(density)
         return log_match < log_unmapped + log_ambiguity
 
     def size_density(self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray) -> np.ndarray:

@@ -80,6 +80,12 @@ class MllaConfig(Section):
         description="reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark "
         "too small for the map (the crater/rock size-frequency laws below the orbital map's limits)",
     )
+    confidence_calibration: str | None = Field(
+        "auto",
+        description="P(true landmark | class, confidence, range) of the detector (detect/calibration.py) in the "
+        "unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio: 'auto' (the "
+        "calibration beside the YOLO weights when the run's detections are YOLO's), a calibration JSON file, or null (none)",
+    )
     reprojection_gate_px: float = Field(
         20.0, gt=0,
         description="stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty "
