@@ -62,8 +62,3 @@ def matrix_to_quat(R: np.ndarray) -> np.ndarray:
     """Quaternion (x, y, z, w) with w >= 0, so that the output is unique."""
     q = Rotation.from_matrix(R).as_quat()
     return np.where(q[..., 3:4] < 0, -q, q)
-
-
-def yaw_of(R_BtoG: np.ndarray) -> float:
-    """Heading of body x in G, counter-clockwise from east (rad)."""
-    return float(np.arctan2(R_BtoG[1, 0], R_BtoG[0, 0]))

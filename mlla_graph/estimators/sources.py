@@ -1,4 +1,5 @@
-"""Measurement sources shared by the EKF and the graph (DESIGN.md §6).
+"""Measurement sources shared by the EKF and the graph (docs/architecture.md, "How to add a
+measurement source").
 
 A run becomes one time-ordered stream of events (``event_stream``): the ends of visual
 odometry intervals, IMU gaps, external fixes, and camera frames (each marked to be matched

@@ -19,7 +19,8 @@ import numpy as np
 
 from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3, quat_to_matrix
-from mlla_graph.mlla.matcher import FrameMatchResult, Matcher, RejectReason
+from mlla_graph.mlla.matcher import Matcher
+from mlla_graph.mlla.outcomes import FrameMatchResult, RejectReason
 from mlla_graph.types import Frame, Landmarks
 from mlla_graph.world.orbital_map import stated_map_model
 

@@ -20,12 +20,10 @@ from dataclasses import replace
 import numpy as np
 
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
-from mlla_graph.estimators.ekf.state import TH, EkfState, clone_pose, initial_state, keep_landmarks
-from mlla_graph.estimators.ekf.state import P as IP
+from mlla_graph.estimators.ekf.state import POS, TH, EkfState, clone_pose, initial_state, keep_landmarks
 from mlla_graph.estimators.ekf.updates import (
     inflate_core,
     inflation_to_admit,
@@ -49,7 +47,7 @@ from mlla_graph.estimators.sources import (
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.mlla.measurement import position_fixes
-from mlla_graph.types import MatchRow, Trajectory
+from mlla_graph.types import Dataset, MatchRow, Trajectory
 
 
 def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
@@ -169,7 +167,7 @@ def _prune_landmarks(state: EkfState, ecfg) -> EkfState:
 def _mlla_update(state, frame, matcher, cfg: Config, fix_log, match_rows) -> EkfState:
     """Match the frame with the filter's own estimate and covariance, then update."""
     res = matcher.match_frame(
-        frame, state.R_BtoG, state.p_BinG, state.P[IP, IP], P_att=state.P[TH, TH], P_att_pos=state.P[TH, IP]
+        frame, state.R_BtoG, state.p_BinG, state.P[POS, POS], P_att=state.P[TH, TH], P_att_pos=state.P[TH, POS]
     )
     match_rows.extend(res.rows())
     matched = res.matched

@@ -25,7 +25,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mlla_graph.estimators.ekf.state import BA, BG, CORE, DIM, TH, EkfState, P, V
+from mlla_graph.estimators.ekf.state import BA, BG, CORE, DIM, POS, TH, EkfState, V
 from mlla_graph.geometry import skew, skew_batch
 from mlla_graph.strapdown import integrate
 from mlla_graph.types import ImuSeries
@@ -75,7 +75,7 @@ class Snapshot:
 
     @classmethod
     def of(cls, s: EkfState) -> "Snapshot":
-        return cls(s.t_s, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, s.P[P, P], s.P[TH, TH])
+        return cls(s.t_s, s.R_BtoG, s.p_BinG, s.v_BinG, s.bias_gyro, s.bias_accel, s.P[POS, POS], s.P[TH, TH])
 
 
 def propagate(
@@ -99,7 +99,7 @@ def propagate(
         Pk = Phi @ P_core @ Phi.T + Q
         shots.append(
             Snapshot(float(t[k]), nom.R_BtoG[k], nom.p_BinG_m[k], nom.v_BinG_mps[k], s.bias_gyro, s.bias_accel,
-                     Pk[P, P], Pk[TH, TH])
+                     Pk[POS, POS], Pk[TH, TH])
         )
     Phi, Q = _transition(cum, len(dt), noise)
     T = cum.T[-1]
@@ -162,16 +162,16 @@ def _transition(c: _Cumulative, k: int, noise: ProcessNoise) -> tuple[np.ndarray
     Phi[V, TH] = -skew(c.C_s[k])
     Phi[V, BG] = c.V_bg[k]
     Phi[V, BA] = -c.S_R[k]
-    Phi[P, V] = T * np.eye(3)
-    Phi[P, TH] = -skew(c.P_th[k])
-    Phi[P, BG] = c.P_bg[k]
-    Phi[P, BA] = -c.P_ba[k]
+    Phi[POS, V] = T * np.eye(3)
+    Phi[POS, TH] = -skew(c.P_th[k])
+    Phi[POS, BG] = c.P_bg[k]
+    Phi[POS, BA] = -c.P_ba[k]
     qa, qg = noise.accel**2, noise.gyro**2
     Q = np.zeros((15, 15))
     Q[TH, TH] = qg * T * np.eye(3)
     Q[V, V] = qa * T * np.eye(3)
-    Q[P, P] = qa * T**3 / 3.0 * np.eye(3)
-    Q[P, V] = Q[V, P] = qa * T**2 / 2.0 * np.eye(3)
+    Q[POS, POS] = qa * T**3 / 3.0 * np.eye(3)
+    Q[POS, V] = Q[V, POS] = qa * T**2 / 2.0 * np.eye(3)
     Q[BG, BG] = noise.gyro_bias_rw**2 * T * np.eye(3)
     Q[BA, BA] = noise.accel_bias_rw**2 * T * np.eye(3)
     return Phi, Q

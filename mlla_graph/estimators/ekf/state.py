@@ -20,7 +20,7 @@ import numpy as np
 from mlla_graph.geometry import exp_so3, quat_to_matrix
 from mlla_graph.types import InitialState
 
-TH, P, V, BG, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
+TH, POS, V, BG, BA = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15)
 CTH, CP = slice(15, 18), slice(18, 21)
 VS, VH = 21, 22  # VO scale error [-], VO heading bias [rad]
 CORE = slice(0, 15)
@@ -86,7 +86,7 @@ def inject(s: EkfState, dx: np.ndarray, P_new: np.ndarray) -> EkfState:
     return replace(
         s,
         R_BtoG=exp_so3(dx[TH]) @ s.R_BtoG,
-        p_BinG=s.p_BinG + dx[P],
+        p_BinG=s.p_BinG + dx[POS],
         v_BinG=s.v_BinG + dx[V],
         bias_gyro=s.bias_gyro + dx[BG],
         bias_accel=s.bias_accel + dx[BA],

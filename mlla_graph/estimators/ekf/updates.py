@@ -12,7 +12,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, TH, VH, VS, EkfState, P, add_landmarks, inject, keep_landmarks
+from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, POS, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.mlla.measurement import LandmarkMeasurement
@@ -87,7 +87,7 @@ def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, n
     """Residual, Jacobian and noise of an absolute position fix (paper eq. 17 with the
     lever arm): p_fix = p_map - R_BtoG p_LinB, so r = p_fix - p_hat = dp - [R_hat p_LinB]x dtheta."""
     H = np.zeros((3, len(state.P)))
-    H[:, P] = np.eye(3)
+    H[:, POS] = np.eye(3)
     if fix.p_LinB_m is not None:
         H[:, TH] = -skew(state.R_BtoG @ fix.p_LinB_m)
     return fix.p_BinG_m - state.p_BinG, H, fix.cov_m2
@@ -99,7 +99,7 @@ def landmark_measurement_model(state: EkfState, m: LandmarkMeasurement, i: int):
     dtheta - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
     w_G = state.R_BtoG @ m.p_LinB_m
     H = np.zeros((3, len(state.P)))
-    H[:, P] = np.eye(3)
+    H[:, POS] = np.eye(3)
     H[:, TH] = -skew(w_G)
     H[:, state.landmark_slice(i)] = -np.eye(3)
     return state.landmark_pos[i] - w_G - state.p_BinG, H, m.cov_meas_G_m2
@@ -211,7 +211,7 @@ def update_pose_fix(
     r = np.concatenate([log_so3(R_BtoG_meas @ state.R_BtoG.T), p_BinG_meas - state.p_BinG])
     H = np.zeros((6, len(state.P)))
     H[0:3, TH] = np.eye(3)
-    H[3:6, P] = np.eye(3)
+    H[3:6, POS] = np.eye(3)
     d2 = nis(state, r, H, cov)
     ok = d2 <= gate(gate_probability, 6)
     return (kalman_update(state, r, H, cov) if ok else state), UpdateOutcome(d2, 6, ok)
@@ -238,7 +238,7 @@ def vo_model(state: EkfState, vo: VoMeasurement, sigma_scale: float = 1.0) -> tu
     H = np.zeros((6, len(state.P)))
     H[0:3, TH] = R.T
     H[0:3, CTH] = -R.T
-    H[3:6, P] = A_Rc
+    H[3:6, POS] = A_Rc
     H[3:6, CP] = -A_Rc
     H[3:6, CTH] = A_Rc @ skew(d)
     H[3:6, VS] = Rz @ Rc.T @ d

@@ -15,14 +15,13 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.config import Config, GraphConfig
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, V, X
 from mlla_graph.estimators.sources import Kind, event_stream, imu_gaps
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
 from mlla_graph.mlla.measurement import LandmarkMeasurement
-from mlla_graph.types import MatchRow, Trajectory
+from mlla_graph.types import Dataset, MatchRow, Trajectory
 
 MODES = ("off", "relative", "absolute")
 _TOL_S = 1e-6  # times closer than this are the same instant

@@ -55,7 +55,6 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.config import Config
-from mlla_graph.data.dataset import Dataset
 from mlla_graph.estimators.alignment import ensure_initial
 from mlla_graph.estimators.base import FixRecord
 from mlla_graph.estimators.graph import factors as F
@@ -85,7 +84,7 @@ from mlla_graph.estimators.sources import (
     stated_measurement,
 )
 from mlla_graph.geometry import skew
-from mlla_graph.types import Frame, PositionFix
+from mlla_graph.types import Dataset, Frame, PositionFix
 
 _TOL_S = 1e-6  # times closer than this are the same instant
 
