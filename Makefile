@@ -32,6 +32,7 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m ruff check mlla_graph
+	$(PY) -m mypy mlla_graph
 	$(PY) -m pytest -q
 
 bench: $(STAMP)

@@ -231,7 +231,7 @@ class MatchRow(NamedTuple):
     """One detection's outcome as a flat record (a line of an estimator's matches.csv)."""
 
     t_s: float
-    index: int  # position in Frame.detections
+    detection_index: int  # position in Frame.detections (matches.csv's column "index": a field index would hide tuple.index)
     cls: str  # LandmarkClass label
     confidence: float
     range_m: float  # raw stereo range

@@ -283,9 +283,10 @@ def _parse_detection(path: Path, lineno: int, k: int, d) -> Detection:
     true_id = d.get("true_id", -1)
     if not isinstance(true_id, int) or isinstance(true_id, bool):
         raise data_error(path, "expected an integer", line=lineno, field=f"{where}.true_id")
+    u_min, v_min, u_max, v_max = (float(x) for x in bbox)
     return Detection(
         cls=cls,
-        bbox_px=tuple(float(x) for x in bbox),
+        bbox_px=(u_min, v_min, u_max, v_max),
         confidence=float(d["confidence"]),
         range_m=float(d["range_m"]),
         size_m=float(d["size_m"]),

@@ -28,7 +28,7 @@ def read_tum(path: str | Path) -> Trajectory:
         text = path.read_text()
     except OSError as err:
         raise data_error(path, f"cannot read TUM file: {err.strerror}") from None
-    rows, line_numbers = [], []
+    rows: list[list[float]] = []
     for number, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:
@@ -36,7 +36,7 @@ def read_tum(path: str | Path) -> Trajectory:
         cols = line.split()
         if len(cols) != len(_TUM_FIELDS):
             raise data_error(path, f"expected 8 columns (t x y z qx qy qz qw), got {len(cols)}", line=number)
-        values = []
+        values: list[float] = []
         for name, col in zip(_TUM_FIELDS, cols):
             try:
                 value = float(col)
@@ -53,7 +53,6 @@ def read_tum(path: str | Path) -> Trajectory:
         if abs(norm - 1.0) > _TUM_QUAT_NORM_TOL:
             raise data_error(path, f"quaternion norm {norm:.6g}, expected 1", line=number, field="qx qy qz qw")
         rows.append(values)
-        line_numbers.append(number)
     if not rows:
         raise data_error(path, "no poses in TUM file")
     data = np.array(rows)

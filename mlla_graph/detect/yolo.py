@@ -27,7 +27,7 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -36,7 +36,15 @@ from mlla_graph.camera import PinholeCamera
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
+if TYPE_CHECKING:
+    import torch
+
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "yolo26n_lunar.pt"
+
+
+def _host(x: torch.Tensor | np.ndarray) -> np.ndarray:
+    """A column of ultralytics' boxes as a numpy array (it holds tensors, or arrays once moved)."""
+    return x if isinstance(x, np.ndarray) else x.cpu().numpy()
 
 
 def sha256_of(path: Path) -> str:
@@ -103,11 +111,17 @@ class YoloDetector:
         cam = self.camera
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
-        res = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=self.conf,
-                                 device="cpu", verbose=False)[0]
-        box = res.boxes.xyxy.cpu().numpy().astype(float).reshape(-1, 4)
-        cls = self._cls[res.boxes.cls.cpu().numpy().astype(int)]
-        conf = res.boxes.conf.cpu().numpy().astype(float)
+        from ultralytics.engine.results import Results
+
+        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=self.conf,
+                                     device="cpu", verbose=False)
+        res = next(iter(results))  # one image, not streamed: a list of one Results
+        boxes = res.boxes if isinstance(res, Results) else None
+        if boxes is None:
+            raise MllaError(f"the detector returned no boxes (a {type(res).__name__}): not a detection model")
+        box = _host(boxes.xyxy).astype(float).reshape(-1, 4)
+        cls = self._cls[_host(boxes.cls).astype(int)]
+        conf = _host(boxes.conf).astype(float)
         centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
         iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
         iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)

@@ -67,17 +67,26 @@ def ensure_initial(
     return replace(ds, initial=initial), text
 
 
+def require_initial(ds: Dataset) -> InitialState:
+    """The run's initial state, which an estimator needs: ``ensure_initial`` gives the run one
+    first; a run still without one is refused (MllaError)."""
+    if ds.initial is None:
+        where = ds.path / "meta.yaml" if ds.path is not None else "run"
+        raise MllaError(f"{where}: no initial_state (estimators.alignment.ensure_initial finds one from the data first)")
+    return ds.initial
+
+
 def _need_initial(ds: Dataset, why: str) -> MllaError:
     where = ds.path / "meta.yaml" if ds.path is not None else "run"
     return MllaError(f"{where}: no initial_state, and {why}: give one in meta.yaml")
 
 
-def _start_fix(ds: Dataset, imu: ImuSourceConfig, opts: AlignmentOptions) -> int:
-    """Index of the first fix at or after the first IMU sample whose alignment window holds
-    no IMU gap (later gaps are the estimators' to bridge)."""
+def _start_fix(ds: Dataset, fixes: list[PositionFix], imu: ImuSourceConfig, opts: AlignmentOptions) -> int:
+    """Index of the first of the run's ``fixes`` at or after the first IMU sample whose
+    alignment window holds no IMU gap (later gaps are the estimators' to bridge)."""
     t = ds.imu.t_s
     gaps = imu_gaps(ds.imu, imu)
-    for k, fix in enumerate(ds.fixes):
+    for k, fix in enumerate(fixes):
         if not t[0] - 1e-9 <= fix.t_s < t[-1]:
             continue
         if not any(a < fix.t_s + opts.window_s and b > fix.t_s for a, b in gaps):
@@ -136,7 +145,7 @@ def align(
     opts = options
     if not ds.fixes:
         raise _need_initial(ds, "no fixes to find one from (alignment from visual odometry is not implemented)")
-    k0 = _start_fix(ds, imu, opts)
+    k0 = _start_fix(ds, ds.fixes, imu, opts)
     first = ds.fixes[k0]
     t0 = first.t_s
     usable = [f for f in ds.fixes[k0:] if f.t_s <= ds.imu.t_s[-1]]

@@ -21,6 +21,7 @@ import logging
 import math
 from dataclasses import dataclass, field, replace
 from enum import IntEnum
+from typing import TypeVar
 
 import numpy as np
 
@@ -55,6 +56,16 @@ class Event:
     kind: Kind
     payload: object = None
     match: bool = False
+
+
+_Payload = TypeVar("_Payload")
+
+
+def payload_as(payload: object, cls: type[_Payload]) -> _Payload:
+    """An event's payload, checked to be the ``cls`` its kind carries (``Kind``)."""
+    if not isinstance(payload, cls):
+        raise TypeError(f"expected an event payload of type {cls.__name__}, got {type(payload).__name__}")
+    return payload
 
 
 # ---------------------------------------------------------------- IMU gaps
@@ -93,10 +104,10 @@ def imu_gaps(imu: ImuSeries, cfg: ImuSourceConfig) -> list[tuple[float, float]]:
             merged[-1] = (merged[-1][0], max(merged[-1][1], s[1]))
         else:
             merged.append((float(s[0]), float(s[1])))
-    for a, b in merged:
-        if b - a > cfg.max_gap_s:
+    for start, end in merged:
+        if end - start > cfg.max_gap_s:
             raise MllaError(
-                f"the IMU measured nothing from t = {a:.3f} s to {b:.3f} s ({b - a:.2f} s > sources.imu.max_gap_s = "
+                f"the IMU measured nothing from t = {start:.3f} s to {end:.3f} s ({end - start:.2f} s > sources.imu.max_gap_s = "
                 f"{cfg.max_gap_s} s): the state after it would be a guess"
             )
     return merged

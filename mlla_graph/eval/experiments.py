@@ -54,7 +54,8 @@ def with_value(cfg: Config, key: str, value: float) -> Config:
     """``cfg`` with the numeric key at dotted path ``key`` set to ``value`` (a vector key:
     on every axis). ConfigError naming the key when it is unknown or not numeric."""
     data = config_to_dict(cfg)
-    node, parts = data, key.split(".")
+    node: object = data
+    parts = key.split(".")
     for part in parts[:-1]:
         node = node.get(part) if isinstance(node, dict) else None
         if not isinstance(node, dict):

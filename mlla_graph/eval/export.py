@@ -17,15 +17,17 @@ from mlla_graph.types import MatchRow
 
 _UPPER3 = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)]
 COV_COLUMNS = ["t"] + [f"p{'xyz'[i]}{'xyz'[j]}" for i, j in _UPPER3] + [f"r{'xyz'[i]}{'xyz'[j]}" for i, j in _UPPER3]
+MATCH_COLUMNS = ["index" if f == "detection_index" else f for f in MatchRow._fields]  # matches.csv (README)
 
 
 def write_matches(path: Path, rows: list[MatchRow]) -> None:
-    """``MatchRow`` fields as columns; scores with 6 significant digits, NaN where none."""
+    """``MatchRow`` fields as columns (``MATCH_COLUMNS``); scores with 6 significant digits,
+    NaN where none."""
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh, lineterminator="\n")
-        w.writerow(MatchRow._fields)
+        w.writerow(MATCH_COLUMNS)
         for r in rows:
-            w.writerow([f"{r.t_s:.6f}", r.index, r.cls, f"{r.confidence:.4f}", f"{r.range_m:.4f}", r.outcome, r.landmark_id,
+            w.writerow([f"{r.t_s:.6f}", r.detection_index, r.cls, f"{r.confidence:.4f}", f"{r.range_m:.4f}", r.outcome, r.landmark_id,
                         r.n_candidates, f"{r.mahalanobis:.6g}", f"{r.likelihood_ratio:.6g}", f"{r.reprojection_px:.6g}",
                         r.true_id])
 

@@ -91,8 +91,12 @@ class MatchStats:
     def __add__(self, other: "MatchStats") -> "MatchStats":
         """Counts of two runs together (e.g. two seeds, whose ids need not differ)."""
         return MatchStats(
-            *(getattr(self, f) + getattr(other, f) for f in
-              ("n_detections", "n_mapped", "n_absent", "n_matched", "n_correct", "n_absent_matched")),
+            n_detections=self.n_detections + other.n_detections,
+            n_mapped=self.n_mapped + other.n_mapped,
+            n_absent=self.n_absent + other.n_absent,
+            n_matched=self.n_matched + other.n_matched,
+            n_correct=self.n_correct + other.n_correct,
+            n_absent_matched=self.n_absent_matched + other.n_absent_matched,
             reasons=dict(Counter(self.reasons) + Counter(other.reasons)),
         )
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.stats import chi2
 
+from mlla_graph import MllaError
 from mlla_graph.config import Config
 from mlla_graph.estimators.base import EstimatorResult
 from mlla_graph.eval.metrics import attitude_errors, nees, position_errors, result_metrics, scored_part
@@ -116,13 +117,16 @@ def error_series(res: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray | None
 
 def run_estimators(ds: Dataset, cfg: Config, estimators: Sequence[str], seed: int) -> list[RunOutcome]:
     """Every estimator on one run (the same measurements), with its error series."""
+    if ds.groundtruth is None:
+        raise MllaError("montecarlo: the run has no ground truth to score the estimators against")
+    gt = ds.groundtruth
     duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
     out = []
     for name in estimators:
         res = ESTIMATORS[name](ds, cfg)
-        m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, duration)
-        res, _ = scored_part(res, ds.groundtruth)
-        series = error_series(res, ds.groundtruth, ds.groundtruth_nav)
+        m = result_metrics(res, gt, ds.groundtruth_nav, duration)
+        res, _ = scored_part(res, gt)
+        series = error_series(res, gt, ds.groundtruth_nav)
         out.append(RunOutcome(seed, name, m, series["t_s"], series["nees_pos"], series["nees_ori"], series))
     return out
 

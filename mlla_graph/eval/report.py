@@ -239,14 +239,17 @@ def _trajectory_figure(store, by: dict[str, list[RunRecord]], out: Path) -> Path
 
     seed = min(r.seed for n, runs in by.items() if n != CRB for r in runs)
     sim = simulate(config_from_dict(json.loads(store.meta.config_json)), seed)
+    gt = sim.dataset.groundtruth
+    if gt is None:  # a simulated run always has its ground truth
+        raise ValueError(f"report: the simulated run of seed {seed} has no ground truth")
     estimates = {}
     for name, runs in by.items():
         run = next((r for r in runs if r.seed == seed and name != CRB), None)
         if run is not None:
-            p_true, _ = truth_at(sim.dataset.groundtruth, run.series["t_s"])
+            p_true, _ = truth_at(gt, run.series["t_s"])
             estimates[name] = (p_true + run.series["err_pos_m"])[:, :2]
     return plots.plot_mc_trajectories(out / "trajectories.png", sim.scene, sim.dataset.map_landmarks,
-                                      sim.dataset.groundtruth.p_BinG_m[:, :2], estimates, seed)
+                                      gt.p_BinG_m[:, :2], estimates, seed)
 
 
 def _sweep_figure(store, groups: dict, out: Path) -> Path:

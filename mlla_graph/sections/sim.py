@@ -296,4 +296,5 @@ class InitialConfig(Section):
 
     @property
     def sigma_att_rad(self) -> tuple[float, float, float]:
-        return tuple(math.radians(a) for a in self.sigma_att_deg)
+        x, y, z = self.sigma_att_deg
+        return math.radians(x), math.radians(y), math.radians(z)

@@ -99,6 +99,8 @@ def simulate(cfg: Config, seed: int) -> Simulation:
 
     # True biases at the first IMU sample at or after each truth time (the last one past the end).
     idx = np.minimum(np.searchsorted(imu.t_s, t_truth - 1e-9), len(imu.t_s) - 1)
+    if truth.v_BinG_mps is None:  # TruthMotion.trajectory samples the velocity
+        raise ValueError("simulate: the truth trajectory has no velocity")
     nav = np.column_stack([t_truth, truth.v_BinG_mps, imu_truth.bias_gyro_radps[idx], imu_truth.bias_accel_mps2[idx]])
     ds = Dataset(
         seed=seed,

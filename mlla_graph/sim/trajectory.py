@@ -260,5 +260,9 @@ def build_motion(cfg: TrajectoryConfig, terrain: Terrain | None) -> TruthMotion:
     """The truth motion the config asks for: the commanded traverse over ``terrain`` or a
     TUM file (which needs no terrain). The vehicle source is ``sim.vehicle.vehicle_motion``."""
     if cfg.source == "tum":
+        if cfg.tum_file is None:  # TrajectoryConfig refuses source 'tum' without one
+            raise ConfigError("trajectory: source 'tum' needs tum_file")
         return tum_motion(cfg.tum_file)
+    if terrain is None:  # Config refuses source 'spline' with camera.enabled false, which builds no terrain
+        raise ConfigError("trajectory: the commanded traverse follows the lunar terrain, and there is none (camera.enabled false)")
     return commanded_motion(cfg, terrain)

@@ -136,6 +136,8 @@ class Imported:
             lines.append("initial state     none: the estimators align from the first fixes (docs/dataset.md)")
         elif self.initial_from is None:
             lines.append("initial state     none, and no fixes to align from: add an initial_state to meta.yaml before an estimator runs")
+        elif ds.initial is None:
+            raise ValueError(f"import summary: initial_from is {self.initial_from!r}, but the run has no initial state")
         else:
             lines.append(f"initial state     written, t = {ds.initial.state.t_s:.3f} s, from {self.initial_from}")
         return "\n".join(lines)

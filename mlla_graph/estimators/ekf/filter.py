@@ -20,7 +20,7 @@ from dataclasses import replace
 import numpy as np
 
 from mlla_graph.config import Config
-from mlla_graph.estimators.alignment import ensure_initial
+from mlla_graph.estimators.alignment import ensure_initial, require_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
 from mlla_graph.estimators.ekf.state import POS, TH, EkfState, clone_pose, initial_state, keep_landmarks
@@ -41,13 +41,14 @@ from mlla_graph.estimators.sources import (
     event_stream,
     gap_densities,
     imu_gaps,
+    payload_as,
     stated_covariance,
     stated_measurement,
 )
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.mlla.measurement import position_fixes
-from mlla_graph.types import Dataset, MatchRow, Trajectory
+from mlla_graph.types import Dataset, Frame, MatchRow, PositionFix, Trajectory, VoMeasurement
 
 
 def process_noise(ds: Dataset, cfg: Config) -> ProcessNoise:
@@ -73,10 +74,11 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     initial state is aligned from its data first (``alignment.ensure_initial``)."""
     wall0 = time.perf_counter()
     ds, _ = ensure_initial(ds, cfg.sources.imu)
+    initial = require_initial(ds)
     base_noise = noise = process_noise(ds, cfg)
     gravity = ds.gravity_G
     matcher = Matcher.for_run(ds, cfg) if use_mlla and ds.map_landmarks is not None and len(ds.map_landmarks) else None
-    state = initial_state(ds.initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
+    state = initial_state(initial, cfg.ekf.vo_scale_sigma, np.radians(cfg.ekf.vo_heading_sigma_deg))
     rec: list[Snapshot] = []  # the recorded estimates, in time order
     fix_log: list[FixRecord] = []
     match_rows: list[MatchRow] = []
@@ -93,7 +95,7 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         pending.clear()
         return state
 
-    t_min, t_max = ds.initial.state.t_s, float(ds.imu.t_s[-1])
+    t_min, t_max = initial.state.t_s, float(ds.imu.t_s[-1])
     events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max, imu_gaps(ds.imu, src.imu))
     if not ds.frames:
         records = [Event(t, Kind.FRAME) for t in _record_times(events, t_min, t_max, ecfg.record_interval_s)]
@@ -106,20 +108,21 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         if t > state.t_s:
             state = advance(state, t)
         if kind == Kind.VO_END:
-            if abs(payload.t0_s - state.t_clone_s) < 1e-6:
-                state, _ = update_vo(state, payload, ecfg.vo_gate_probability, ecfg.vo_sigma_scale)
+            vo = payload_as(payload, VoMeasurement)
+            if abs(vo.t0_s - state.t_clone_s) < 1e-6:
+                state, _ = update_vo(state, vo, ecfg.vo_gate_probability, ecfg.vo_sigma_scale)
         elif kind == Kind.VO_START:
             state = clone_pose(state)
         elif kind == Kind.GAP_START:
-            a, g = gap_densities(base_noise.accel, base_noise.gyro, payload - t, src.imu)
+            a, g = gap_densities(base_noise.accel, base_noise.gyro, payload_as(payload, float) - t, src.imu)
             noise = replace(base_noise, accel=a, gyro=g)
         elif kind == Kind.GAP_END:
             noise = base_noise
         elif kind == Kind.FIX:
-            state = _external_update(state, payload, external, fix_log)
+            state = _external_update(state, payload_as(payload, PositionFix), external, fix_log)
         elif kind == Kind.FRAME:
             if ev.match:
-                state = _mlla_update(state, payload, matcher, cfg, fix_log, match_rows)
+                state = _mlla_update(state, payload_as(payload, Frame), matcher, cfg, fix_log, match_rows)
             rec.append(Snapshot.of(state))
     if pending:
         state = advance(state, pending.pop())

@@ -7,6 +7,7 @@ states (shared with the batch smoother and the reference loop).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -15,6 +16,7 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.config import Config, GraphConfig
+from mlla_graph.estimators.alignment import require_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, V, X
@@ -37,11 +39,11 @@ def check_mode(mlla_mode: str) -> str:
 # ---------------------------------------------------------------- keyframes and IMU
 
 
-def keyframe_schedule(ds: Dataset, cfg: Config, gaps: list[tuple[float, float]] = ()) -> np.ndarray:
+def keyframe_schedule(ds: Dataset, cfg: Config, gaps: Sequence[tuple[float, float]] = ()) -> np.ndarray:
     """Time-based keyframe times (the distance rule adds more during the pass): VO
     keyframes, external fix times, IMU gap boundaries, filled to ``keyframe_interval_s``."""
     g = cfg.graph
-    t0, t_end = float(ds.initial.state.t_s), float(ds.imu.t_s[-1])
+    t0, t_end = float(require_initial(ds).state.t_s), float(ds.imu.t_s[-1])
     times = [f.t_s for f in ds.fixes or []] + [t for gap in gaps for t in gap]
     if g.use_vo and ds.vo:
         times += [m.t0_s for m in ds.vo] + [m.t1_s for m in ds.vo]
@@ -63,7 +65,8 @@ def check_observable(ds: Dataset, cfg: Config) -> list[tuple[float, float]]:
     """Refuse data that leave the graph without a unique solution (MllaError); returns the
     run's IMU gaps, which it checked can be bridged."""
     t = ds.imu.t_s
-    t0 = float(ds.initial.state.t_s)
+    s = require_initial(ds)
+    t0 = float(s.state.t_s)
     if len(t) < 2:
         raise MllaError("graph: the run needs at least two IMU samples")
     if t0 < t[0] - _TOL_S or t0 >= t[-1]:
@@ -83,7 +86,6 @@ def check_observable(ds: Dataset, cfg: Config) -> list[tuple[float, float]]:
             "graph: the IMU calibration's noise densities and bias random walks must be positive "
             "(they are the inertial factors' noise model)"
         )
-    s = ds.initial
     sig = np.concatenate(
         [s.sigma_att_rad, s.sigma_pos_m, s.sigma_vel_mps, s.sigma_bias_gyro_radps, s.sigma_bias_accel_mps2]
     )
@@ -204,7 +206,7 @@ class ForwardPass:
 
 
 def prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-    s = ds.initial
+    s = require_initial(ds)
     x0 = s.state
     R0 = quat_to_matrix(x0.q_BtoG)
     pose0 = gtsam.Pose3(gtsam.Rot3(R0), np.asarray(x0.p_BinG_m, dtype=float))
@@ -238,8 +240,9 @@ def vo_factor(m, i: int, j: int, sigma_scale: float, calibrated: bool) -> gtsam.
 def pass_events(
     ds: Dataset, cfg: Config, schedule: np.ndarray, use_mlla: bool, gaps: list[tuple[float, float]]
 ) -> list[tuple[float, int, object]]:
-    """Keyframes, external fixes and the frames to match, in time order (``EVENT_FIX`` first
-    at one time, so that a fix enters with the keyframe of its time)."""
+    """Keyframes (payload None), external fixes (a PositionFix) and the frames to match (a
+    Frame), in time order (``EVENT_FIX`` first at one time, so that a fix enters with the
+    keyframe of its time)."""
     ev: list[tuple[float, int, object]] = [(float(t), EVENT_KEYFRAME, None) for t in schedule[1:]]
     for e in event_stream(ds, cfg, use_mlla, False, schedule[0], schedule[-1], gaps):
         if e.kind == Kind.FIX:

@@ -80,6 +80,7 @@ from mlla_graph.estimators.sources import (
     FixJudge,
     gap_at,
     gap_densities,
+    payload_as,
     stated_covariance,
     stated_measurement,
 )
@@ -128,7 +129,7 @@ class GraphEstimator:
 
     # ------------------------------------------------------------ the IMU model
 
-    def _imu_params(self) -> dict:
+    def _imu_params(self) -> dict[tuple[float, float] | None, gtsam.PreintegrationCombinedParams]:
         """Preintegration parameters: the run's IMU noise (``None`` key) and each gap's."""
         c, k_n = self.ds.imu_calibration, self.src.imu.noise_scale
         accel, gyro = k_n * c.accel_noise_density, k_n * c.gyro_noise_density
@@ -138,7 +139,7 @@ class GraphEstimator:
                 self.gravity, a, w, k_n * c.accel_bias_random_walk, k_n * c.gyro_bias_random_walk, self.g.integration_sigma
             )
 
-        out = {None: params(accel, gyro)}
+        out: dict[tuple[float, float] | None, gtsam.PreintegrationCombinedParams] = {None: params(accel, gyro)}
         out.update({gap: params(*gap_densities(accel, gyro, gap[1] - gap[0], self.src.imu)) for gap in self.gaps})
         return out
 
@@ -156,9 +157,9 @@ class GraphEstimator:
             if kind == EVENT_KEYFRAME:
                 self._new_keyframe(t)
             elif kind == EVENT_FIX:
-                self._external_fix(t, payload)
+                self._external_fix(t, payload_as(payload, PositionFix))
             elif kind == EVENT_FRAME:
-                self._frame(t, payload)
+                self._frame(t, payload_as(payload, Frame))
         self._finish()
         return self.out
 
@@ -291,6 +292,8 @@ class GraphEstimator:
         """Match a frame from the prediction at its time; its MLLA source judges each fix,
         and the accepted ones are tied to keyframe k for the next batch."""
         out, mlla = self.out, self.src.mlla
+        if self.matcher is None:  # frames are matched only in the MLLA modes, which build the matcher
+            raise RuntimeError(f"graph: a frame to match at t = {t:.3f} s without a matcher (mlla mode off)")
         R, p, P_pos, P_att, P_att_pos = self._predicted()
         t_m = time.perf_counter()
         measurements, true_ids, rows = self.matcher.match(frame, R, p, P_pos, P_att, P_att_pos)

@@ -251,7 +251,7 @@ class FusedFixes:
     m_bar: np.ndarray
     cov: np.ndarray
     landmark_ids: np.ndarray
-    M: np.ndarray = None  # (3, 9): sum_a S W_a R l_a = M vec(R), precomputed by fuse_fixes
+    M: np.ndarray  # (3, 9): sum_a S W_a R l_a = M vec(R), precomputed by fuse_fixes
 
     def residual(self, R_BtoG: np.ndarray, p_BinG: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``e_bar`` and its Jacobians w.r.t. the Pose3 tangent (rotation 3x3, translation 3x3).
@@ -360,5 +360,7 @@ def fix_innovation_covs(
     each fix's own covariance plus the state's at its landmark, ``dp - [w]x dtheta``
     (``mlla.measurement.lever_arm_cov``)."""
     att, cross = lever_arm_cov(w_G, P_att, P_att_pos)
+    if cross is None:  # lever_arm_cov gives the cross term whenever P_att_pos is given
+        raise ValueError("fix_innovation_covs needs the attitude-position cross-covariance P_att_pos")
     S = cov_fix + P_pos + att + cross + cross.transpose(0, 2, 1)
     return 0.5 * (S + S.transpose(0, 2, 1))

@@ -124,21 +124,26 @@ class FixBatcher:
                 self._add(graph, twins, lambda h: F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, h), f.huber_k)
             else:
                 groups.setdefault((f.k, f.landmark_id), []).append(f)
+        if not groups:
+            return
+        cov_map = self.cov_map
+        if cov_map is None:  # MLLA fixes are grouped only when there is a map covariance
+            raise ValueError("FixBatcher: landmark groups without the map covariance")
         for (k, lid), group in groups.items():
             R_k = group[0].R_k
-            ks = [f.huber_k for f in group]
-            huber_k = None if None in ks else float(np.mean(ks))
+            ks = [f.huber_k for f in group if f.huber_k is not None]
+            huber_k = float(np.mean(ks)) if len(ks) == len(group) else None
             lever, cov_B = F.fuse_levers(
                 np.array([f.lever_B for f in group]), np.array([R_k.T @ f.cov_meas @ R_k for f in group])
             )
             if self.absolute_form == "fixes":
-                cov = F.symmetric(R_k @ cov_B @ R_k.T + self.cov_map)
+                cov = F.symmetric(R_k @ cov_B @ R_k.T + cov_map)
                 p_map = group[0].p_map
                 self._add(graph, twins, lambda h: F.absolute_position_factor(X(k), p_map, lever, cov, h), huber_k)
                 continue
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
-                graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(self.cov_map)))
+                graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(cov_map)))
                 values.insert(L(lid), group[0].p_map)
             self._add(graph, twins, lambda h: F.landmark_factor(X(k), L(lid), lever, cov_B, h), huber_k)
 

@@ -28,7 +28,7 @@ import gtsam
 import numpy as np
 
 from mlla_graph import MllaError
-from mlla_graph.estimators.alignment import ensure_initial
+from mlla_graph.estimators.alignment import ensure_initial, require_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.builder import result_from_states
@@ -51,7 +51,7 @@ def _integrate(pim: gtsam.PreintegratedCombinedMeasurements, ds: Dataset, t_a: f
 
 
 def _priors(ds: Dataset) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:
-    s = ds.initial
+    s = require_initial(ds)
     x0 = s.state
     R0 = quat_to_matrix(x0.q_BtoG)
     pose0 = gtsam.Pose3(gtsam.Rot3(R0), np.asarray(x0.p_BinG_m, dtype=float))
@@ -75,7 +75,7 @@ def run_reference(ds: Dataset, integration_sigma: float = 1e-3, keyframe_interva
     preintegration's position integration noise (as ``graph.integration_sigma``)."""
     wall0 = time.perf_counter()
     ds, _ = ensure_initial(ds)
-    t0, t_end = float(ds.initial.state.t_s), float(ds.imu.t_s[-1])
+    t0, t_end = float(require_initial(ds).state.t_s), float(ds.imu.t_s[-1])
     if not ds.imu.t_s[0] - _TOL_S <= t0 < t_end:
         raise MllaError(f"reference: the initial state at t = {t0:.6f} s lies outside the IMU samples")
     fixes = [f for f in ds.fixes or [] if t0 + _TOL_S < f.t_s <= t_end + _TOL_S]
