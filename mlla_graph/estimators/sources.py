@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TypeVar
 
@@ -172,21 +172,40 @@ def event_stream(
 # ---------------------------------------------------------------- judging fixes
 
 
+def _quadratic_forms(r: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``r_i^T A_i^-1 r_i`` (n,) of vectors (n, 3) and matrices (n, 3, 3): one stacked
+    solve, the products summed in index order (the bits of ``r @ np.linalg.solve(A, r)``)."""
+    x = np.linalg.solve(A, r[:, :, None])[:, :, 0]
+    return r[:, 0] * x[:, 0] + r[:, 1] * x[:, 1] + r[:, 2] * x[:, 2]
+
+
 def stated_covariance(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
     """A fix's covariance as the source models it: scaled by ``sigma_scale``, no sigma
     below ``sigma_floor_m`` along any axis (eigenvalues floored)."""
-    cov = cfg.sigma_scale**2 * 0.5 * (np.asarray(cov, dtype=float) + np.asarray(cov, dtype=float).T)
+    return stated_covariances(np.asarray(cov, dtype=float)[None], cfg)[0]
+
+
+def stated_covariances(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
+    """``stated_covariance`` of a stack (n, 3, 3) at once (the same bits per matrix)."""
+    cov = np.asarray(cov, dtype=float)
+    cov = cfg.sigma_scale**2 * 0.5 * (cov + cov.transpose(0, 2, 1))
     if cfg.sigma_floor_m <= 0:
         return cov
     w, V = np.linalg.eigh(cov)
-    return (V * np.maximum(w, cfg.sigma_floor_m**2)) @ V.T
+    return (V * np.maximum(w, cfg.sigma_floor_m**2)[:, None, :]) @ V.transpose(0, 2, 1)
 
 
-def stated_measurement(m: LandmarkMeasurement, cfg: FixSourceConfig) -> LandmarkMeasurement:
-    """An MLLA measurement as its source models it, the same in both estimators: the
-    measurement's covariance scaled and floored (``stated_covariance``), the map point's
-    (Sigma_map) unchanged."""
-    return replace(m, cov_meas_G_m2=stated_covariance(m.cov_meas_G_m2, cfg))
+def stated_measurements(ms: list[LandmarkMeasurement], cfg: FixSourceConfig) -> list[LandmarkMeasurement]:
+    """MLLA measurements as their source models them, the same in both estimators: each
+    measurement's covariance scaled and floored (``stated_covariance``, one stacked call),
+    the map point's (Sigma_map) unchanged."""
+    if not ms:
+        return []
+    covs = stated_covariances(np.array([m.cov_meas_G_m2 for m in ms]), cfg)
+    return [
+        LandmarkMeasurement(m.t_s, m.landmark_id, m.p_map_G_m, m.cov_map_m2, m.p_LinB_m, c, m.R_BtoG)
+        for m, c in zip(ms, covs)
+    ]
 
 
 @dataclass(frozen=True)
@@ -240,10 +259,19 @@ class FixJudge:
         """Judge a fix with ``residual`` = fix - prediction, its stated covariance ``cov``
         and the innovation covariance ``S`` (prediction + ``cov``); ``gate=False`` accepts
         it whatever its NIS (a graph whose kernel alone judges the source)."""
-        index, self._count = self._count, self._count + 1
         r = np.asarray(residual, dtype=float)
-        d2 = float(r @ np.linalg.solve(S, r))
-        d2_meas = float(r @ np.linalg.solve(cov, r))
+        return self.judge_all(t_s, r[None], np.asarray(cov, dtype=float)[None], np.asarray(S, dtype=float)[None], gate)[0]
+
+    def judge_all(self, t_s: float, residual: np.ndarray, cov: np.ndarray, S: np.ndarray, gate: bool = True) -> list[Verdict]:
+        """``judge`` of the fixes of one instant in their order: residuals (n, 3),
+        covariances and innovation covariances (n, 3, 3), their NIS in one stacked solve."""
+        r = np.asarray(residual, dtype=float)
+        d2s = _quadratic_forms(r, S).tolist()
+        d2s_meas = _quadratic_forms(r, cov).tolist()
+        return [self._verdict(t_s, r[i], cov[i], d2, d2s_meas[i], gate) for i, d2 in enumerate(d2s)]
+
+    def _verdict(self, t_s: float, r: np.ndarray, cov: np.ndarray, d2: float, d2_meas: float, gate: bool) -> Verdict:
+        index, self._count = self._count, self._count + 1
         if not gate or d2 <= self.gate():
             self._streak.clear()
             return Verdict(True, d2, self.kernel_threshold(d2_meas, d2))

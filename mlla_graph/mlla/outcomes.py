@@ -103,6 +103,11 @@ class FrameMatchResult:
     def matched(self) -> list[DetectionOutcome]:
         return self._columns.outcomes(self._columns.matched)
 
+    def matched_true_ids(self) -> list[int]:
+        """``Detection.true_id`` of the matches, in detection order (without building outcomes)."""
+        dets = self._columns.detections
+        return [dets[i].true_id for i in self._columns.matched]
+
     def rows(self) -> list[MatchRow]:
         """Every outcome as a ``MatchRow`` (from the columns, without building outcomes)."""
         return self._columns.rows(self.t_s)
@@ -126,7 +131,7 @@ class OutcomeColumns:
         self.codes = codes
         self.matched = matched
         self.measurements = measurements
-        self._detections = detections
+        self.detections = detections
         self._landmark_id = landmark_id
         self._scores = scores
         self._built: list[DetectionOutcome | None] = [None] * len(codes)
@@ -140,7 +145,7 @@ class OutcomeColumns:
             built = map(
                 DetectionOutcome,
                 todo,
-                [self._detections[i] for i in todo],
+                [self.detections[i] for i in todo],
                 self._landmark_id[todo].tolist(),
                 [None if k < 0 else REASONS[k] for k in self.codes[todo].tolist()],
                 *(a[todo].tolist() for a in self._scores),
@@ -151,7 +156,7 @@ class OutcomeColumns:
         return [self._built[i] for i in index]
 
     def rows(self, t_s: float) -> list[MatchRow]:
-        dets = self._detections
+        dets = self.detections
         n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
         return list(map(
             MatchRow, repeat(t_s), range(len(dets)), [_LABELS[d.cls] for d in dets], [d.confidence for d in dets],

@@ -43,7 +43,7 @@ from mlla_graph.estimators.sources import (
     imu_gaps,
     payload_as,
     stated_covariance,
-    stated_measurement,
+    stated_measurements,
 )
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
@@ -175,7 +175,7 @@ def _mlla_update(state, frame, matcher, cfg: Config, fix_log, match_rows) -> Ekf
     match_rows.extend(res.rows())
     matched = res.matched
     ecfg, mlla, pnp = cfg.ekf, cfg.sources.mlla, cfg.sources.pnp
-    measurements = [stated_measurement(m, mlla) for m in res.measurements]
+    measurements = stated_measurements(res.measurements, mlla)
     if ecfg.map_error_states:
         state, outs = update_landmark_measurements(state, measurements, mlla.gate_probability)
         state = _prune_landmarks(state, ecfg)

@@ -158,7 +158,7 @@ class MatcherAdapter:
     def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos) -> tuple[list[LandmarkMeasurement], list[int], list[MatchRow]]:
         """(the matches' landmark measurements, their true ids, every detection's MatchRow)."""
         res = self.matcher.match_frame(frame, R_BtoG, p_BinG, P_pos, P_att=P_att, P_att_pos=P_att_pos)
-        return res.measurements, [o.detection.true_id for o in res.matched], res.rows()
+        return res.measurements, res.matched_true_ids(), res.rows()
 
 
 # ---------------------------------------------------------------- solver protocol and the pass

@@ -82,7 +82,7 @@ from mlla_graph.estimators.sources import (
     gap_densities,
     payload_as,
     stated_covariance,
-    stated_measurement,
+    stated_covariances,
 )
 from mlla_graph.geometry import skew
 from mlla_graph.types import Dataset, Frame, PositionFix
@@ -301,17 +301,18 @@ class GraphEstimator:
         out.match_rows.extend(rows)
         if not measurements:
             return
-        ms = [stated_measurement(m, mlla) for m in measurements]
-        p_map = np.array([m.p_map_G_m for m in ms])
-        w_G = np.array([m.p_LinB_m for m in ms]) @ R.T  # R p_LinB: the measurement itself, in G
+        # The measurements as the source states them (sources.stated_measurements), as arrays.
+        p_map = np.array([m.p_map_G_m for m in measurements])
+        w_G = np.array([m.p_LinB_m for m in measurements]) @ R.T  # R p_LinB: the measurement itself, in G
         p_fix = p_map - w_G  # the fixes (eq. 6), as measurement.position_fixes makes them
-        cov_meas = np.array([m.cov_meas_G_m2 for m in ms])
-        cov = cov_meas + np.array([m.cov_map_m2 for m in ms])
+        cov_meas = stated_covariances(np.array([m.cov_meas_G_m2 for m in measurements]), mlla)
+        cov = cov_meas + np.array([m.cov_map_m2 for m in measurements])
         S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
-        verdicts = [self.mlla_judge.judge(t, p_fix[i] - p, cov[i], S[i], mlla.gate_in_graph) for i in range(len(ms))]
-        lids = np.array([m.landmark_id for m in ms], dtype=np.int64)
+        verdicts = self.mlla_judge.judge_all(t, p_fix - p, cov, S, mlla.gate_in_graph)
+        lids = [int(m.landmark_id) for m in measurements]
+        tids = [int(i) for i in true_ids]
         out.fixes.extend(
-            FixRecord(t, "mlla", int(lid), int(tid), v.accepted, v.nis) for lid, tid, v in zip(lids, true_ids, verdicts)
+            FixRecord(t, "mlla", lid, tid, v.accepted, v.nis) for lid, tid, v in zip(lids, tids, verdicts)
         )
         # Tie the accepted ones to keyframe k: the measured body -> landmark vectors plus the
         # predicted motion from keyframe k to t, in its body frame.
@@ -320,7 +321,7 @@ class GraphEstimator:
         for i, v in enumerate(verdicts):
             if v.accepted:
                 self.batcher.add(AttachedFix(
-                    self.k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, int(lids[i]), int(true_ids[i]),
+                    self.k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, lids[i], tids[i],
                     "mlla", v.nis, v.huber_k,
                 ))
 
