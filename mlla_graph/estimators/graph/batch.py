@@ -87,7 +87,8 @@ def _gnc(fp: ForwardPass, initial: gtsam.Values, lm: gtsam.LevenbergMarquardtPar
     of the inliers (weight >= 0.5), the estimate and None for the iterations."""
     graph = gtsam.NonlinearFactorGraph()
     for i in range(fp.graph.size()):
-        graph.add(fp.fix_twins.get(i, fp.graph.at(i)))
+        twin = fp.fix_twins.get(i)
+        graph.add(fp.graph.at(i) if twin is None else twin())
         if isinstance(graph.at(i), gtsam.CustomFactor):  # GncOptimizer clones every factor
             raise MllaError(
                 "graph.batch_robust = gnc: GTSAM's GncOptimizer cannot clone the graph's Python factors (the VO "

@@ -7,7 +7,7 @@ states (shared with the batch smoother and the reference loop).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -202,7 +202,8 @@ class ForwardPass:
     runtime_s: float = 0.0
     n_fix_factors: int = 0
     health: dict = field(default_factory=dict)  # the external source's re-acquisitions and refusal streaks
-    fix_twins: dict[int, gtsam.NonlinearFactor] = field(default_factory=dict)  # graph index -> fix factor without kernel
+    # graph index -> the maker of its fix factor without kernel (fixes.Twin)
+    fix_twins: dict[int, Callable[[], gtsam.NonlinearFactor]] = field(default_factory=dict)
 
 
 def prior_factors(ds: Dataset, g: GraphConfig) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values]:

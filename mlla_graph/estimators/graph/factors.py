@@ -209,13 +209,16 @@ def fuse_levers(lever_B: np.ndarray, cov_B: np.ndarray) -> tuple[np.ndarray, np.
     return S @ np.einsum("aij,aj->i", W, lever_B), symmetric(S)
 
 
-def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray) -> np.ndarray:
+def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray, u: gtsam.Unit3 | None = None) -> np.ndarray:
     """Covariance of a landmark's (bearing tangent, range) seen at ``lever_B`` with cov_B:
-    ``J cov_B J^T``, ``J = [basis^T / r; u^T]`` (GTSAM's ``Unit3`` basis at the bearing u;
-    the Jacobian of BearingRangeFactor3D w.r.t. the point at the identity pose)."""
-    u = gtsam.Unit3(np.asarray(lever_B, dtype=float))
+    ``J cov_B J^T``, ``J = [basis^T / r; u^T]`` (GTSAM's ``Unit3`` basis at the bearing u,
+    ``gtsam.Unit3(lever_B)`` unless given; the Jacobian of BearingRangeFactor3D w.r.t. the
+    point at the identity pose)."""
+    lever_B = np.asarray(lever_B, dtype=float)
+    if u is None:
+        u = gtsam.Unit3(lever_B)
     r = float(np.linalg.norm(lever_B))
-    J = np.vstack([u.basis().T / r, np.asarray(lever_B, dtype=float) / r])
+    J = np.vstack([u.basis().T / r, lever_B / r])
     return symmetric(J @ cov_B @ J.T)
 
 
@@ -226,9 +229,9 @@ def landmark_factor(
     BearingRangeFactor3D with the measurement covariance cov_B (body frame) mapped to
     (bearing, range), under a Huber kernel."""
     lever_B = np.asarray(lever_B, dtype=float)
+    u = gtsam.Unit3(lever_B)
     return gtsam.BearingRangeFactor3D(
-        pose_key, landmark_key, gtsam.Unit3(lever_B), float(np.linalg.norm(lever_B)),
-        robust(bearing_range_cov(lever_B, cov_B), huber_k),
+        pose_key, landmark_key, u, float(np.linalg.norm(lever_B)), robust(bearing_range_cov(lever_B, cov_B, u), huber_k),
     )
 
 

@@ -2,19 +2,24 @@
 
 ``AttachedFix`` ties a fix to a keyframe by a lever arm; ``FixBatcher`` collects fixes
 and turns a batch into factors (relative chain of eq. 14-15, or absolute position /
-landmark factors), each with its kernel-free twin for the batch smoother's GNC;
-``take_batches`` moves the ready batches into a keyframe's update.
+landmark factors), each with its kernel-free twin for the batch smoother's GNC (a
+``Twin``: built only when the GNC asks for it); ``take_batches`` moves the ready batches
+into a keyframe's update.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 
 import gtsam
 import numpy as np
 
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import L, X
+
+Twin = Callable[[], gtsam.NonlinearFactor]  # makes a fix factor's kernel-free twin
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,11 +88,11 @@ class FixBatcher:
     def ready(self) -> bool:
         return len(self.pending) >= self.batch_size
 
-    def take(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict[int, gtsam.NonlinearFactor]]:
+    def take(self) -> tuple[gtsam.NonlinearFactorGraph, gtsam.Values, dict[int, Twin]]:
         """The pending fixes' factors and new values, and each fix factor's twin without a
-        kernel by its position in the graph (for the batch smoother's GNC)."""
+        kernel (its maker) by its position in the graph (for the batch smoother's GNC)."""
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        twins: dict[int, gtsam.NonlinearFactor] = {}
+        twins: dict[int, Twin] = {}
         batch, self.pending = self.pending, []
         if self.form == "absolute":
             self._absolute(batch, graph, values, twins)
@@ -98,10 +103,10 @@ class FixBatcher:
         return graph, values, twins
 
     @staticmethod
-    def _add(graph: gtsam.NonlinearFactorGraph, twins: dict, make, huber_k: float | None) -> None:
-        """Add ``make(huber_k)`` and remember ``make(None)`` as its twin."""
-        twins[graph.size()] = make(None)
-        graph.add(make(huber_k))
+    def _add(graph: gtsam.NonlinearFactorGraph, twins: dict, make, args: tuple, huber_k: float | None) -> None:
+        """Add ``make(*args, huber_k)`` and remember ``make(*args, None)`` (unmade) as its twin."""
+        twins[graph.size()] = partial(make, *args, None)
+        graph.add(make(*args, huber_k))
 
     def _relative(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph, twins: dict) -> None:
         for k in sorted({f.k for f in batch}):
@@ -114,14 +119,14 @@ class FixBatcher:
             )
             if self._last is not None and self._last.k != k:
                 last = self._last
-                self._add(graph, twins, lambda h: F.relative_translation_factor(X(last.k), X(k), last, side, self.cov_map, h), self.huber_k)
+                self._add(graph, twins, F.relative_translation_factor, (X(last.k), X(k), last, side, self.cov_map), self.huber_k)
             self._last = side
 
     def _absolute(self, batch: list[AttachedFix], graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, twins: dict) -> None:
         groups: dict[tuple[int, int], list[AttachedFix]] = {}
         for f in batch:
             if f.source != "mlla" or self.cov_map is None:
-                self._add(graph, twins, lambda h: F.absolute_position_factor(X(f.k), f.p_map, f.lever_B, f.cov, h), f.huber_k)
+                self._add(graph, twins, F.absolute_position_factor, (X(f.k), f.p_map, f.lever_B, f.cov), f.huber_k)
             else:
                 groups.setdefault((f.k, f.landmark_id), []).append(f)
         if not groups:
@@ -132,28 +137,29 @@ class FixBatcher:
         for (k, lid), group in groups.items():
             R_k = group[0].R_k
             ks = [f.huber_k for f in group if f.huber_k is not None]
-            huber_k = float(np.mean(ks)) if len(ks) == len(group) else None
+            huber_k = None if len(ks) < len(group) else ks[0] if len(ks) == 1 else float(np.mean(ks))
             lever, cov_B = F.fuse_levers(
                 np.array([f.lever_B for f in group]), np.array([R_k.T @ f.cov_meas @ R_k for f in group])
             )
             if self.absolute_form == "fixes":
                 cov = F.symmetric(R_k @ cov_B @ R_k.T + cov_map)
                 p_map = group[0].p_map
-                self._add(graph, twins, lambda h: F.absolute_position_factor(X(k), p_map, lever, cov, h), huber_k)
+                self._add(graph, twins, F.absolute_position_factor, (X(k), p_map, lever, cov), huber_k)
                 continue
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
                 graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(cov_map)))
                 values.insert(L(lid), group[0].p_map)
-            self._add(graph, twins, lambda h: F.landmark_factor(X(k), L(lid), lever, cov_B, h), huber_k)
+            self._add(graph, twins, F.landmark_factor, (X(k), L(lid), lever, cov_B), huber_k)
 
 
 def take_batches(
     batchers, graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, only_ready: bool
-) -> dict[int, gtsam.NonlinearFactor]:
+) -> dict[int, Twin]:
     """Append the batchers' pending factors and values (those ready, or all pending) to
-    ``graph`` and ``values``; returns the fix factors' kernel-free twins by graph position."""
-    twins: dict[int, gtsam.NonlinearFactor] = {}
+    ``graph`` and ``values``; returns the makers of the fix factors' kernel-free twins by
+    graph position."""
+    twins: dict[int, Twin] = {}
     for b in batchers:
         if b.ready if only_ready else b.pending:
             fgraph, fvalues, ftwins = b.take()
