@@ -95,28 +95,34 @@ def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
-def test_shipped_weights_find_near_craters(paper):
-    """The shipped CPU-trained weights (scripts/train_detector.py: mAP50 0.07 on seed 6) on
-    held-out seed-0 frames: some of their boxes are true landmarks, mostly near ones."""
-    from mlla_graph.sim.labels import image_labels
-    from mlla_graph.sim.rendered import ANY_PIXELS, with_true_ids
+def test_shipped_weights_find_near_landmarks(paper):
+    """The shipped weights on frames of seed 0 (never trained on) every 30 s: the share of
+    the labels within 30 m (sim/labels.py: what the image shows) that a box of their class
+    finds at IoU >= 0.5, at confidence 0.05. The issue's target is 0.8; round R1 (docs/
+    detector.md) gives 0.24 (57 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
+    from mlla_graph.sim.labels import image_labels
+    from mlla_graph.sim.rendered import box_iou
 
-    ds = paper.dataset
-    det = YoloDetector(ds.camera, ds.stereo, conf=0.1)
+    ds, lm = paper.dataset, paper.scene.landmarks
+    det = YoloDetector(ds.camera, ds.stereo, conf=0.05)
     renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
-    found, boxes = [], 0
+    row = {int(i): k for k, i in enumerate(lm.id)}
+    near, found = 0, 0
     for k in range(0, len(ds.frames), 150):
-        f = ds.frames[k]
-        j = int(np.argmin(np.abs(ds.groundtruth.t_s - f.t_s)))
+        j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
         img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
-        shown = image_labels(img, paper.scene.landmarks, Config().render.sun_elevation_deg, ANY_PIXELS)
-        named = with_true_ids(det.detect(f.t_s, img.image, img.depth_m, np.random.default_rng(k)), shown.id, shown.box_px, 0.5)
-        boxes += len(named.detections)
-        found += [d for d in named.detections if d.true_id >= 0]
-    print(f"\n{boxes} boxes, {len(found)} of true landmarks, ranges {sorted(round(d.range_m) for d in found)}")
-    assert len(found) >= 5 and len(found) >= 0.1 * boxes
-    assert np.median([d.range_m for d in found]) < 30.0
+        labels = image_labels(img, lm, Config().render.sun_elevation_deg)
+        boxes = det.detect(ds.frames[k].t_s, img.image, img.depth_m, np.random.default_rng(k)).detections
+        box = np.array([d.bbox_px for d in boxes]).reshape(-1, 4)
+        cls = np.array([int(d.cls) for d in boxes])
+        dist = np.linalg.norm(lm.position_m[[row[int(i)] for i in labels.id]] - img.p_CinG_m, axis=1)
+        iou = box_iou(labels.box_px, box) if len(box) else np.zeros((len(labels), 0))
+        for i in np.flatnonzero(dist < 30.0):
+            near += 1
+            found += bool(np.any((iou[i] >= 0.5) & (cls == labels.cls[i])))
+    print(f"\n{found} of {near} labels within 30 m found ({found / near:.3f})")
+    assert near >= 200 and found / near >= 0.2
 
 
 def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
