@@ -516,18 +516,11 @@ def _detect(
     all_id = np.concatenate([ids[kept], np.full(n_fp, -1, dtype=np.int64)])
     order = np.lexsort((all_box[:, 1] + all_box[:, 3], all_box[:, 0] + all_box[:, 2]))
     classes = [_CLASSES[c] for c in all_cls[order].tolist()]
-    boxes = list(map(tuple, all_box[order].tolist()))
+    boxes = zip(*all_box[order].T.tolist())  # rows as tuples of Python floats
+    # Detection's fields in order: cls, bbox_px, confidence, range_m, size_m, partial, true_id.
     return tuple(
-        [
-            Detection(cls=c, bbox_px=b, confidence=cf, range_m=r, size_m=sz, partial=pa, true_id=i)
-            for c, b, cf, r, sz, pa, i in zip(
-                classes,
-                boxes,
-                all_conf[order].tolist(),
-                all_range[order].tolist(),
-                all_size[order].tolist(),
-                all_partial[order].tolist(),
-                all_id[order].tolist(),
-            )
-        ]
+        map(
+            Detection, classes, boxes, all_conf[order].tolist(), all_range[order].tolist(), all_size[order].tolist(),
+            all_partial[order].tolist(), all_id[order].tolist(),
+        )
     )
