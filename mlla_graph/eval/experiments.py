@@ -15,10 +15,12 @@ Cluster workers need this package installed and, for the same bits, one BLAS thr
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from mlla_graph import ConfigError, MllaError, __version__
@@ -86,22 +88,40 @@ class Task:
 
 
 def run_task(task: Task) -> list[RunRecord]:
-    """Simulate the task's seed, run its estimators (and the CRB) on it; the records to store."""
+    """Simulate the task's seed, run its estimators (and the CRB) on it; the records to store.
+    The task runs with Python's cyclic garbage collector paused (``gc_paused``)."""
     from mlla_graph.sim.scenario import simulate
 
     cfg = config_from_dict(task.config)
     h = config_hash(cfg)
-    sim = simulate(cfg, task.seed)
-    out = [
-        RunRecord(o.seed, o.estimator, task.sweep_value, h, __version__, o.metrics, o.series)
-        for o in run_estimators(sim.dataset, cfg, task.estimators, task.seed)
-    ]
-    if task.crb:
-        from mlla_graph.eval.crb import position_crb
+    with gc_paused():
+        sim = simulate(cfg, task.seed)
+        out = [
+            RunRecord(o.seed, o.estimator, task.sweep_value, h, __version__, o.metrics, o.series)
+            for o in run_estimators(sim.dataset, cfg, task.estimators, task.seed)
+        ]
+        if task.crb:
+            from mlla_graph.eval.crb import position_crb
 
-        bound = position_crb(sim, cfg)
-        out.append(RunRecord(task.seed, CRB, task.sweep_value, h, __version__, bound.metrics(), bound.series()))
+            bound = position_crb(sim, cfg)
+            out.append(RunRecord(task.seed, CRB, task.sweep_value, h, __version__, bound.metrics(), bound.series()))
     return out
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off inside, back as it was after. A task makes
+    hundreds of thousands of long-lived acyclic objects (a run's detections, each
+    estimator's match rows), and every full collection walks all of them: on the paper
+    scenario the collector took ~5 % of a task's CPU time for ~900 cyclic objects, which
+    reference counting cannot free and which wait for the next collection after the task."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def sweep_points(cfg: Config, sweep: tuple[str, Sequence[float]] | None) -> list[tuple[float | None, Config]]:
