@@ -139,8 +139,9 @@ def _imu_factors(ds, cfg: Config, times: np.ndarray, biases) -> gtsam.NonlinearF
     for k in range(len(times) - 1):
         pim = gtsam.PreintegratedCombinedMeasurements(params, biases[k])
         _, a, w, dt = feed.inputs(float(times[k]), float(times[k + 1]))
-        for j in range(len(dt)):
-            pim.integrateMeasurement(a[j], w[j], dt[j])
+        integrate = pim.integrateMeasurement
+        for a_j, w_j, dt_j in zip(a, w, dt.tolist()):
+            integrate(a_j, w_j, dt_j)
         graph.add(gtsam.CombinedImuFactor(X(k), V(k), X(k + 1), V(k + 1), B(k), B(k + 1), pim))
     return graph
 

@@ -197,8 +197,9 @@ class GraphEstimator:
         t_ends, a, w, dt = self.feed.inputs(self.t_cur, t)
         pim, cur, limit = self.pim, self.cur, self.g.keyframe_distance_m
         if limit is None:
-            for j in range(len(dt)):
-                pim.integrateMeasurement(a[j], w[j], dt[j])
+            integrate = pim.integrateMeasurement
+            for a_j, w_j, dt_j in zip(a, w, dt.tolist()):
+                integrate(a_j, w_j, dt_j)
             self.t_cur = t
             return None
         nav = gtsam.NavState(cur.pose, cur.v)

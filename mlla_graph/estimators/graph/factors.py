@@ -274,11 +274,24 @@ def _shared_map_cov(
     per landmark seen on both sides, (sum_a S W_a) Sigma_map (sum_b S W_b)^T, less the a == b
     terms on one side."""
     out = np.zeros((3, 3))
-    for lid in np.intersect1d(ids_a[ids_a >= 0], ids_b):
-        out += SW_a[ids_a == lid].sum(axis=0) @ cov_map @ SW_b[ids_b == lid].sum(axis=0).T
+    common = np.intersect1d(ids_a[ids_a >= 0], ids_b)
+    if len(common):  # the landmarks' terms at once, summed in landmark order
+        terms = _sums_by_id(SW_a, ids_a, common) @ cov_map @ _sums_by_id(SW_b, ids_b, common).transpose(0, 2, 1)
+        out += terms.sum(axis=0)
     if same_side:
         own = SW_a[ids_a >= 0]
         out -= np.einsum("aij,jk,alk->il", own, cov_map, own)
+    return out
+
+
+def _sums_by_id(SW: np.ndarray, ids: np.ndarray, common: np.ndarray) -> np.ndarray:
+    """Per id of ``common`` (sorted), the sum of the weights (m, 3, 3) of that id, added in
+    their order (np.add.at: the bits of ``SW[ids == lid].sum(axis=0)``) (len(common), 3, 3)."""
+    pos = np.searchsorted(common, ids)
+    pos[pos == len(common)] = 0
+    hit = common[pos] == ids
+    out = np.zeros((len(common), 3, 3))
+    np.add.at(out, pos[hit], SW[hit])
     return out
 
 
