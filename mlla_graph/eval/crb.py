@@ -170,13 +170,16 @@ def _sightings(
         box, rng, _, partial, _ = detection_arrays(frame.detections)
         obs = stereo_observations(cam.box_centre_px(box), rng, cam, stereo)
         ok = obs.valid & ~partial & ~cam.touches_border(box) & (obs.range_m <= cfg.mlla.sector_range_m)
+        sel = [d for d in np.flatnonzero(ok).tolist() if frame.detections[d].true_id in mapped]
+        if not sel:
+            continue
+        lids = [int(frame.detections[d].true_id) for d in sel]
         R, p = poses[k].rotation().matrix(), poses[k].translation()
-        for d in np.flatnonzero(ok):
-            lid = int(frame.detections[d].true_id)
-            if lid not in mapped:
-                continue
-            cov_B = cam.R_CtoB @ obs.cov_C_m2[d] @ cam.R_CtoB.T
-            graph.add(F.landmark_factor(X(k), L(lid), R.T @ (truth[lid] - p), cov_B, None))
+        levers = (R.T @ (np.array([truth[i] for i in lids]) - p)[:, :, None])[:, :, 0]  # rows R^T (x_L - p)
+        cov_B = cam.R_CtoB @ obs.cov_C_m2[sel] @ cam.R_CtoB.T
+        factors = F.landmark_factors([X(k)] * len(sel), [L(i) for i in lids], levers, cov_B, [None] * len(sel))
+        for lid, factor in zip(lids, factors):
+            graph.add(factor)
             n += 1
             if lid not in seen:
                 seen.add(lid)

@@ -209,17 +209,23 @@ def fuse_levers(lever_B: np.ndarray, cov_B: np.ndarray) -> tuple[np.ndarray, np.
     return S @ np.einsum("aij,aj->i", W, lever_B), symmetric(S)
 
 
-def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray, u: gtsam.Unit3 | None = None) -> np.ndarray:
+def bearing_range_cov(lever_B: np.ndarray, cov_B: np.ndarray) -> np.ndarray:
     """Covariance of a landmark's (bearing tangent, range) seen at ``lever_B`` with cov_B:
-    ``J cov_B J^T``, ``J = [basis^T / r; u^T]`` (GTSAM's ``Unit3`` basis at the bearing u,
-    ``gtsam.Unit3(lever_B)`` unless given; the Jacobian of BearingRangeFactor3D w.r.t. the
-    point at the identity pose)."""
-    lever_B = np.asarray(lever_B, dtype=float)
-    if u is None:
-        u = gtsam.Unit3(lever_B)
-    r = float(np.linalg.norm(lever_B))
-    J = np.vstack([u.basis().T / r, lever_B / r])
-    return symmetric(J @ cov_B @ J.T)
+    ``J cov_B J^T``, ``J = [basis^T / r; u^T]`` (GTSAM's ``Unit3`` basis at the bearing u;
+    the Jacobian of BearingRangeFactor3D w.r.t. the point at the identity pose)."""
+    lever_B = np.asarray(lever_B, dtype=float)[None]
+    return bearing_range_covs(lever_B, np.asarray(cov_B, dtype=float)[None], [gtsam.Unit3(lever_B[0])])[0]
+
+
+def bearing_range_covs(lever_B: np.ndarray, cov_B: np.ndarray, bearings: list[gtsam.Unit3]) -> np.ndarray:
+    """``bearing_range_cov`` of m sightings at once: levers (m, 3), covariances (m, 3, 3)
+    and their bearings ``gtsam.Unit3(lever_B[i])``; (m, 3, 3), the same bits per sighting."""
+    r = np.linalg.norm(lever_B, axis=1)[:, None, None]
+    J = np.empty((len(lever_B), 3, 3))
+    J[:, :2, :] = np.array([u.basis() for u in bearings]).reshape(-1, 3, 2).transpose(0, 2, 1) / r
+    J[:, 2, :] = lever_B / r[:, 0]
+    cov = J @ cov_B @ J.transpose(0, 2, 1)
+    return 0.5 * (cov + cov.transpose(0, 2, 1))
 
 
 def landmark_factor(
@@ -228,11 +234,22 @@ def landmark_factor(
     """Landmark ``L`` measured at ``lever_B`` from the body (``p + R lever_B = L``), as GTSAM's
     BearingRangeFactor3D with the measurement covariance cov_B (body frame) mapped to
     (bearing, range), under a Huber kernel."""
-    lever_B = np.asarray(lever_B, dtype=float)
-    u = gtsam.Unit3(lever_B)
-    return gtsam.BearingRangeFactor3D(
-        pose_key, landmark_key, u, float(np.linalg.norm(lever_B)), robust(bearing_range_cov(lever_B, cov_B, u), huber_k),
-    )
+    lever = np.asarray(lever_B, dtype=float)[None]
+    return landmark_factors([pose_key], [landmark_key], lever, np.asarray(cov_B, dtype=float)[None], [huber_k])[0]
+
+
+def landmark_factors(
+    pose_keys: list[int], landmark_keys: list[int], lever_B: np.ndarray, cov_B: np.ndarray, huber_k: list[float | None]
+) -> list[gtsam.NonlinearFactor]:
+    """``landmark_factor`` of m sightings (levers (m, 3), covariances (m, 3, 3)), their
+    (bearing, range) covariances formed at once."""
+    bearings = [gtsam.Unit3(v) for v in lever_B]
+    ranges = np.linalg.norm(lever_B, axis=1).tolist()
+    covs = bearing_range_covs(lever_B, cov_B, bearings)
+    return [
+        gtsam.BearingRangeFactor3D(i, j, u, r, robust(c, h))
+        for i, j, u, r, c, h in zip(pose_keys, landmark_keys, bearings, ranges, covs, huber_k)
+    ]
 
 
 _GENERATORS = np.array([skew(e) for e in np.eye(3)])  # [e_m]x, m = 0, 1, 2

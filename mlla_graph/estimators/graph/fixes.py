@@ -134,6 +134,7 @@ class FixBatcher:
         cov_map = self.cov_map
         if cov_map is None:  # MLLA fixes are grouped only when there is a map covariance
             raise ValueError("FixBatcher: landmark groups without the map covariance")
+        fused = []  # (k, landmark id, its first fix, fused lever and covariance in B, Huber threshold)
         for (k, lid), group in groups.items():
             R_k = group[0].R_k
             ks = [f.huber_k for f in group if f.huber_k is not None]
@@ -145,12 +146,21 @@ class FixBatcher:
                 cov = F.symmetric(R_k @ cov_B @ R_k.T + cov_map)
                 p_map = group[0].p_map
                 self._add(graph, twins, F.absolute_position_factor, (X(k), p_map, lever, cov), huber_k)
-                continue
+            else:
+                fused.append((k, lid, group[0], lever, cov_B, huber_k))
+        if not fused:
+            return
+        factors = F.landmark_factors(
+            [X(k) for k, *_ in fused], [L(lid) for _, lid, *_ in fused], np.array([x[3] for x in fused]),
+            np.array([x[4] for x in fused]), [x[5] for x in fused],
+        )
+        for (k, lid, first, lever, cov_B, _), factor in zip(fused, factors):
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
-                graph.add(gtsam.PriorFactorPoint3(L(lid), group[0].p_map, F.gaussian(cov_map)))
-                values.insert(L(lid), group[0].p_map)
-            self._add(graph, twins, F.landmark_factor, (X(k), L(lid), lever, cov_B), huber_k)
+                graph.add(gtsam.PriorFactorPoint3(L(lid), first.p_map, F.gaussian(cov_map)))
+                values.insert(L(lid), first.p_map)
+            twins[graph.size()] = partial(F.landmark_factor, X(k), L(lid), lever, cov_B, None)
+            graph.add(factor)
 
 
 def take_batches(
