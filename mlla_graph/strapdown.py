@@ -66,8 +66,9 @@ def integrate(
     dR = Rotation.from_rotvec(attitude_increment(w[:-1], w[1:], dt)).as_matrix()
     R = np.empty((len(t), 3, 3))
     R[0] = R0_BtoG
-    for k in range(len(dt)):
-        R[k + 1] = R[k] @ dR[k]
+    matmul = np.matmul
+    for R_k, dR_k, R_next in zip(R[:-1], dR, R[1:]):  # R[k + 1] = R[k] @ dR[k], written in place
+        matmul(R_k, dR_k, out=R_next)
     f_G = np.einsum("nij,nj->ni", R, f)
     a = f_G + g_G
     v = np.empty_like(a)

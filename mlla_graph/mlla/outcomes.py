@@ -10,8 +10,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from functools import cached_property
+from functools import cached_property, partial
 from itertools import repeat
+from operator import attrgetter
 
 import numpy as np
 
@@ -157,14 +158,21 @@ class OutcomeColumns:
 
     def rows(self, t_s: float) -> list[MatchRow]:
         dets = self.detections
+        if not dets:
+            return []
         n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
-        return list(map(
-            MatchRow, repeat(t_s), range(len(dets)), [_LABELS[d.cls] for d in dets], [d.confidence for d in dets],
-            [d.range_m for d in dets], [_OUTCOMES[k + 1] for k in self.codes.tolist()], self._landmark_id.tolist(),
-            n_cand, maha, ratio, reproj, [d.true_id for d in dets],
-        ))
+        cls, confidence, range_m, true_id = zip(*map(_ROW_FIELDS, dets))
+        # MatchRow's fields in order, each row made by tuple.__new__ (NamedTuple's own
+        # __new__ is a Python function: ~180 rows a frame).
+        return list(map(_new_row, zip(
+            repeat(t_s), range(len(dets)), map(_LABELS.__getitem__, cls), confidence, range_m,
+            map(_OUTCOMES.__getitem__, (self.codes + 1).tolist()), self._landmark_id.tolist(), n_cand, maha, ratio, reproj,
+            true_id,
+        )))
 
 
 # MatchRow labels: a class's, and an outcome's by reason code + 1 (0: matched).
 _LABELS = {c: c.label for c in LandmarkClass}
 _OUTCOMES = ["matched"] + [r.value for r in REASONS]
+_ROW_FIELDS = attrgetter("cls", "confidence", "range_m", "true_id")
+_new_row = partial(tuple.__new__, MatchRow)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, POS, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
-from mlla_graph.geometry import log_so3, quat_to_matrix, skew
+from mlla_graph.geometry import log_so3, quat_to_matrix, skew, skew_batch
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.types import PositionFix, VoMeasurement
@@ -97,12 +97,26 @@ def landmark_measurement_model(state: EkfState, m: LandmarkMeasurement, i: int):
     """A sighting of landmark ``i`` of the state: the landmark at x_L = p + R p_LinB + n, so
     with the landmark's estimate r = x_L_hat - R_hat p_LinB - p_hat = dp - [R_hat p_LinB]x
     dtheta - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
-    w_G = state.R_BtoG @ m.p_LinB_m
-    H = np.zeros((3, len(state.P)))
-    H[:, POS] = np.eye(3)
-    H[:, TH] = -skew(w_G)
-    H[:, state.landmark_slice(i)] = -np.eye(3)
-    return state.landmark_pos[i] - w_G - state.p_BinG, H, m.cov_meas_G_m2
+    r, H, R = landmark_measurement_models(state, [m], np.array([i]))
+    return r[0], H[0], R[0]
+
+
+def landmark_measurement_models(state: EkfState, ms: list[LandmarkMeasurement], index: np.ndarray):
+    """``landmark_measurement_model`` of sightings ``ms`` of the state's landmarks ``index``
+    (m,) at once: residuals (m, 3), Jacobians (m, 3, n) and noises (m, 3, 3), the same bits
+    per sighting."""
+    p_LinB = np.array([m.p_LinB_m for m in ms]).reshape(-1, 3)
+    w_G = (state.R_BtoG @ p_LinB[:, :, None])[:, :, 0]  # row by row R_hat p_LinB
+    H = np.zeros((len(ms), 3, len(state.P)))
+    H[:, :, POS] = _I3
+    H[:, :, TH] = -skew_batch(w_G)
+    cols = DIM + 3 * np.asarray(index)[:, None] + np.arange(3)  # (m, 3): each landmark's columns
+    H[np.arange(len(ms))[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] = -_I3
+    r = state.landmark_pos[index] - w_G - state.p_BinG
+    return r, H, np.array([m.cov_meas_G_m2 for m in ms]).reshape(-1, 3, 3)
+
+
+_I3 = np.eye(3)
 
 
 def _block_diag(blocks: list[np.ndarray]) -> np.ndarray:
@@ -158,16 +172,14 @@ def update_landmark_measurements(
     index = {lid: i for i, lid in enumerate(state.landmark_ids)}
     if not measurements:
         return state, []
-    models = [landmark_measurement_model(state, m, index[m.landmark_id]) for m in measurements]
-    # NIS of every sighting at once: H is zero outside attitude, position and its landmark.
     lm = np.array([index[m.landmark_id] for m in measurements])
+    r, Hs, Rm = landmark_measurement_models(state, measurements, lm)
+    # NIS of every sighting at once: H is zero outside attitude, position and its landmark.
     cols = np.concatenate([np.broadcast_to(np.arange(6), (len(lm), 6)), DIM + 3 * lm[:, None] + np.arange(3)], axis=1)
-    Hc = np.take_along_axis(np.stack([H for _, H, _ in models]), np.repeat(cols[:, None, :], 3, axis=1), axis=2)
-    Rm = np.stack([R for _, _, R in models])
+    Hc = np.take_along_axis(Hs, np.repeat(cols[:, None, :], 3, axis=1), axis=2)
     S = Hc @ state.P[cols[:, :, None], cols[:, None, :]] @ Hc.transpose(0, 2, 1) + Rm
-    r = np.stack([r for r, _, _ in models])
     d2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[:, :, None])[:, :, 0])
-    items = [(r[k], models[k][1], Rm[k], float(d2[k])) for k in range(len(lm))]
+    items = [(r[k], Hs[k], Rm[k], float(d2[k])) for k in range(len(lm))]
     state, outcomes = _apply_gated(state, items, gate(gate_probability, 3))
     used = np.zeros(len(state.landmark_ids), dtype=bool)
     used[[index[m.landmark_id] for m, out in zip(measurements, outcomes) if out.accepted]] = True
