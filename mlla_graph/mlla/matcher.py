@@ -72,10 +72,10 @@ from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
 from mlla_graph.mlla.index import MapGrid, RegionCandidates
 from mlla_graph.mlla.measurement import (
+    MeasurementArrays,
     StereoObservations,
     detection_arrays,
     landmark_in_B,
-    landmark_measurements,
     lever_arm_cov,
     ray_covariance,
     state_cov_at_landmark,
@@ -409,8 +409,8 @@ class Matcher:
         points = self._pos.take(rows_k, axis=0)
         # Copies of the pose: the caller may reuse its arrays before the result is read.
         R_BtoG = R_BtoG.copy()
-        measurements = landmark_measurements(
-            frame.t_s, points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
+        arrays = MeasurementArrays(
+            float(frame.t_s), points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
             self._ids[rows_k],
         )
         pose_problem = None
@@ -431,7 +431,7 @@ class Matcher:
         landmark_id = np.full(n, -1, dtype=np.int64)
         landmark_id[keep] = self._ids[rows_k]
         scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
-        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), measurements)
+        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), arrays)
         return FrameMatchResult(
             t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns,
             _pose_problem=pose_problem, refined=refined,

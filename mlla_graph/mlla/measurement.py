@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from functools import cached_property
 from itertools import chain
 from operator import attrgetter
+from typing import NamedTuple
 
 import numpy as np
 
@@ -161,6 +162,22 @@ class LandmarkMeasurement:
     def position_fix(self) -> PositionFix:
         """The rover position this measurement alone gives (``position_fixes``)."""
         return position_fixes([self])[0]
+
+
+class MeasurementArrays(NamedTuple):
+    """A frame's matches as arrays, the arguments of ``landmark_measurements`` (``k`` matches,
+    one attitude estimate): what an estimator that wants no objects reads."""
+
+    t_s: float
+    p_map_G_m: np.ndarray  # (k, 3) map points
+    p_LinB_m: np.ndarray  # (k, 3) measured body -> landmark vectors w_B in B
+    R_BtoG: np.ndarray  # (3, 3) the attitude estimate they were matched with
+    cov_meas_G_m2: np.ndarray  # (k, 3, 3) measurement covariances in G
+    cov_map_m2: np.ndarray  # (3, 3) Sigma_map
+    landmark_ids: np.ndarray  # (k,) map ids
+
+    def measurements(self) -> list[LandmarkMeasurement]:
+        return landmark_measurements(*self)
 
 
 def landmark_measurements(

@@ -16,7 +16,7 @@ from operator import attrgetter
 
 import numpy as np
 
-from mlla_graph.mlla.measurement import LandmarkMeasurement
+from mlla_graph.mlla.measurement import LandmarkMeasurement, MeasurementArrays
 from mlla_graph.mlla.pnp import PoseFix
 from mlla_graph.mlla.search_region import SearchRegion
 from mlla_graph.types import Detection, LandmarkClass, MatchRow
@@ -101,6 +101,11 @@ class FrameMatchResult:
         return list(self._columns.measurements)
 
     @property
+    def measurement_arrays(self) -> MeasurementArrays:
+        """The matches' measurements as arrays (detection order), without building them."""
+        return self._columns.arrays
+
+    @property
     def matched(self) -> list[DetectionOutcome]:
         return self._columns.outcomes(self._columns.matched)
 
@@ -128,14 +133,19 @@ class OutcomeColumns:
     landmark measurements. ``outcomes`` builds each ``DetectionOutcome`` once."""
 
     def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
-                 measurements: list[LandmarkMeasurement]):
+                 arrays: MeasurementArrays):
         self.codes = codes
         self.matched = matched
-        self.measurements = measurements
+        self.arrays = arrays
         self.detections = detections
         self._landmark_id = landmark_id
         self._scores = scores
         self._built: list[DetectionOutcome | None] = [None] * len(codes)
+
+    @cached_property
+    def measurements(self) -> list[LandmarkMeasurement]:
+        """The matches' landmark measurements, built when first asked for."""
+        return self.arrays.measurements()
 
     def outcomes(self, index) -> list[DetectionOutcome]:
         """The outcomes of the detections ``index`` (an iterable of ints)."""

@@ -22,7 +22,7 @@ from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.keys import B, C, V, X
 from mlla_graph.estimators.sources import Kind, event_stream, imu_gaps
 from mlla_graph.geometry import matrix_to_quat, quat_to_matrix
-from mlla_graph.mlla.measurement import LandmarkMeasurement
+from mlla_graph.mlla.measurement import MeasurementArrays
 from mlla_graph.types import Dataset, MatchRow, Trajectory
 
 MODES = ("off", "relative", "absolute")
@@ -155,10 +155,10 @@ class MatcherAdapter:
         self.matcher = Matcher.for_run(ds, cfg)
         self.cov_map = self.matcher.cov_map
 
-    def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos) -> tuple[list[LandmarkMeasurement], list[int], list[MatchRow]]:
-        """(the matches' landmark measurements, their true ids, every detection's MatchRow)."""
+    def match(self, frame, R_BtoG, p_BinG, P_pos, P_att, P_att_pos) -> tuple[MeasurementArrays, list[int], list[MatchRow]]:
+        """(the matches' landmark measurements as arrays, their true ids, every detection's MatchRow)."""
         res = self.matcher.match_frame(frame, R_BtoG, p_BinG, P_pos, P_att=P_att, P_att_pos=P_att_pos)
-        return res.measurements, res.matched_true_ids(), res.rows()
+        return res.measurement_arrays, res.matched_true_ids(), res.rows()
 
 
 # ---------------------------------------------------------------- solver protocol and the pass

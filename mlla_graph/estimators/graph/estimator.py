@@ -297,20 +297,20 @@ class GraphEstimator:
             raise RuntimeError(f"graph: a frame to match at t = {t:.3f} s without a matcher (mlla mode off)")
         R, p, P_pos, P_att, P_att_pos = self._predicted()
         t_m = time.perf_counter()
-        measurements, true_ids, rows = self.matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
+        ms, true_ids, rows = self.matcher.match(frame, R, p, P_pos, P_att, P_att_pos)
         out.match_ms.append(1e3 * (time.perf_counter() - t_m))
         out.match_rows.extend(rows)
-        if not measurements:
+        if not len(ms.landmark_ids):
             return
-        # The measurements as the source states them (sources.stated_measurements), as arrays.
-        p_map = np.array([m.p_map_G_m for m in measurements])
-        w_G = np.array([m.p_LinB_m for m in measurements]) @ R.T  # R p_LinB: the measurement itself, in G
+        # The measurements as the source states them (sources.stated_measurements).
+        p_map = ms.p_map_G_m
+        w_G = ms.p_LinB_m @ R.T  # R p_LinB: the measurement itself, in G
         p_fix = p_map - w_G  # the fixes (eq. 6), as measurement.position_fixes makes them
-        cov_meas = stated_covariances(np.array([m.cov_meas_G_m2 for m in measurements]), mlla)
-        cov = cov_meas + np.array([m.cov_map_m2 for m in measurements])
+        cov_meas = stated_covariances(ms.cov_meas_G_m2, mlla)
+        cov = cov_meas + ms.cov_map_m2
         S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
         verdicts = self.mlla_judge.judge_all(t, p_fix - p, cov, S, mlla.gate_in_graph)
-        lids = [int(m.landmark_id) for m in measurements]
+        lids = ms.landmark_ids.tolist()
         tids = [int(i) for i in true_ids]
         out.fixes.extend(
             FixRecord(t, "mlla", lid, tid, v.accepted, v.nis) for lid, tid, v in zip(lids, tids, verdicts)
