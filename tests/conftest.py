@@ -49,3 +49,15 @@ def noise_free(paper):
     nav[:, 4:] = 0.0
     init = replace(ds.initial, state=motion.nav_state(motion.t_start))
     return replace(ds, imu=imu, vo=vo, initial=init, groundtruth_nav=nav, frames=None)
+
+
+@pytest.fixture(scope="session")
+def rendered_frame_100(paper):
+    """The paper scenario's frame at truth sample 100, rendered: (renderer, R_BtoG, p_BinG, frame)."""
+    from mlla_graph.geometry import quat_to_matrix
+    from mlla_graph.sim.render import Renderer
+
+    ds = paper.dataset
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    R, p = quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100]
+    return renderer, R, p, renderer.render(R, p, np.random.default_rng(2))

@@ -15,19 +15,15 @@ import pytest
 from mlla_graph.config import Config
 from mlla_graph.geometry import quat_to_matrix
 from mlla_graph.sim.labels import LabelRule, image_labels
-from mlla_graph.sim.render import RenderedFrame, Renderer
+from mlla_graph.sim.render import RenderedFrame
 from mlla_graph.types import LandmarkClass, Landmarks
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 
 
 @pytest.fixture(scope="module")
-def rendered(paper):
-    ds = paper.dataset
-    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
-    k = 100
-    R, p = quat_to_matrix(ds.groundtruth.q_BtoG[k]), ds.groundtruth.p_BinG_m[k]
-    return renderer.render(R, p, np.random.default_rng(2))
+def rendered(rendered_frame_100):
+    return rendered_frame_100[3]
 
 
 def test_instance_buffer_names_the_landmark_each_pixel_shows(paper, rendered):

@@ -7,18 +7,13 @@ import numpy as np
 import pytest
 
 from mlla_graph.config import Config
-from mlla_graph.geometry import quat_to_matrix
-from mlla_graph.sim.render import Renderer, _ray_ellipsoid, sun_direction
+from mlla_graph.sim.render import _ray_ellipsoid, sun_direction
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
 
 @pytest.fixture(scope="module")
-def rendered(paper):
-    ds = paper.dataset
-    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
-    k = 100
-    R, p = quat_to_matrix(ds.groundtruth.q_BtoG[k]), ds.groundtruth.p_BinG_m[k]
-    return renderer, R, p, renderer.render(R, p, np.random.default_rng(2))
+def rendered(rendered_frame_100):
+    return rendered_frame_100
 
 
 def test_sun_direction():
