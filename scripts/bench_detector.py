@@ -12,6 +12,7 @@ the "## Detector latency" section of BENCHMARKS.md.
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
@@ -35,14 +36,12 @@ from mlla_graph.sim.scenario import simulate  # noqa: E402
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=20)
-    ap.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice, the cores)")
+    ap.add_argument("--threads", type=int, default=os.cpu_count(), help="torch threads (default: the cores)")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="mlla_bench_det_"))
     offline_ultralytics(work / "ultralytics")
     import torch
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
     weights = WEIGHTS
     if exported_model(weights) is None:
         weights = work / WEIGHTS.name
@@ -61,9 +60,12 @@ def main() -> None:
             t0 = time.perf_counter()
             det.detect(0.0, f.image, f.depth_m, np.random.default_rng(i))
             ms.append(1e3 * (time.perf_counter() - t0))
+            # The first call sets the predictor up, and ultralytics' select_device sets torch
+            # to min(8, cores - 1) threads on a CPU: set them after it.
+            torch.set_num_threads(args.threads)
         ms = np.array(ms[2:])
         rows.append(f"| {backend} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | {ms.max():.1f} |")
-    body = (f"Command: `python scripts/bench_detector.py --frames {args.frames}" + (f" --threads {args.threads}" if args.threads else "")
+    body = (f"Command: `python scripts/bench_detector.py --frames {args.frames} --threads {args.threads}"
             + f"`  \nMachine: {machine_line()}; torch threads {torch.get_num_threads()}. YOLO26n, one 640 x 480 grey frame "
             f"(as 3 channels) per call, `YoloDetector.detect` end to end, {args.frames} rendered paper frames.\n\n"
             "| backend | median [ms] | p90 [ms] | max [ms] |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")

@@ -32,7 +32,7 @@ from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.random_streams import spawn_streams  # noqa: E402
 from mlla_graph.sim.labels import image_labels  # noqa: E402
 from mlla_graph.sim.render import Renderer  # noqa: E402
-from mlla_graph.sim.rendered import ANY_PIXELS, box_iou, with_true_ids  # noqa: E402
+from mlla_graph.sim.rendered import ANY_PIXELS, label_ranges, labels_found, with_true_ids  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
 
 NEAR_M = 30.0
@@ -61,13 +61,8 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> 
                 out["range"].append(d.range_m)
                 out["true"].append(d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls))
             labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
-            dist = np.linalg.norm(lm.position_m[[row_of[int(i)] for i in labels.id]] - img.p_CinG_m, axis=1) if len(labels) else []
-            boxes = np.array([d.bbox_px for d in frame.detections]).reshape(-1, 4)
-            cls = np.array([int(d.cls) for d in frame.detections])
-            iou = box_iou(labels.box_px, boxes) if len(boxes) else np.zeros((len(labels), 0))
-            for i in range(len(labels)):
-                out["near"].append(dist[i] < NEAR_M)
-                out["found"].append(bool(np.any((iou[i] >= 0.5) & (cls == labels.cls[i]))))
+            out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
+            out["found"].extend(labels_found(labels, frame))
     return {k: np.array(v) for k, v in out.items()}
 
 

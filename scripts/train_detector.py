@@ -5,7 +5,7 @@ split (held-out seeds), ship the new ones when their mAP50 is higher, and append
 the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
-        [--imgsz 640] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH]
+        [--imgsz 640] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
 schedule are fitted to it after the first epoch). On a CPU ultralytics sets torch to
@@ -64,6 +64,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
     ap.add_argument("--threads", type=int, default=None, help="torch threads on a CPU (default: ultralytics' choice)")
     ap.add_argument("--from", dest="start", default="shipped", help="shipped | scratch | a checkpoint path")
+    ap.add_argument("--warmup", type=float, default=None,
+                    help="warm-up epochs (default: 3 from scratch, 0 when fine-tuning: a round of a few epochs would spend "
+                    "them all warming up)")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
     args = ap.parse_args(argv)
@@ -84,6 +87,7 @@ def main(argv: list[str] | None = None) -> None:
         data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
         workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
         deterministic=True, optimizer="SGD", lr0=0.01, patience=1000, verbose=False,
+        warmup_epochs=(3.0 if args.start == "scratch" else 0.0) if args.warmup is None else args.warmup,
     )
     minutes = (time.perf_counter() - t0) / 60
     best = work / "train" / "weights" / "best.pt"

@@ -102,25 +102,19 @@ def test_shipped_weights_find_near_landmarks(paper):
     detector.md) gave 0.24 (57 of 240), R2 0.25 (61 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
-    from mlla_graph.sim.rendered import box_iou
+    from mlla_graph.sim.rendered import label_ranges, labels_found
 
     ds, lm = paper.dataset, paper.scene.landmarks
     det = YoloDetector(ds.camera, ds.stereo, conf=0.05)
     renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
-    row = {int(i): k for k, i in enumerate(lm.id)}
     near, found = 0, 0
     for k in range(0, len(ds.frames), 150):
         j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
         img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
         labels = image_labels(img, lm, Config().render.sun_elevation_deg)
-        boxes = det.detect(ds.frames[k].t_s, img.image, img.depth_m, np.random.default_rng(k)).detections
-        box = np.array([d.bbox_px for d in boxes]).reshape(-1, 4)
-        cls = np.array([int(d.cls) for d in boxes])
-        dist = np.linalg.norm(lm.position_m[[row[int(i)] for i in labels.id]] - img.p_CinG_m, axis=1)
-        iou = box_iou(labels.box_px, box) if len(box) else np.zeros((len(labels), 0))
-        for i in np.flatnonzero(dist < 30.0):
-            near += 1
-            found += bool(np.any((iou[i] >= 0.5) & (cls == labels.cls[i])))
+        close = label_ranges(labels, lm, img.p_CinG_m) < 30.0
+        hits = labels_found(labels, det.detect(ds.frames[k].t_s, img.image, img.depth_m, np.random.default_rng(k)))
+        near, found = near + int(close.sum()), found + int(hits[close].sum())
     print(f"\n{found} of {near} labels within 30 m found ({found / near:.3f})")
     assert near >= 200 and found / near >= 0.2
 

@@ -15,10 +15,10 @@ from numpy.typing import ArrayLike
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
 from mlla_graph.detect.yolo import WEIGHTS, YoloDetector
-from mlla_graph.sim.labels import LabelRule, image_labels
+from mlla_graph.sim.labels import LabelRule, Labels, image_labels
 from mlla_graph.sim.render import Renderer
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Frame
+from mlla_graph.types import Frame, Landmarks
 from mlla_graph.world.scene import Scene
 
 ANY_PIXELS = LabelRule(min_pixels=1, min_signature_px=0)  # truth: every landmark the image has pixels of
@@ -37,6 +37,23 @@ def box_iou(a: ArrayLike, b: ArrayLike) -> np.ndarray:
     inter = w * h
     union = box_area(a)[:, None] + box_area(b)[None, :] - inter
     return np.where(union > 0, inter / np.where(union > 0, union, 1.0), 0.0)
+
+
+def labels_found(labels: Labels, detected: Frame, min_iou: float = 0.5) -> np.ndarray:
+    """Per label (n,): whether a box of its class in ``detected`` overlaps it at ``min_iou``
+    or more (the recall of docs/detector.md)."""
+    boxes = np.array([d.bbox_px for d in detected.detections]).reshape(-1, 4)
+    cls = np.array([int(d.cls) for d in detected.detections])
+    if not len(labels) or not len(boxes):
+        return np.zeros(len(labels), dtype=bool)
+    return np.any((box_iou(labels.box_px, boxes) >= min_iou) & (cls[None, :] == labels.cls[:, None]), axis=1)
+
+
+def label_ranges(labels: Labels, landmarks: Landmarks, p_CinG_m: np.ndarray) -> np.ndarray:
+    """Per label (n,): the distance from the camera to its landmark's position [m]."""
+    row = {int(i): k for k, i in enumerate(landmarks.id)}
+    at = landmarks.position_m[[row[int(i)] for i in labels.id]].reshape(-1, 3)
+    return np.linalg.norm(at - np.asarray(p_CinG_m, dtype=float), axis=1)
 
 
 def with_true_ids(detected: Frame, truth_id: np.ndarray, truth_box_px: np.ndarray, min_iou: float) -> Frame:
