@@ -157,27 +157,27 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     gap_gyro_sigma_radps: 0.2  # sigma of the unknown angular rate error over a gap [rad/s] (chosen: a car turns at up to ~0.5 rad/s)
     max_gap_s: 10.0  # longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the state after it would be a guess)
   mlla:  # MLLA position fixes (paper §3.5): a FixSourceConfig with the matching rate and the graph's batches.
-    gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    gate_probability: 0.99  # chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
     gate_in_graph: false  # the graph refuses MLLA fixes beyond the gate too (false: the paper's graph, whose Huber kernel judges them; the matcher has gated them on the state's covariance already)
-    kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
+    kernel: huber  # robust kernel of the graph factors (paper eq. 15)
     huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
-    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is
-    sigma_scale: 1.0  # inflation of the fix's stated sigmas [-]
+    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a measurement is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few sigmas does not turn good measurements into outliers); 'measurement' counts it in the measurement's own sigma, GTSAM's Robust noise model as is
+    sigma_scale: 1.0  # inflation of the measurement's stated sigmas [-]
     sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
     rate_hz: 1.0  # most frames matched per second, by both estimators: a frame is matched when 1 / rate has passed since the last matched one (null: every frame) [Hz] (chosen: the VO keyframe rate, a frame per metre at 1 m/s; sightings 0.2 s apart share their errors)
     batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
   pnp:  # PnP pose fixes (paper eq. 16) in the EKF.
     gate_probability: 0.99  # chi-square gate, 6 dof [-] (null: no gate)
   external:  # External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
-    gate_probability: 0.99  # chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
-    gate_in_graph: true  # the graph refuses fixes beyond the gate too (false: only its kernel judges them, as the paper's graph)
-    kernel: huber  # robust kernel of the fix's graph factors (paper eq. 15)
+    gate_probability: 0.99  # chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    gate_in_graph: true  # the graph refuses measurements beyond the gate too (false: only its kernel judges them, as the paper's graph)
+    kernel: huber  # robust kernel of the graph factors (paper eq. 15)
     huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
-    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is
-    sigma_scale: 1.0  # inflation of the fix's stated sigmas [-]
+    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a measurement is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few sigmas does not turn good measurements into outliers); 'measurement' counts it in the measurement's own sigma, GTSAM's Robust noise model as is
+    sigma_scale: 1.0  # inflation of the measurement's stated sigmas [-]
     sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
-    reacquire_after: 4  # refused fixes in a row that agree with one another (one offset, drift and acceleration explain them) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
-    reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused fixes about a fitted offset, drift and acceleration, 3 (n - 3) dof [-]
+    reacquire_after: 4  # refused measurements in a row that agree with one another (one offset, drift and acceleration explain them; the drift and offset only, for a velocity) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
+    reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused measurements about the fitted terms, m (n - terms) dof for n measurements of m components [-]
 ekf:  # Error-state EKF (paper §3.6.2).
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)

@@ -4,8 +4,10 @@ Every field's unit is in its name or its description; angles are in degrees here
 config boundary) and converted once by the ``*_rad`` properties. The defaults are the
 paper's scenario; ``configs/paper.yaml`` spells them out with their sources. The sections
 live in ``mlla_graph.sections`` (``world``, ``sim``, ``estimators``); this module assembles
-them into ``Config``, loads, validates and dumps it, and re-exports every section, so
-``from mlla_graph.config import X`` is the way to import any of them.
+them into ``Config``, loads, validates and dumps it, and re-exports the sections, so
+``from mlla_graph.config import X`` is the way to import them (a state source's own block,
+``sections.estimators.WheelSourceConfig`` and its kin, is reached as ``Config().sources.NAME``
+and typed as its base ``StateSourceConfig``).
 """
 
 from __future__ import annotations
@@ -23,11 +25,14 @@ from mlla_graph.sections.estimators import (
     FixSourceConfig,
     GraphConfig,
     ImuSourceConfig,
+    JudgedSourceConfig,
     MapModelConfig,
     MllaConfig,
     MllaSourceConfig,
     PoseSourceConfig,
+    ReacquireConfig,
     SourcesConfig,
+    StateSourceConfig,
 )
 from mlla_graph.sections.sim import (
     CameraConfig,
@@ -75,6 +80,9 @@ __all__ = [
     "MapModelConfig",
     "MllaConfig",
     "ImuSourceConfig",
+    "JudgedSourceConfig",
+    "ReacquireConfig",
+    "StateSourceConfig",
     "FixSourceConfig",
     "MllaSourceConfig",
     "ExternalSourceConfig",

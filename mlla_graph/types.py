@@ -247,6 +247,24 @@ class MatchRow(NamedTuple):
 # ---------------------------------------------------------------- a run
 
 
+@dataclass(frozen=True, eq=False)
+class Stream:
+    """The samples of one measurement source of the estimators (on disk
+    ``streams/NAME.csv``, read by ``data.dataset``; what they mean is the source's,
+    ``estimators.state_sources``): the column names, the first one ``t`` [s], and the
+    values (n, len(columns)), time strictly increasing."""
+
+    columns: tuple[str, ...]
+    values: np.ndarray
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return self.values[:, 0]
+
+    def column(self, name: str) -> np.ndarray:
+        return self.values[:, self.columns.index(name)]
+
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 
@@ -310,6 +328,7 @@ class Dataset:
     frames: list[Frame] | None = None
     vo: list[VoMeasurement] | None = None
     fixes: list[PositionFix] | None = None
+    streams: dict[str, Stream] | None = None  # by source name (estimators.state_sources)
     map_landmarks: Landmarks | None = None
     true_landmarks: Landmarks | None = None
     map_model: MapModelConfig | None = None  # what the map states of its error (meta.yaml map_model)

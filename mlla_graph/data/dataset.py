@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +39,7 @@ from mlla_graph.types import (
     Landmarks,
     NavState,
     PositionFix,
+    Stream,
     StrictModel,
     Vec3,
     Vec4,
@@ -50,6 +52,8 @@ NAV_COLUMNS = ["t", "vx", "vy", "vz", "bgx", "bgy", "bgz", "bax", "bay", "baz"]
 FIX_COLUMNS = ["t", "x", "y", "z", "cxx", "cxy", "cxz", "cyy", "cyz", "czz"]
 _UPPER6 = [(i, j) for i in range(6) for j in range(i, 6)]
 VO_COLUMNS = ["t0", "t1", "x", "y", "z", "qx", "qy", "qz", "qw"] + [f"c{i}{j}" for i, j in _UPPER6]
+STREAMS_DIR = "streams"  # streams/NAME.csv: the samples of the measurement source NAME
+_STREAM_NAME = re.compile(r"[a-z][a-z0-9_]*")
 _DETECTION_KEYS = {"class", "bbox", "confidence", "range_m", "size_m", "partial", "true_id"}
 
 
@@ -194,6 +198,10 @@ def write_dataset(ds: Dataset, out: str | Path, force: bool = False, extra: dict
         if ds.fixes is not None:
             rows = [[f.t_s, *f.p_BinG_m, *(f.cov_m2[i, j] for i in range(3) for j in range(i, 3))] for f in ds.fixes]
             write_table(tmp / "fixes.csv", FIX_COLUMNS, np.array(rows), ["%.6f"] + ["%.12g"] * 9)
+        for name, stream in (ds.streams or {}).items():
+            (tmp / STREAMS_DIR).mkdir(exist_ok=True)
+            formats = ["%.9f"] + ["%.12g"] * (len(stream.columns) - 1)
+            write_table(tmp / STREAMS_DIR / f"{name}.csv", list(stream.columns), stream.values, formats)
         for prefix, lm in (("map", ds.map_landmarks), ("true", ds.true_landmarks)):
             if lm is not None:
                 write_craters(tmp / f"{prefix}_craters.csv", lm)
@@ -366,6 +374,30 @@ def _read_fixes(path: Path) -> list[PositionFix]:
     return out
 
 
+def _read_stream(path: Path) -> Stream:
+    """A measurement source's samples: a header whose first column is ``t``, then any
+    columns of numbers (the source checks which), time strictly increasing."""
+    if not _STREAM_NAME.fullmatch(path.stem):
+        raise data_error(path, "a stream's name (the file's) must be lower case letters, digits and '_'")
+    try:
+        with open(path, newline="") as fh:
+            header = [h.strip() for h in fh.readline().rstrip("\r\n").split(",")]
+    except (OSError, UnicodeDecodeError):
+        header = ["t"]  # read_table names what is wrong
+    if header[0] != "t":
+        raise data_error(path, f"the first column must be 't', found '{header[0]}'", line=1)
+    table = read_table(path, ["t"], optional=tuple(header[1:]))
+    require_increasing(path, table["t"])
+    return Stream(tuple(header), np.column_stack([table[c] for c in header]))
+
+
+def _streams(run: Path) -> dict[str, Stream] | None:
+    folder = run / STREAMS_DIR
+    if not folder.is_dir():
+        return None
+    return {p.stem: _read_stream(p) for p in sorted(folder.glob("*.csv"))}
+
+
 def _optional(path: Path, reader):
     return reader(path) if path.exists() else None
 
@@ -447,6 +479,7 @@ def load_dataset(path: str | Path) -> Dataset:
         frames=_optional(run / "frames.jsonl", _read_frames),
         vo=_optional(run / "vo.csv", _read_vo),
         fixes=_optional(run / "fixes.csv", _read_fixes),
+        streams=_streams(run),
         map_landmarks=_catalog(run, "map"),
         true_landmarks=_catalog(run, "true"),
         map_model=meta.map_model,

@@ -24,6 +24,7 @@ class DatasetSummary:
     vo_measurements: int | None
     external_fixes: int | None
     has_initial_state: bool
+    streams: dict[str, int] | None = None  # samples per state source's stream
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -50,6 +51,8 @@ class DatasetSummary:
             lines.append(f"visual odometry   {self.vo_measurements} keyframe pairs")
         if self.external_fixes is not None:
             lines.append(f"external fixes    {self.external_fixes}")
+        for name, n in (self.streams or {}).items():
+            lines.append(f"stream {name:<10} {n} samples")
         lines.append(f"initial state     {'meta.yaml' if self.has_initial_state else 'none: the estimators align from the data'}")
         return "\n".join(lines)
 
@@ -85,4 +88,5 @@ def summarize(ds: Dataset) -> DatasetSummary:
         vo_measurements=None if ds.vo is None else len(ds.vo),
         external_fixes=None if ds.fixes is None else len(ds.fixes),
         has_initial_state=ds.initial is not None,
+        streams=None if ds.streams is None else {name: len(st.values) for name, st in sorted(ds.streams.items())},
     )

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import TypeVar
@@ -26,7 +27,8 @@ from typing import TypeVar
 import numpy as np
 
 from mlla_graph import MllaError
-from mlla_graph.config import Config, ExternalSourceConfig, FixSourceConfig, ImuSourceConfig
+from mlla_graph.config import Config, FixSourceConfig, ImuSourceConfig, JudgedSourceConfig, ReacquireConfig
+from mlla_graph.estimators.state_sources import StateSample, StateSource
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.mlla.measurement import LandmarkMeasurement
 from mlla_graph.types import ImuSeries
@@ -47,7 +49,8 @@ class Kind(IntEnum):
     GAP_START = 2  # payload: the gap's end time
     GAP_END = 3
     FIX = 4  # external fix (payload: PositionFix)
-    FRAME = 5  # camera frame (payload: Frame; ``match`` says whether MLLA matches it)
+    STATE = 5  # a state source's sample (payload: StateSample)
+    FRAME = 6  # camera frame (payload: Frame; ``match`` says whether MLLA matches it)
 
 
 @dataclass(frozen=True)
@@ -149,10 +152,12 @@ def matched_frames(times: np.ndarray, rate_hz: float | None) -> np.ndarray:
 
 
 def event_stream(
-    ds, cfg: Config, use_mlla: bool, use_vo: bool, t_start: float, t_end: float, gaps: list[tuple[float, float]]
+    ds, cfg: Config, use_mlla: bool, use_vo: bool, t_start: float, t_end: float, gaps: list[tuple[float, float]],
+    state_sources: Sequence[StateSource] = (),
 ) -> list[Event]:
     """The run's events in [t_start, t_end], in time order, ties in ``Kind`` order; ``gaps``
-    are the run's IMU gaps (``imu_gaps``)."""
+    are the run's IMU gaps (``imu_gaps``), ``state_sources`` the run's enabled state
+    sources (``state_sources.run_sources``), each sample an event."""
     ev: list[Event] = []
     if use_vo and ds.vo:
         for m in ds.vo:
@@ -162,6 +167,8 @@ def event_stream(
         ev.append(Event(a, Kind.GAP_START, b))
         ev.append(Event(b, Kind.GAP_END))
     ev.extend(Event(f.t_s, Kind.FIX, f) for f in ds.fixes or [])
+    for src in state_sources:
+        ev.extend(Event(float(t), Kind.STATE, StateSample(src, i)) for i, t in enumerate(src.t_s))
     frames = ds.frames or []
     match = matched_frames(np.array([f.t_s for f in frames]), cfg.sources.mlla.rate_hz)
     ev.extend(Event(f.t_s, Kind.FRAME, f, bool(m) and use_mlla) for f, m in zip(frames, match))
@@ -173,10 +180,13 @@ def event_stream(
 
 
 def _quadratic_forms(r: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """``r_i^T A_i^-1 r_i`` (n,) of vectors (n, 3) and matrices (n, 3, 3): one stacked
+    """``r_i^T A_i^-1 r_i`` (n,) of vectors (n, m) and matrices (n, m, m): one stacked
     solve, the products summed in index order (the bits of ``r @ np.linalg.solve(A, r)``)."""
     x = np.linalg.solve(A, r[:, :, None])[:, :, 0]
-    return r[:, 0] * x[:, 0] + r[:, 1] * x[:, 1] + r[:, 2] * x[:, 2]
+    out = r[:, 0] * x[:, 0]
+    for j in range(1, r.shape[1]):
+        out = out + r[:, j] * x[:, j]
+    return out
 
 
 def stated_covariance(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
@@ -232,17 +242,22 @@ class _Refused:
 
 @dataclass
 class FixJudge:
-    """One source's decisions over a run (state: the streak of refused fixes)."""
+    """One source's decisions over a run (state: the streak of refused measurements).
+    ``terms``: the polynomial in time whose coefficients a run-away state leaves in the
+    residuals (3 for a position: offset, drift, acceleration; 2 for a velocity)."""
 
-    cfg: FixSourceConfig
+    cfg: JudgedSourceConfig
+    terms: int = 3
     n_reacquisitions: int = 0
     longest_refusal_streak: int = 0
+    n_accepted: int = 0
+    n_refused: int = 0
     _streak: list[_Refused] = field(default_factory=list)
     _count: int = 0
 
-    def gate(self) -> float:
+    def gate(self, dof: int = 3) -> float:
         p = self.cfg.gate_probability
-        return np.inf if p is None else chi_square_threshold(p, 3)
+        return np.inf if p is None else chi_square_threshold(p, dof)
 
     def kernel_threshold(self, d2_meas: float, d2_innov: float) -> float | None:
         """The Huber threshold in the fix's own sigma: ``huber_k``, or with innovation
@@ -272,16 +287,18 @@ class FixJudge:
 
     def _verdict(self, t_s: float, r: np.ndarray, cov: np.ndarray, d2: float, d2_meas: float, gate: bool) -> Verdict:
         index, self._count = self._count, self._count + 1
-        if not gate or d2 <= self.gate():
+        if not gate or d2 <= self.gate(len(r)):
             self._streak.clear()
+            self.n_accepted += 1
             return Verdict(True, d2, self.kernel_threshold(d2_meas, d2))
         self._streak.append(_Refused(index, t_s, r, cov))
         self.longest_refusal_streak = max(self.longest_refusal_streak, len(self._streak))
-        n = getattr(self.cfg, "reacquire_after", 0)
+        n = self.cfg.reacquire_after if isinstance(self.cfg, ReacquireConfig) else 0
         if n and len(self._streak) >= n and self._agree(self._streak[-n:]):
             earlier = tuple(x.index for x in self._streak[-n:-1])
             self._streak.clear()
             self.n_reacquisitions += 1
+            self.n_accepted += 1
             log.info("source re-acquired at t = %.3f s after %d agreeing refused fixes", t_s, n)
             # Quadratic at insertion: the kernel threshold covers this residual.
             k = None if self.cfg.kernel == "none" else max(self.cfg.huber_k, math.sqrt(d2_meas))
@@ -292,23 +309,26 @@ class FixJudge:
                 "run away, or the fixes are bad (metrics.json: longest_refusal_streak, refusing_at_end)",
                 _RUNAWAY_STREAK, t_s,
             )
+        self.n_refused += 1
         return Verdict(False, d2, None)
 
     def _agree(self, refused: list[_Refused]) -> bool:
-        """Whether one offset, drift rate and acceleration (a state that ran away: a
-        position, velocity and specific-force error) explain the residuals within their
-        stated covariances (weighted least squares, chi-square with 3 (n - 3) dof)."""
-        cfg: ExternalSourceConfig = self.cfg  # type: ignore[assignment]
-        t_ref = refused[-1].t_s
-        i3 = np.eye(3)
-        A = np.vstack([np.hstack([i3, (x.t_s - t_ref) * i3, 0.5 * (x.t_s - t_ref) ** 2 * i3]) for x in refused])
+        """Whether one polynomial of ``terms`` coefficients per component (a state that ran
+        away: for a position an offset, drift rate and acceleration) explains the residuals
+        within their stated covariances (weighted least squares, chi-square with
+        m (n - terms) dof)."""
+        cfg = self.cfg
+        assert isinstance(cfg, ReacquireConfig)  # _verdict asks only a source that can re-acquire
+        t_ref, m = refused[-1].t_s, len(refused[0].residual)
+        dt = np.array([x.t_s - t_ref for x in refused])
+        A = np.kron(np.column_stack([dt**k / math.factorial(k) for k in range(self.terms)]), np.eye(m))
         W = np.zeros((len(A), len(A)))
         for i, x in enumerate(refused):
-            W[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] = np.linalg.inv(x.cov)
+            W[m * i : m * i + m, m * i : m * i + m] = np.linalg.inv(x.cov)
         y = np.concatenate([x.residual for x in refused])
         beta = np.linalg.solve(A.T @ W @ A, A.T @ W @ y)
         e = y - A @ beta
-        dof = 3 * (len(refused) - 3)
+        dof = m * (len(refused) - self.terms)
         return bool(e @ W @ e <= chi_square_threshold(cfg.reacquire_probability, dof))
 
     def health(self) -> dict:
@@ -317,3 +337,13 @@ class FixJudge:
             "longest_refusal_streak": self.longest_refusal_streak,
             "refusing_at_end": len(self._streak),
         }
+
+
+def sources_health(external: FixJudge, state_judges: dict[str, FixJudge]) -> dict:
+    """An estimator's health record: the external source's under its own keys, each state
+    source's counts and re-acquisitions under ``NAME_...``."""
+    out = external.health()
+    for name, judge in state_judges.items():
+        out.update({f"{name}_{key}": value for key, value in judge.health().items()})
+        out[f"{name}_accepted"], out[f"{name}_refused"] = judge.n_accepted, judge.n_refused
+    return out

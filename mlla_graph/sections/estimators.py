@@ -128,29 +128,66 @@ class ImuSourceConfig(Section):
     )
 
 
-class FixSourceConfig(Section):
-    """One kind of absolute position measurement: how both estimators judge and fuse it.
+class JudgedSourceConfig(Section):
+    """How both estimators judge and fuse one kind of measurement.
 
     A residual is judged against what it should scatter by: the innovation covariance S
     (the state's prediction + the measurement), not the measurement alone."""
     gate_probability: float | None = Field(
         0.99, gt=0, lt=1,
-        description="chi-square gate on the innovation, 3 dof: a fix whose NIS exceeds it is refused by the EKF and kept "
-        "out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)",
+        description="chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a "
+        "measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] "
+        "(paper §3.6.2: 0.99)",
     )
     gate_in_graph: bool = Field(
-        True, description="the graph refuses fixes beyond the gate too (false: only its kernel judges them, as the paper's graph)"
+        True, description="the graph refuses measurements beyond the gate too (false: only its kernel judges them, as the "
+        "paper's graph)"
     )
-    kernel: Literal["huber", "none"] = Field("huber", description="robust kernel of the fix's graph factors (paper eq. 15)")
+    kernel: Literal["huber", "none"] = Field("huber", description="robust kernel of the graph factors (paper eq. 15)")
     huber_k: float = Field(1.345, gt=0, description="Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)")
     kernel_whitening: Literal["innovation", "measurement"] = Field(
         "innovation",
-        description="what the Huber threshold is counted in: 'innovation' sets it so that a fix is down-weighted only "
-        "when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few fix sigmas does not "
-        "turn good fixes into outliers); 'measurement' counts it in the fix's own sigma, GTSAM's Robust noise model as is",
+        description="what the Huber threshold is counted in: 'innovation' sets it so that a measurement is down-weighted "
+        "only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few sigmas does "
+        "not turn good measurements into outliers); 'measurement' counts it in the measurement's own sigma, GTSAM's "
+        "Robust noise model as is",
     )
-    sigma_scale: float = Field(1.0, gt=0, description="inflation of the fix's stated sigmas [-]")
+    sigma_scale: float = Field(1.0, gt=0, description="inflation of the measurement's stated sigmas [-]")
+
+
+class FixSourceConfig(JudgedSourceConfig):
+    """One kind of absolute position measurement: a JudgedSourceConfig with a floor on its sigmas."""
     sigma_floor_m: float = Field(0.0, ge=0, description="the fix's stated covariance has no sigma below this, along any axis [m]")
+
+
+class ReacquireConfig(Section):
+    """Re-acquisition of a source that refused its measurements: when refused ones in a row
+    agree with one another, the state ran away, not the source."""
+    reacquire_after: int = Field(
+        4, ge=0,
+        description="refused measurements in a row that agree with one another (one offset, drift and acceleration "
+        "explain them; the drift and offset only, for a velocity) make both estimators re-acquire: the EKF inflates its "
+        "covariance to admit the newest one, the graph takes them in [-] (0: never)",
+    )
+    reacquire_probability: float = Field(
+        0.999, gt=0, lt=1,
+        description="chi-square probability of the agreement test of the refused measurements about the fitted terms, "
+        "m (n - terms) dof for n measurements of m components [-]",
+    )
+
+    @model_validator(mode="after")
+    def _reacquire(self) -> "ReacquireConfig":
+        if 0 < self.reacquire_after < 4:
+            raise ValueError("reacquire_after must be 0 (never) or at least 4 (offset, drift and acceleration take 3)")
+        return self
+
+
+class StateSourceConfig(ReacquireConfig, JudgedSourceConfig):
+    """A measurement of the navigation state at its time from the run's streams/NAME.csv
+    (estimators.state_sources): judged like a fix, and able to re-acquire. The EKF updates
+    at each sample; the graph takes, at each keyframe, the sample nearest to it (within half
+    the stream's median interval), and a sparse stream's samples become keyframes."""
+    enabled: bool = Field(True, description="use the stream when the run has one")
 
 
 class MllaSourceConfig(FixSourceConfig):
@@ -173,27 +210,10 @@ class MllaSourceConfig(FixSourceConfig):
     )
 
 
-class ExternalSourceConfig(FixSourceConfig):
+class ExternalSourceConfig(ReacquireConfig, FixSourceConfig):
     """External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
     FixSourceConfig that can re-acquire. They enter the graph when they arrive, each at a
     keyframe of its own time."""
-    reacquire_after: int = Field(
-        4, ge=0,
-        description="refused fixes in a row that agree with one another (one offset, drift and acceleration explain them) make both "
-        "estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] "
-        "(0: never)",
-    )
-    reacquire_probability: float = Field(
-        0.999, gt=0, lt=1,
-        description="chi-square probability of the agreement test of the refused fixes about a fitted offset, drift and "
-        "acceleration, 3 (n - 3) dof [-]",
-    )
-
-    @model_validator(mode="after")
-    def _reacquire(self) -> "ExternalSourceConfig":
-        if 0 < self.reacquire_after < 4:
-            raise ValueError("reacquire_after must be 0 (never) or at least 4 (offset, drift and acceleration take 3 fixes)")
-        return self
 
 
 class PoseSourceConfig(Section):

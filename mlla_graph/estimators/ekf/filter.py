@@ -3,13 +3,15 @@ updates at them.
 
 Events at one time are handled in ``sources.Kind`` order: visual odometry (which closes the
 interval ending at its t1), cloning for the next interval, IMU gap boundaries, external
-fixes, then the frame's MLLA matches; the estimate is recorded after the frame. Frames are
+fixes, state sources' samples (``state_sources``), then the frame's MLLA matches; the
+estimate is recorded after the frame. Frames are
 matched at the MLLA source's rate; a frame that is only recorded does not stop the
 propagation: the next propagation records it from its own pass. Over an IMU gap the process
 noise is the gap's (``sources.gap_densities``). External fixes are judged by their source
 (``sources.FixJudge``): gated on the innovation, and when refused fixes in a row agree with
 one another the filter re-acquires by inflating its core covariance until the newest one
-fits (``updates.inflation_to_admit``).
+fits (``updates.inflation_to_admit``); a state source's samples the same way, each
+with its own judge.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from mlla_graph.config import Config
+from mlla_graph.config import Config, ExternalSourceConfig
 from mlla_graph.estimators.alignment import ensure_initial, require_initial
 from mlla_graph.estimators.base import EstimatorResult, FixRecord
 from mlla_graph.estimators.ekf.propagation import ProcessNoise, Snapshot, imu_segment_through, propagate
@@ -29,6 +31,7 @@ from mlla_graph.estimators.ekf.updates import (
     inflation_to_admit,
     kalman_update,
     position_fix_model,
+    state_observation_model,
     update_landmark_measurements,
     update_pose_fix,
     update_position_fixes,
@@ -38,13 +41,16 @@ from mlla_graph.estimators.sources import (
     Event,
     FixJudge,
     Kind,
+    Verdict,
     event_stream,
     gap_densities,
     imu_gaps,
     payload_as,
+    sources_health,
     stated_covariance,
     stated_measurements,
 )
+from mlla_graph.estimators.state_sources import StateSample, run_sources
 from mlla_graph.geometry import matrix_to_quat
 from mlla_graph.mlla.matcher import Matcher
 from mlla_graph.mlla.measurement import position_fixes
@@ -84,6 +90,8 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     match_rows: list[MatchRow] = []
     ecfg, src = cfg.ekf, cfg.sources
     external = FixJudge(src.external)
+    state_sources = run_sources(ds, cfg)
+    judges = {s.name: FixJudge(s.cfg, s.terms) for s in state_sources}
     # Frames that only record the estimate wait for the next propagation, which records
     # them from its own pass (propagate's record_at) instead of stopping at each.
     pending: list[float] = []
@@ -96,7 +104,8 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         return state
 
     t_min, t_max = initial.state.t_s, float(ds.imu.t_s[-1])
-    events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max, imu_gaps(ds.imu, src.imu))
+    gaps = imu_gaps(ds.imu, src.imu)
+    events = event_stream(ds, cfg, matcher is not None, ecfg.use_vo, t_min, t_max, gaps, state_sources)
     if not ds.frames:
         records = [Event(t, Kind.FRAME) for t in _record_times(events, t_min, t_max, ecfg.record_interval_s)]
         events = sorted(events + records, key=lambda e: (e.t_s, e.kind))
@@ -119,7 +128,11 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
         elif kind == Kind.GAP_END:
             noise = base_noise
         elif kind == Kind.FIX:
-            state = _external_update(state, payload_as(payload, PositionFix), external, fix_log)
+            state = _external_update(state, payload_as(payload, PositionFix), src.external, external, fix_log)
+        elif kind == Kind.STATE:
+            sample = payload_as(payload, StateSample)
+            obs = sample.observe(state.R_BtoG, state.p_BinG, state.v_BinG)
+            state, _ = _judged_update(state, t, *state_observation_model(state, obs), judges[sample.source.name])
         elif kind == Kind.FRAME:
             if ev.match:
                 state = _mlla_update(state, payload_as(payload, Frame), matcher, cfg, fix_log, match_rows)
@@ -135,20 +148,30 @@ def run_ekf(ds: Dataset, cfg: Config, use_mlla: bool = True) -> EstimatorResult:
     return EstimatorResult(
         trajectory=traj, cov_pos=_column(rec, "cov_pos"), cov_att=_column(rec, "cov_att"),
         bias_gyro=_column(rec, "bias_gyro"), bias_accel=_column(rec, "bias_accel"), fixes=fix_log, runtime_s=runtime,
-        match_rows=match_rows, health=external.health(),
+        match_rows=match_rows, health=sources_health(external, judges),
     )
 
 
-def _external_update(state: EkfState, fix, judge: FixJudge, fix_log: list[FixRecord]) -> EkfState:
-    """One external fix through its source: gated on the innovation; on re-acquisition the
-    core covariance is inflated until the fix sits at the median of its chi-square."""
-    fix = replace(fix, cov_m2=stated_covariance(fix.cov_m2, judge.cfg))
-    r, H, R = position_fix_model(state, fix)
-    verdict = judge.judge(fix.t_s, r, R, H @ state.P @ H.T + R)
+def _judged_update(
+    state: EkfState, t_s: float, r: np.ndarray, H: np.ndarray, R: np.ndarray, judge: FixJudge
+) -> tuple[EkfState, Verdict]:
+    """One measurement at ``t_s`` through its source: gated on the innovation; on
+    re-acquisition the core covariance is inflated until it sits at the median of its
+    chi-square."""
+    verdict = judge.judge(t_s, r, R, H @ state.P @ H.T + R)
     if verdict.reacquire:
-        state = inflate_core(state, inflation_to_admit(state, r, H, R))
+        state = inflate_core(state, inflation_to_admit(state, r, H, R, dof=len(r)))
     if verdict.accepted:
         state = kalman_update(state, r, H, R)
+    return state, verdict
+
+
+def _external_update(
+    state: EkfState, fix: PositionFix, cfg: ExternalSourceConfig, judge: FixJudge, fix_log: list[FixRecord]
+) -> EkfState:
+    """One external fix, its covariance as its source states it (``_judged_update``)."""
+    fix = replace(fix, cov_m2=stated_covariance(fix.cov_m2, cfg))
+    state, verdict = _judged_update(state, fix.t_s, *position_fix_model(state, fix), judge)
     fix_log.append(FixRecord(fix.t_s, "external", -1, -1, verdict.accepted, verdict.nis))
     return state
 

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from mlla_graph.estimators.ekf.state import CORE, CP, CTH, DIM, POS, TH, VH, VS, EkfState, add_landmarks, inject, keep_landmarks
+from mlla_graph.estimators.state_sources import Observation
 from mlla_graph.geometry import log_so3, quat_to_matrix, skew, skew_batch
 from mlla_graph.mlla.consistency import chi_square_threshold
 from mlla_graph.mlla.measurement import LandmarkMeasurement
@@ -91,6 +92,14 @@ def position_fix_model(state: EkfState, fix: PositionFix) -> tuple[np.ndarray, n
     if fix.p_LinB_m is not None:
         H[:, TH] = -skew(state.R_BtoG @ fix.p_LinB_m)
     return fix.p_BinG_m - state.p_BinG, H, fix.cov_m2
+
+
+def state_observation_model(state: EkfState, obs: Observation) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Residual, Jacobian and noise of a state source's sample: its Jacobian on the
+    attitude, position and velocity errors (``TH``, ``POS``, ``V``: the first 9 columns)."""
+    H = np.zeros((len(obs.r), len(state.P)))
+    H[:, :9] = obs.J
+    return obs.r, H, obs.cov
 
 
 def landmark_measurement_model(state: EkfState, m: LandmarkMeasurement, i: int):

@@ -39,12 +39,15 @@ def check_mode(mlla_mode: str) -> str:
 # ---------------------------------------------------------------- keyframes and IMU
 
 
-def keyframe_schedule(ds: Dataset, cfg: Config, gaps: Sequence[tuple[float, float]] = ()) -> np.ndarray:
+def keyframe_schedule(
+    ds: Dataset, cfg: Config, gaps: Sequence[tuple[float, float]] = (), extra_times: Sequence[float] = ()
+) -> np.ndarray:
     """Time-based keyframe times (the distance rule adds more during the pass): VO
-    keyframes, external fix times, IMU gap boundaries, filled to ``keyframe_interval_s``."""
+    keyframes, external fix times, IMU gap boundaries, ``extra_times`` (a sparse state
+    source's samples), filled to ``keyframe_interval_s``."""
     g = cfg.graph
     t0, t_end = float(require_initial(ds).state.t_s), float(ds.imu.t_s[-1])
-    times = [f.t_s for f in ds.fixes or []] + [t for gap in gaps for t in gap]
+    times = [f.t_s for f in ds.fixes or []] + [t for gap in gaps for t in gap] + [float(t) for t in extra_times]
     if g.use_vo and ds.vo:
         times += [m.t0_s for m in ds.vo] + [m.t1_s for m in ds.vo]
     base = [t0] + [float(t) for t in np.unique(times) if t0 + _TOL_S < t <= t_end + _TOL_S]

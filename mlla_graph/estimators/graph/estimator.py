@@ -49,6 +49,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import replace
+from functools import partial
 
 import gtsam
 import numpy as np
@@ -81,9 +82,11 @@ from mlla_graph.estimators.sources import (
     gap_at,
     gap_densities,
     payload_as,
+    sources_health,
     stated_covariance,
     stated_covariances,
 )
+from mlla_graph.estimators.state_sources import run_sources
 from mlla_graph.geometry import skew
 from mlla_graph.types import Dataset, Frame, PositionFix
 
@@ -117,7 +120,12 @@ class GraphEstimator:
         self.ext_batcher = FixBatcher("absolute", 1, None, None)  # external fixes enter when they arrive
         self.mlla_judge, self.ext_judge = FixJudge(mlla), FixJudge(self.src.external)
         self.ext_judged: list[tuple[AttachedFix, int]] = []  # every external fix as judged, its FixRecord's index
-        self.schedule = keyframe_schedule(ds, cfg, self.gaps)
+        self.state_sources = run_sources(ds, cfg)
+        self.state_judges = {src.name: FixJudge(src.cfg, src.terms) for src in self.state_sources}
+        self.state_judged: dict[str, list[tuple[int, int]]] = {src.name: [] for src in self.state_sources}
+        self.state_pending = gtsam.NonlinearFactorGraph()  # accepted samples, for the next update
+        sparse = [t for src in self.state_sources if src.median_interval_s > self.g.keyframe_interval_s for t in src.t_s]
+        self.schedule = keyframe_schedule(ds, cfg, self.gaps, sparse)
         self.scheduled = {round(float(t), 6) for t in self.schedule}
         self.calib_rw_cov = np.diag(np.square([self.g.vo_scale_random_walk, math.radians(self.g.vo_heading_random_walk_deg)]))
         self.vo_by_t1: dict[float, list] = {}
@@ -188,6 +196,7 @@ class GraphEstimator:
         self.pim = gtsam.PreintegratedCombinedMeasurements(self._params_from(t0), self.cur.bias)
         self.t_cur = t0
         self.keyframe_ids = {round(t0, 6): 0}
+        self._state_samples(t0)
 
     def _integrate_to(self, t: float) -> float | None:
         """Integrate to t; with the distance rule, stop early at the sample where it fires."""
@@ -229,12 +238,15 @@ class GraphEstimator:
             if i is not None:
                 graph.add(vo_factor(m, i, j, g.vo_sigma_scale, g.vo_calibrated))
         twins = take_batches((self.ext_batcher, self.batcher), graph, values, only_ready=True)
+        graph.push_back(self.state_pending)
+        self.state_pending = gtsam.NonlinearFactorGraph()
         self.out.keyframe_t.append(t)
         self.keyframe_ids[round(t, 6)] = j
         self._update(graph, values, twins)
         self.k, self.cur = j, self._record(j)
         self.out.records.append(self.cur)
         self.pim = gtsam.PreintegratedCombinedMeasurements(self._params_from(t), self.cur.bias)
+        self._state_samples(t)
         self.out.latency_ms.append(1e3 * (time.perf_counter() - cycle0))
 
     def _predicted(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -244,9 +256,7 @@ class GraphEstimator:
         R_k = cur.pose.rotation().matrix()
         dt = pim.deltaTij()
         d = nav.position() - cur.pose.translation() - cur.v * dt - 0.5 * self.gravity * dt * dt  # R_k dP
-        Tg = np.zeros((9, 9))
-        Tg[:3, :3], Tg[3:6, 3:6], Tg[6:, 6:] = R_k, R_k, np.eye(3)
-        P = Tg @ cur.cov_xv @ Tg.T  # (dtheta_G, dp_G, dv_G)
+        P = F.nav_cov_to_G(R_k, cur.cov_xv)  # (dtheta_G, dp_G, dv_G)
         J = np.zeros((6, 9))
         J[:3, :3] = np.eye(3)
         J[3:, :3] = -skew(d)
@@ -289,6 +299,27 @@ class GraphEstimator:
             self.ext_batcher.add(replace(old, huber_k=kernel))
             out.fixes[rec_index] = replace(out.fixes[rec_index], accepted=True)
 
+    def _state_samples(self, t: float) -> None:
+        """Each state source's sample at keyframe k (time t; a dense stream's nearest within
+        half its interval, a sparse one's own keyframe), judged against the keyframe's
+        estimate and covariance; accepted (or re-acquired with it), its factor waits in
+        ``state_pending`` for the next update."""
+        cur = self.cur
+        R, p, v = cur.pose.rotation().matrix(), cur.pose.translation(), np.asarray(cur.v, dtype=float)
+        P = F.nav_cov_to_G(R, cur.cov_xv)
+        for src in self.state_sources:
+            dense = src.median_interval_s <= self.g.keyframe_interval_s
+            i = src.nearest(t, 0.5 * src.median_interval_s if dense else _TOL_S)
+            judged = self.state_judged[src.name]
+            if i is None or (judged and judged[-1][1] == i):
+                continue
+            obs = src.observe(i, R, p, v)
+            verdict = self.state_judges[src.name].judge(t, obs.r, obs.cov, obs.J @ P @ obs.J.T + obs.cov, src.cfg.gate_in_graph)
+            judged.append((self.k, i))
+            for k, j in [judged[n] for n in verdict.reacquired] + ([judged[-1]] if verdict.accepted else []):
+                observe = partial(src.observe, j)
+                self.state_pending.add(F.state_factor(observe, src.observe(j, R, p, v).cov, verdict.huber_k, X(k), V(k)))
+
     def _frame(self, t: float, frame: Frame) -> None:
         """Match a frame from the prediction at its time; its MLLA source judges each fix,
         and the accepted ones are tied to keyframe k for the next batch."""
@@ -329,14 +360,16 @@ class GraphEstimator:
     def _finish(self) -> None:
         """The last, incomplete batches, then the pass's counts and health."""
         out = self.out
-        if self.batcher.pending or self.ext_batcher.pending:
+        if self.batcher.pending or self.ext_batcher.pending or self.state_pending.size():
             cycle0 = time.perf_counter()
             graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-            self._update(graph, values, take_batches((self.ext_batcher, self.batcher), graph, values, only_ready=False))
+            twins = take_batches((self.ext_batcher, self.batcher), graph, values, only_ready=False)
+            graph.push_back(self.state_pending)
+            self._update(graph, values, twins)
             out.records[-1] = self._record(self.k)
             out.latency_ms[-1] += 1e3 * (time.perf_counter() - cycle0)
         out.n_fix_factors = self.batcher.n_factors + self.ext_batcher.n_factors
-        out.health = self.ext_judge.health()
+        out.health = sources_health(self.ext_judge, self.state_judges)
         out.runtime_s = time.perf_counter() - self.wall0
 
 

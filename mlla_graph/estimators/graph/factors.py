@@ -35,11 +35,13 @@ of the measurement's last keyframe j; the C(k) form a random-walk chain, as the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
+from mlla_graph.estimators.state_sources import Observation
 from mlla_graph.geometry import skew
 from mlla_graph.mlla.measurement import lever_arm_cov
 
@@ -110,7 +112,37 @@ def calibrated_vo_factor(
     return gtsam.CustomFactor(gaussian(cov), [key_i, key_j, key_c], error)
 
 
+def state_factor(
+    observe: Callable[[np.ndarray, np.ndarray, np.ndarray], Observation], cov: np.ndarray, huber_k: float | None,
+    key_x: int, key_v: int,
+) -> gtsam.CustomFactor:
+    """A state source's sample on one keyframe's pose and velocity: ``e = h(x) - z = -r``
+    of ``observe(R, p, v)`` (``state_sources.base``), its G-frame Jacobian carried into the
+    Pose3 tangent (rotation and translation in B: dtheta_G = R dtheta_B, dp_G = R dp_B)."""
+
+    def error(this: gtsam.CustomFactor, values: gtsam.Values, H) -> np.ndarray:
+        keys = this.keys()
+        pose = values.atPose3(keys[0])
+        R = pose.rotation().matrix()
+        obs = observe(R, pose.translation(), values.atVector(keys[1]))
+        if H is not None:
+            H[0] = np.hstack([obs.J[:, :3] @ R, obs.J[:, 3:6] @ R])
+            H[1] = obs.J[:, 6:9]
+        return -obs.r
+
+    return gtsam.CustomFactor(robust(cov, huber_k), [key_x, key_v], error)
+
+
 # ---------------------------------------------------------------- frames
+
+
+def nav_cov_to_G(R_BtoG: np.ndarray, cov_xv: np.ndarray) -> np.ndarray:
+    """The 9x9 covariance of (dtheta_G, dp_G, dv_G) from a keyframe's joint covariance of
+    its Pose3 tangent (rotation and translation in B) and its velocity (in G)."""
+    R = np.asarray(R_BtoG, dtype=float)
+    Tg = np.zeros((9, 9))
+    Tg[:3, :3], Tg[3:6, 3:6], Tg[6:, 6:] = R, R, np.eye(3)
+    return Tg @ cov_xv @ Tg.T
 
 
 def pose_cov_body(R_BtoG: np.ndarray, cov_att_G: np.ndarray, cov_pos_G: np.ndarray) -> np.ndarray:
