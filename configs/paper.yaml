@@ -178,6 +178,16 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
     reacquire_after: 4  # refused measurements in a row that agree with one another (one offset, drift and acceleration explain them; the drift and offset only, for a velocity) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
     reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused measurements about the fitted terms, m (n - terms) dof for n measurements of m components [-]
+  wheel:  # A wheel odometer's body velocity from the run's streams/wheel.csv
+    gate_probability: 0.99  # chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
+    gate_in_graph: true  # the graph refuses measurements beyond the gate too (false: only its kernel judges them, as the paper's graph)
+    kernel: huber  # robust kernel of the graph factors (paper eq. 15)
+    huber_k: 1.345  # Huber threshold [sigma] (1.345: 95 % efficiency at the Gaussian)
+    kernel_whitening: innovation  # what the Huber threshold is counted in: 'innovation' sets it so that a measurement is down-weighted only when its innovation exceeds huber_k sigma of S at insertion (a prediction that drifted a few sigmas does not turn good measurements into outliers); 'measurement' counts it in the measurement's own sigma, GTSAM's Robust noise model as is
+    sigma_scale: 1.0  # inflation of the measurement's stated sigmas [-]
+    reacquire_after: 4  # refused measurements in a row that agree with one another (one offset, drift and acceleration explain them; the drift and offset only, for a velocity) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
+    reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused measurements about the fitted terms, m (n - terms) dof for n measurements of m components [-]
+    enabled: true  # use the stream when the run has one
 ekf:  # Error-state EKF (paper §3.6.2).
   vo_gate_probability: 0.9999  # chi-square gate of visual-odometry updates, 6 dof [-]
   use_vo: true  # fuse visual odometry between keyframes (the VINS baseline)

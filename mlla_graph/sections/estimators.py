@@ -221,6 +221,11 @@ class PoseSourceConfig(Section):
     gate_probability: float | None = Field(0.99, gt=0, lt=1, description="chi-square gate, 6 dof [-] (null: no gate)")
 
 
+class WheelSourceConfig(StateSourceConfig):
+    """A wheel odometer's body velocity from the run's streams/wheel.csv
+    (estimators/state_sources/wheel.py): a StateSourceConfig."""
+
+
 class SourcesConfig(Section):
     """Measurement sources shared by the EKF and the graph, each with its own options
     (as OpenVINS gives each updater its own), so both estimators judge a kind of
@@ -229,6 +234,7 @@ class SourcesConfig(Section):
     mlla: MllaSourceConfig = MllaSourceConfig()
     pnp: PoseSourceConfig = PoseSourceConfig()
     external: ExternalSourceConfig = ExternalSourceConfig()
+    wheel: WheelSourceConfig = WheelSourceConfig()
 
 
 class EkfConfig(Section):

@@ -10,9 +10,10 @@ from pathlib import Path
 from mlla_graph import data_error
 from mlla_graph.config import Config, StateSourceConfig
 from mlla_graph.estimators.state_sources.base import Observation, StateSample, StateSource
+from mlla_graph.estimators.state_sources.wheel import WheelOdometer
 from mlla_graph.types import Dataset
 
-SOURCES: dict[str, type[StateSource]] = {}
+SOURCES: dict[str, type[StateSource]] = {WheelOdometer.name: WheelOdometer}
 
 __all__ = ["SOURCES", "Observation", "StateSample", "StateSource", "run_sources"]
 
