@@ -60,10 +60,12 @@ class Messages:
         tf = self.T["geometry_msgs/msg/Transform"](translation=self._v(p), rotation=self._q(q))
         return self.T["geometry_msgs/msg/TransformStamped"](header=self.header(ns, "map"), child_frame_id="base_link", transform=tf)
 
-    def odometry(self, ns: int, p, q, cov):
+    def odometry(self, ns: int, p, q, cov, linear=(0.0, 0.0, 0.0), angular=(0.0, 0.0, 0.0), twist_cov=None):
+        """``twist_cov``: the 6x6 twist covariance (default zero, none stated)."""
         pwc = self.T["geometry_msgs/msg/PoseWithCovariance"](pose=self._pose(p, q), covariance=np.asarray(cov, dtype=float).ravel())
-        tw = self.T["geometry_msgs/msg/Twist"](linear=self._v([0, 0, 0]), angular=self._v([0, 0, 0]))
-        twc = self.T["geometry_msgs/msg/TwistWithCovariance"](twist=tw, covariance=np.zeros(36))
+        tw = self.T["geometry_msgs/msg/Twist"](linear=self._v(linear), angular=self._v(angular))
+        tc = np.zeros(36) if twist_cov is None else np.asarray(twist_cov, dtype=float).ravel()
+        twc = self.T["geometry_msgs/msg/TwistWithCovariance"](twist=tw, covariance=tc)
         return self.T["nav_msgs/msg/Odometry"](header=self.header(ns, "odom"), child_frame_id="base_link", pose=pwc, twist=twc)
 
 
@@ -85,6 +87,11 @@ def write_bag(path: Path, version: int, streams: dict[str, list[tuple[int, objec
 def stamps_ns(t_s: np.ndarray) -> np.ndarray:
     """Run times [s] as a recorder's integer stamps."""
     return EPOCH_NS + np.round(np.asarray(t_s) * 1e9).astype(np.int64)
+
+
+def still_imu(m: Messages, t_s: np.ndarray) -> list:
+    """An IMU at rest (gravity up, a slow yaw rate) at the run times ``t_s``, as a bag stream."""
+    return [(int(n), m.imu(int(n), [0.0, 0.0, 9.8], [0.0, 0.0, 0.01])) for n in stamps_ns(t_s)]
 
 
 def run_streams(ds, version: int, R_BtoI: np.ndarray | None = None, cov_type: int = 2) -> dict[str, list]:

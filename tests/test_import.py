@@ -24,7 +24,7 @@ from mlla_graph.estimators.ekf import run_ekf
 from mlla_graph.estimators.graph import run_online
 from mlla_graph.sim.scenario import simulate
 from mlla_graph.types import ImuSeries, Trajectory
-from tests.bags import EPOCH_NS, ORIGIN_LLA, Messages, run_streams, stamps_ns, write_bag
+from tests.bags import EPOCH_NS, ORIGIN_LLA, Messages, run_streams, stamps_ns, still_imu, write_bag
 from tests.test_cli import assert_one_line_error, mlla
 
 SPAN_S = 90.0
@@ -158,10 +158,6 @@ def test_euroc_round_trip(run, cfg, tmp_path):
     assert np.abs(got.trajectory.p_BinG_m - ref.trajectory.p_BinG_m).max() < 1e-3
 
 
-def _imu_stream(m: Messages, t_s: np.ndarray) -> list:
-    return [(int(n), m.imu(int(n), [0.0, 0.0, 9.8], [0.0, 0.0, 0.01])) for n in stamps_ns(t_s)]
-
-
 def test_fix_covariance_types_dropped_fixes_and_imu_gaps(tmp_path):
     """Each NavSatFix covariance type, fixes without a fix (one with NaN) dropped and
     counted, an IMU gap counted, all in the summary."""
@@ -175,7 +171,7 @@ def test_fix_covariance_types_dropped_fixes_and_imu_gaps(tmp_path):
         n = int(stamps_ns([0.5 * k])[0])
         lla = (math.nan, math.nan, math.nan) if k == 5 else pymap3d.enu2geodetic(10.0 * k, 0.0, 0.0, *ORIGIN_LLA)
         fixes.append((n, m.fix(n, lla, cov, status=status, cov_type=kind)))
-    bag = write_bag(tmp_path / "fixes", 2, {"/imu": _imu_stream(m, t_imu), "/fix": fixes})
+    bag = write_bag(tmp_path / "fixes", 2, {"/imu": still_imu(m, t_imu), "/fix": fixes})
     imported = read_bag(bag, BagTopics(imu="/imu", fix="/fix"), BagOptions(fix_sigma_m=2.0, origin_lla=ORIGIN_LLA))
     got = imported.dataset.fixes
     assert len(got) == 4 and imported.fixes_no_fix == 2 and imported.fixes_default_cov == 1
@@ -221,7 +217,7 @@ def test_odometry_relative_poses_and_transform_groundtruth(run, tmp_path):
         covs.append(np.zeros((6, 6)) if k >= 30 else A @ A.T + 1e-3 * np.eye(6))  # from 3 s on: no covariance
     ns = stamps_ns(gt.t_s[sel])
     streams = {
-        "/imu": _imu_stream(m, np.arange(0.0, 6.0, 0.01)),
+        "/imu": still_imu(m, np.arange(0.0, 6.0, 0.01)),
         "/odom": [(int(n), m.odometry(int(n), gt.p_BinG_m[k], gt.q_BtoG[k], covs[k])) for k, n in enumerate(ns)],
         "/tf_truth": [(int(n), m.transform(int(n), gt.p_BinG_m[k], gt.q_BtoG[k])) for k, n in enumerate(ns)],
     }
@@ -252,7 +248,7 @@ def _bad_bag(tmp_path, case: str):
     """(bag, topics args, the fragments the one-line error must hold)."""
     m = Messages(1)
     t = np.arange(0.0, 3.0, 0.01)
-    imu = _imu_stream(m, t)
+    imu = still_imu(m, t)
     fix = [(int(n), m.fix(int(n), ORIGIN_LLA, np.eye(3))) for n in stamps_ns(np.arange(0.0, 3.0, 1.0))]
     args = ["--imu", "/imu", "--fix", "/fix"]
     if case == "garbage":
@@ -295,7 +291,7 @@ def test_bad_euroc_is_one_line_and_no_run(run, tmp_path):
 @pytest.mark.parametrize("case", ["absent rate", "covariance type", "quaternion"])
 def test_bad_messages_name_topic_message_and_field(tmp_path, case):
     m = Messages(2)
-    imu = _imu_stream(m, np.arange(0.0, 2.0, 0.01))
+    imu = still_imu(m, np.arange(0.0, 2.0, 0.01))
     fix = [(int(n), m.fix(int(n), ORIGIN_LLA, np.eye(3))) for n in stamps_ns([0.0, 1.0])]
     gt = [(int(n), m.pose(int(n), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])) for n in stamps_ns([0.0, 1.0])]
     if case == "absent rate":

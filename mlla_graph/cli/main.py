@@ -56,13 +56,14 @@ def _cmd_import_bag(args: argparse.Namespace) -> None:
 
     given = {
         "imu_to_body": _floats(args.imu_to_body, 4, "--imu-to-body"),
+        "wheel_to_body": _floats(args.wheel_to_body, 4, "--wheel-to-body"),
         "gravity_mps2": args.gravity,
         "fix_sigma_m": args.fix_sigma_m,
         "imu_noise": _floats(args.imu_noise, 4, "--imu-noise"),
         "origin_lla": _floats(args.origin, 3, "--origin"),
     }
     options = BagOptions(**{k: v for k, v in given.items() if v is not None})  # the rest: BagOptions' defaults
-    topics = BagTopics(imu=args.imu, fix=args.fix, odom=args.odom, groundtruth=args.groundtruth)
+    topics = BagTopics(imu=args.imu, fix=args.fix, odom=args.odom, groundtruth=args.groundtruth, wheel=args.wheel)
     imported = read_bag(args.bag, topics, options)
     print(f"run written to {write_imported(imported, args.out, force=args.force)}")
     print(imported.format())
@@ -151,7 +152,11 @@ def _import_parsers(sub) -> None:
     bag.add_argument("--fix", help="sensor_msgs/NavSatFix topic -> fixes.csv (ENU about --origin)")
     bag.add_argument("--odom", help="nav_msgs/Odometry topic -> vo.csv (relative poses about 1 s apart)")
     bag.add_argument("--groundtruth", help="geometry_msgs/PoseStamped, TransformStamped or nav_msgs/Odometry topic -> groundtruth.tum")
+    bag.add_argument("--wheel", help="nav_msgs/Odometry topic -> streams/wheel.csv (twist.twist.linear in B, no lever arm)")
     bag.add_argument("--imu-to-body", metavar="QX,QY,QZ,QW", help="quaternion turning the IMU's axes into B (default identity)")
+    bag.add_argument(
+        "--wheel-to-body", metavar="QX,QY,QZ,QW", help="quaternion turning the --wheel odometry's child axes into B (default identity)"
+    )
     bag.add_argument("--gravity", type=float, metavar="G", help="gravity magnitude [m/s^2] (default 9.80665)")
     bag.add_argument(
         "--fix-sigma-m", type=float, metavar="S", help="fix sigma per axis where a NavSatFix states no covariance [m] (default 5)"

@@ -15,6 +15,11 @@
 * ``nav_msgs/Odometry`` -> ``vo.csv``: the relative pose of the child frame (taken as B)
   between messages ``odom_interval_s`` apart, with the covariance that both poses'
   covariances give, taken as independent (see ``relative_pose``).
+* ``nav_msgs/Odometry`` -> ``streams/wheel.csv``: ``twist.twist.linear`` (the velocity in
+  the child frame, REP-105) rotated into B by ``wheel_to_body`` (``v_B = R(q) v_child``,
+  no lever arm: it is taken as the velocity of B's origin), the sigmas from the rotated
+  linear block of ``twist.covariance`` (all zero: ``DEFAULT_WHEEL_SIGMAS_MPS``, counted).
+  The same topic may also be ``odom``.
 * ``geometry_msgs/PoseStamped``, ``TransformStamped`` or ``nav_msgs/Odometry`` ->
   ``groundtruth.tum``, the pose as recorded (it is B in G only if the recorder's frame is
   G: give ``origin_lla`` so that the fixes share it).
@@ -40,21 +45,28 @@ from mlla_graph import MllaError, data_error
 from mlla_graph.config import Config
 from mlla_graph.data.importers.common import DEFAULT_IMU_NOISE, Imported, imu_calibration, seconds
 from mlla_graph.geometry import skew
-from mlla_graph.types import Dataset, ImuSeries, PositionFix, Trajectory, VoMeasurement
+from mlla_graph.types import Dataset, ImuSeries, PositionFix, Stream, Trajectory, VoMeasurement
 
 IMU, FIX, ODOM = "sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry"
 POSE, TRANSFORM = "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped"
-ACCEPTED = {"imu": (IMU,), "fix": (FIX,), "odom": (ODOM,), "groundtruth": (POSE, TRANSFORM, ODOM)}
+ACCEPTED = {"imu": (IMU,), "fix": (FIX,), "odom": (ODOM,), "wheel": (ODOM,), "groundtruth": (POSE, TRANSFORM, ODOM)}
 DEFAULT_FIX_SIGMA_M = 5.0  # fix sigma per axis when a receiver states no covariance (type 0) [m]
 # Relative-pose sigmas when the odometry states no covariance (all zero): rotation [rad], translation [m].
 DEFAULT_ODOM_SIGMAS = (0.01, 0.1)
+# Wheel velocity sigmas along B's x (forward), y, z where the odometry states no twist
+# covariance (all zero) [m/s]: forward, 5 % slip at the rover's 1 m/s cruise; sideways and
+# up, the no-sideslip, no-jump constraint taken to fail by as much as the wheels slip.
+DEFAULT_WHEEL_SIGMAS_MPS = (0.05, 0.05, 0.05)
+WHEEL_COLUMNS = ("t", "vx", "vy", "vz", "sx", "sy", "sz")  # streams/wheel.csv (docs/dataset.md)
 _QUAT_TOL = 1e-3  # |q| - 1 allowed in a message or an option (then normalised)
 _IMU_FIELDS = ("linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
                "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",
                "angular_velocity_covariance", "linear_acceleration_covariance")
 _FIX_FIELDS = ("status.status", "latitude", "longitude", "altitude", "position_covariance_type") + ("position_covariance",) * 9
 _POSE_FIELDS = ("position.x", "position.y", "position.z", "orientation.x", "orientation.y", "orientation.z", "orientation.w")
-_ODOM_FIELDS = tuple(f"pose.pose.{f}" for f in _POSE_FIELDS) + ("pose.covariance",) * 36
+_TWIST_FIELDS = ("twist.twist.linear.x", "twist.twist.linear.y", "twist.twist.linear.z") + ("twist.covariance",) * 9
+_ODOM_FIELDS = tuple(f"pose.pose.{f}" for f in _POSE_FIELDS) + ("pose.covariance",) * 36 + _TWIST_FIELDS
+_TWIST_LINEAR = [0, 1, 2, 6, 7, 8, 12, 13, 14]  # the linear 3x3 block of the ROS 6x6 twist covariance
 _ROS_TO_TANGENT = [3, 4, 5, 0, 1, 2]  # ROS pose covariance (x y z, rot x y z) -> GTSAM (rot, trans)
 
 
@@ -64,6 +76,7 @@ class BagTopics:
     fix: str | None = None
     odom: str | None = None
     groundtruth: str | None = None
+    wheel: str | None = None
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,7 @@ class BagOptions:
     imu_noise: tuple[float, float, float, float] = DEFAULT_IMU_NOISE
     origin_lla: tuple[float, float, float] | None = None  # lat [deg], lon [deg], ellipsoidal height [m]
     odom_interval_s: float = 1.0  # odometry pairs at least this far apart (the simulator's VO keyframes)
+    wheel_to_body: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)  # x, y, z, w: wheel odometry's child axes -> B
 
 
 @dataclass(frozen=True)
@@ -101,7 +115,10 @@ def _imu_row(m) -> tuple:
 _ROWS = {
     IMU: _imu_row,
     FIX: lambda m: (m.status.status, m.latitude, m.longitude, m.altitude, m.position_covariance_type, *m.position_covariance),
-    ODOM: lambda m: (*_pose(m.pose.pose.position, m.pose.pose.orientation), *m.pose.covariance),
+    ODOM: lambda m: (
+        *_pose(m.pose.pose.position, m.pose.pose.orientation), *m.pose.covariance,
+        m.twist.twist.linear.x, m.twist.twist.linear.y, m.twist.twist.linear.z, *m.twist.covariance[_TWIST_LINEAR],
+    ),
     POSE: lambda m: _pose(m.pose.position, m.pose.orientation),
     TRANSFORM: lambda m: _pose(m.transform.translation, m.transform.rotation),
 }
@@ -285,6 +302,23 @@ def _odometry(bag: Path, t: _Topic, origin_ns: int, interval_s: float) -> tuple[
     return out, n_default
 
 
+def _wheel(bag: Path, t: _Topic, origin_ns: int, R_WtoB: np.ndarray) -> tuple[Stream, int]:
+    """The twists' linear velocities in B (``v_B = R v_W``) with the sigmas of
+    ``R C R^T``, and how many got the default sigmas (their linear block all zero)."""
+    _require_finite(bag, t, slice(43, 55), _ODOM_FIELDS)
+    _require_increasing(bag, t)
+    C = t.values[:, 46:55].reshape(-1, 3, 3)
+    C = 0.5 * (C + C.transpose(0, 2, 1))
+    stated = C.any(axis=(1, 2))
+    not_pd = np.flatnonzero(stated & (np.linalg.eigvalsh(C)[:, 0] <= 0))
+    if len(not_pd):
+        raise _error(bag, t.name, "the linear block of the covariance is not positive definite", int(not_pd[0]), "twist.covariance")
+    var_B = np.einsum("ij,njk,ik->ni", R_WtoB, C, R_WtoB)  # diag(R C R^T)
+    sigma = np.where(stated[:, None], np.sqrt(var_B), DEFAULT_WHEEL_SIGMAS_MPS)
+    values = np.column_stack([seconds(t.stamp_ns, origin_ns), t.values[:, 43:46] @ R_WtoB.T, sigma])
+    return Stream(WHEEL_COLUMNS, values), int(np.count_nonzero(~stated))
+
+
 def _groundtruth(bag: Path, t: _Topic, origin_ns: int) -> Trajectory:
     fields = _ODOM_FIELDS if t.msgtype == ODOM else _POSE_FIELDS
     _require_finite(bag, t, slice(0, 7), fields)
@@ -293,43 +327,51 @@ def _groundtruth(bag: Path, t: _Topic, origin_ns: int) -> Trajectory:
     return Trajectory(t_s=seconds(t.stamp_ns, origin_ns), p_BinG_m=t.values[:, 0:3].copy(), q_BtoG=q)
 
 
-def _check(opts: BagOptions) -> np.ndarray:
-    """Validate the options; return R_ItoB."""
+def _rotation(option: str, value: tuple[float, ...]) -> np.ndarray:
+    """The rotation matrix of an option's quaternion x, y, z, w (normalised)."""
+    q = np.asarray(value, dtype=float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > _QUAT_TOL:
+        raise MllaError(f"{option} {tuple(value)}: expected a unit quaternion x, y, z, w")
+    return Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+
+
+def _check(opts: BagOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Validate the options; return R_ItoB and R_WtoB (the wheel odometry's child axes -> B)."""
     for name, value in (("gravity", opts.gravity_mps2), ("fix sigma", opts.fix_sigma_m), ("odometry interval", opts.odom_interval_s)):
         if not (math.isfinite(value) and value > 0):
             raise MllaError(f"{name} {value}: must be positive and finite")
-    q = np.asarray(opts.imu_to_body, dtype=float)
-    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > _QUAT_TOL:
-        raise MllaError(f"imu-to-body {tuple(opts.imu_to_body)}: expected a unit quaternion x, y, z, w")
     if opts.origin_lla is not None and not (len(opts.origin_lla) == 3 and all(map(math.isfinite, opts.origin_lla))):
         raise MllaError(f"origin {tuple(opts.origin_lla)}: expected finite latitude, longitude, altitude")
-    return Rotation.from_quat(q / np.linalg.norm(q)).as_matrix()
+    return _rotation("imu-to-body", opts.imu_to_body), _rotation("wheel-to-body", opts.wheel_to_body)
 
 
 def read_bag(bag: str | Path, topics: BagTopics, options: BagOptions = BagOptions()) -> Imported:
     """The bag's topics as a run (module doc). Times count from the first IMU stamp. Raises
     MllaError for bad options, DataError naming the bag, topic, message and field."""
     bag = Path(bag)
-    R_ItoB = _check(options)
+    R_ItoB, R_WtoB = _check(options)
     kind, data = _read(bag, {r: getattr(topics, r) for r in ACCEPTED if getattr(topics, r) is not None})
     origin_ns = int(data[topics.imu].stamp_ns[0])
     imu = _imu(bag, data[topics.imu], origin_ns, R_ItoB)
-    fixes = vo = gt = origin = origin_from = None
-    no_fix = default_cov = vo_default = 0
+    fixes = vo = gt = origin = origin_from = streams = None
+    no_fix = default_cov = vo_default = wheel_default = 0
     if topics.fix is not None:
         fixes, no_fix, default_cov, origin, origin_from = _fixes(bag, data[topics.fix], origin_ns, options)
     if topics.odom is not None:
         vo, vo_default = _odometry(bag, data[topics.odom], origin_ns, options.odom_interval_s)
+    if topics.wheel is not None:
+        wheel, wheel_default = _wheel(bag, data[topics.wheel], origin_ns, R_WtoB)
+        streams = {"wheel": wheel}
     if topics.groundtruth is not None:
         gt = _groundtruth(bag, data[topics.groundtruth], origin_ns)
     ds = Dataset(
         seed=None, config=Config(), gravity_G=np.array([0.0, 0.0, -options.gravity_mps2]), camera=None, stereo=None,
         imu_calibration=imu_calibration(imu.t_s, options.imu_noise), initial=None, imu=imu, groundtruth=gt,
-        vo=vo, fixes=fixes,
+        vo=vo, fixes=fixes, streams=streams,
     )
     return Imported(
         dataset=ds, source=bag, kind=kind, time_origin_ns=origin_ns, imu_from=topics.imu,
         fixes_from=topics.fix, fixes_no_fix=no_fix, fixes_default_cov=default_cov, fix_sigma_m=options.fix_sigma_m,
         origin_lla=origin, origin_from=origin_from, vo_from=topics.odom, vo_default_cov=vo_default,
-        groundtruth_from=topics.groundtruth,
+        wheel_from=topics.wheel, wheel_default_sigma=wheel_default, groundtruth_from=topics.groundtruth,
     )

@@ -91,6 +91,8 @@ class Imported:
     origin_from: str | None = None
     vo_from: str | None = None
     vo_default_cov: int = 0  # relative poses with the default covariance (the odometry stated none)
+    wheel_from: str | None = None
+    wheel_default_sigma: int = 0  # wheel samples with the default sigmas (the twist stated no covariance)
     groundtruth_from: str | None = None
     initial_from: str | None = None  # None: no initial_state written
 
@@ -128,6 +130,11 @@ class Imported:
             lines.append(
                 f"odometry          {self.vo_from}: {len(ds.vo)} relative poses;"
                 f" {self.vo_default_cov} with unknown covariance (default assumed)"
+            )
+        if (wheel := (ds.streams or {}).get("wheel")) is not None:
+            lines.append(
+                f"wheel             {self.wheel_from}: {len(wheel.t_s)} samples ({_rate_hz(wheel.t_s):.1f} Hz);"
+                f" {self.wheel_default_sigma} with unknown covariance (default sigma assumed)"
             )
         if ds.groundtruth is not None:
             gt = ds.groundtruth
