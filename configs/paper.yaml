@@ -229,3 +229,12 @@ gnss:  # Simulated GNSS position fixes of B (fixes.csv, source 'external'; mlla_
   outlier_max_m: 30.0  # largest horizontal jump, drawn uniformly in [min, max] in a uniform direction [m]
   outlier_vertical_ratio: 0.5  # vertical jump sigma over the outlier's horizontal jump [-]
   outages: []  # intervals without fixes, [start_s, duration_s] from the run start [s] (tunnels, urban canyons)
+wheel:  # Simulated wheel odometer, the velocity of B in B (streams/wheel.csv; mlla_graph/sim/wheel.py).
+  enabled: false  # simulate a wheel odometer
+  rate_hz: 10.0  # sample rate, from the run start, no latency [Hz]
+  sigma_forward_mps: 0.02  # stated and true white error sigma, forward [m/s] (2 % of the rover's 1 m/s)
+  sigma_lateral_mps: 0.02  # stated and true white error sigma, sideways (sideslip) [m/s]
+  sigma_vertical_mps: 0.02  # stated and true white error sigma, up [m/s]
+  slip_fraction: 0.0  # share of samples that over-read forward by a slip [-]
+  slip_min_mps: 0.1  # smallest slip [m/s]
+  slip_max_mps: 0.5  # largest slip, drawn uniformly in [min, max] [m/s]

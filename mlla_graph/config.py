@@ -45,6 +45,7 @@ from mlla_graph.sections.sim import (
     TrajectoryConfig,
     VehicleConfig,
     VoConfig,
+    WheelConfig,
 )
 from mlla_graph.sections.world import (
     CraterConfig,
@@ -76,6 +77,7 @@ __all__ = [
     "DetectorConfig",
     "VoConfig",
     "GnssConfig",
+    "WheelConfig",
     "InitialConfig",
     "MapModelConfig",
     "MllaConfig",
@@ -112,6 +114,7 @@ class Config(Section):
     ekf: EkfConfig = EkfConfig()
     graph: GraphConfig = GraphConfig()
     gnss: GnssConfig = GnssConfig()
+    wheel: WheelConfig = WheelConfig()
 
     @model_validator(mode="after")
     def _scene(self) -> "Config":

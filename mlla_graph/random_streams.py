@@ -23,6 +23,7 @@ STREAMS = (
     "render",
     "imu_timing",
     "gnss",
+    "wheel",
 )
 
 

@@ -265,6 +265,11 @@ class Stream:
         return self.values[:, self.columns.index(name)]
 
 
+# streams/wheel.csv (docs/dataset.md): the velocity of B in B and its stated sigmas, written
+# by the simulator (sim/wheel.py) and the bag importer, read by the wheel state source.
+WHEEL_COLUMNS = ("t", "vx", "vy", "vz", "sx", "sy", "sz")
+
+
 Vec3 = tuple[float, float, float]
 Vec4 = tuple[float, float, float, float]
 

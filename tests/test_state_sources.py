@@ -207,3 +207,24 @@ def test_the_graph_with_a_wheel_odometer_drifts_less(vins_run):
     judged = with_wheel.health["wheel_accepted"] + with_wheel.health["wheel_refused"]
     assert judged >= 200 and with_wheel.health["wheel_accepted"] >= 0.97 * judged  # one sample per keyframe
     assert _rmse(with_wheel, ds) < 0.6 * _rmse(base, ds)
+
+
+# ---------------------------------------------------------------- the simulated odometer
+
+
+def test_the_simulated_wheel_is_the_truth_plus_its_stated_noise_and_slips(paper):
+    from mlla_graph.sim.scenario import simulate
+
+    sim = simulate(config_from_dict({"wheel": {"enabled": True, "slip_fraction": 0.1}}), 0)
+    w = sim.dataset.streams["wheel"]
+    assert w.columns == WHEEL_COLUMNS and len(w.t_s) == int(round((sim.motion.t_end - sim.motion.t_start) * 10)) + 1
+    truth = sim.motion.rotation(w.t_s).inv().apply(sim.motion.velocity(w.t_s))
+    err = w.values[:, 1:4] - truth
+    slipped = err[:, 0] > 0.1  # slips are >= 0.1 m/s, white errors 5 sigma below that
+    assert 0.08 < slipped.mean() < 0.12
+    assert np.all(err[slipped, 0] < 0.5 + 0.1)
+    np.testing.assert_allclose(err[~slipped].std(axis=0), 0.02, rtol=0.1)
+    np.testing.assert_array_equal(w.values[:, 4:], 0.02)
+    assert paper.dataset.streams is None  # off by default, and its own random stream:
+    np.testing.assert_array_equal(paper.dataset.imu.accel_mps2, sim.dataset.imu.accel_mps2)
+    assert [len(f.detections) for f in paper.dataset.frames] == [len(f.detections) for f in sim.dataset.frames]

@@ -288,6 +288,26 @@ class GnssConfig(Section):
         return self
 
 
+class WheelConfig(Section):
+    """Simulated wheel odometer, the velocity of B in B (streams/wheel.csv; mlla_graph/sim/wheel.py)."""
+    enabled: bool = Field(False, description="simulate a wheel odometer")
+    rate_hz: float = Field(10.0, gt=0, description="sample rate, from the run start, no latency [Hz]")
+    sigma_forward_mps: float = Field(
+        0.02, gt=0, description="stated and true white error sigma, forward [m/s] (2 % of the rover's 1 m/s)"
+    )
+    sigma_lateral_mps: float = Field(0.02, gt=0, description="stated and true white error sigma, sideways (sideslip) [m/s]")
+    sigma_vertical_mps: float = Field(0.02, gt=0, description="stated and true white error sigma, up [m/s]")
+    slip_fraction: float = Field(0.0, ge=0, le=1, description="share of samples that over-read forward by a slip [-]")
+    slip_min_mps: float = Field(0.1, gt=0, description="smallest slip [m/s]")
+    slip_max_mps: float = Field(0.5, gt=0, description="largest slip, drawn uniformly in [min, max] [m/s]")
+
+    @model_validator(mode="after")
+    def _slips(self) -> "WheelConfig":
+        if self.slip_max_mps <= self.slip_min_mps:
+            raise ValueError("slip_max_mps must exceed slip_min_mps")
+        return self
+
+
 class InitialConfig(Section):
     """Sigmas of the estimators' initial state (truth perturbed by them)."""
     sigma_pos_m: Vec3 = Field((0.05, 0.05, 0.05), description="initial position sigma [m]")

@@ -21,6 +21,7 @@ from mlla_graph.sim.semantic import simulate_frames
 from mlla_graph.sim.trajectory import TruthMotion, build_motion
 from mlla_graph.sim.vehicle import vehicle_motion
 from mlla_graph.sim.vo import keyframe_times, simulate_vo
+from mlla_graph.sim.wheel import simulate_wheel
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Dataset, Frame, Landmarks, VoMeasurement
 from mlla_graph.world.orbital_map import build_orbital_map, stated_map_model
@@ -92,6 +93,7 @@ def simulate(cfg: Config, seed: int) -> Simulation:
     t_truth = cam.t_truth if cam is not None else truth_times(motion, cfg.trajectory.truth_rate_hz)
     truth = motion.trajectory(t_truth)
     fixes = simulate_gnss(motion, cfg.gnss, rngs["gnss"]) if cfg.gnss.enabled else None
+    streams = {"wheel": simulate_wheel(motion, cfg.wheel, rngs["wheel"])} if cfg.wheel.enabled else None
 
     x0 = motion.nav_state(motion.t_start)
     true_x0 = replace(x0, bias_gyro_radps=imu_truth.bias_gyro_radps[0], bias_accel_mps2=imu_truth.bias_accel_mps2[0])
@@ -116,6 +118,7 @@ def simulate(cfg: Config, seed: int) -> Simulation:
         frames=None if cam is None else cam.frames,
         vo=None if cam is None else cam.vo,
         fixes=fixes,
+        streams=streams,
         map_landmarks=None if cam is None else cam.map_landmarks,
         true_landmarks=None if scene is None else scene.landmarks,
         map_model=None if cam is None else stated_map_model(cfg),

@@ -45,7 +45,7 @@ from mlla_graph import MllaError, data_error
 from mlla_graph.config import Config
 from mlla_graph.data.importers.common import DEFAULT_IMU_NOISE, Imported, imu_calibration, seconds
 from mlla_graph.geometry import skew
-from mlla_graph.types import Dataset, ImuSeries, PositionFix, Stream, Trajectory, VoMeasurement
+from mlla_graph.types import WHEEL_COLUMNS, Dataset, ImuSeries, PositionFix, Stream, Trajectory, VoMeasurement
 
 IMU, FIX, ODOM = "sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix", "nav_msgs/msg/Odometry"
 POSE, TRANSFORM = "geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped"
@@ -57,7 +57,6 @@ DEFAULT_ODOM_SIGMAS = (0.01, 0.1)
 # covariance (all zero) [m/s]: forward, 5 % slip at the rover's 1 m/s cruise; sideways and
 # up, the no-sideslip, no-jump constraint taken to fail by as much as the wheels slip.
 DEFAULT_WHEEL_SIGMAS_MPS = (0.05, 0.05, 0.05)
-WHEEL_COLUMNS = ("t", "vx", "vy", "vz", "sx", "sy", "sz")  # streams/wheel.csv (docs/dataset.md)
 _QUAT_TOL = 1e-3  # |q| - 1 allowed in a message or an option (then normalised)
 _IMU_FIELDS = ("linear_acceleration.x", "linear_acceleration.y", "linear_acceleration.z",
                "angular_velocity.x", "angular_velocity.y", "angular_velocity.z",

@@ -17,11 +17,12 @@ import numpy as np
 from mlla_graph import data_error
 from mlla_graph.estimators.state_sources.base import Observation, StateSource
 from mlla_graph.geometry import skew
+from mlla_graph.types import WHEEL_COLUMNS
 
 
 class WheelOdometer(StateSource):
     name = "wheel"
-    columns = ("vx", "vy", "vz", "sx", "sy", "sz")
+    columns = WHEEL_COLUMNS[1:]
     terms = 2
 
     def check(self) -> None:
