@@ -14,7 +14,7 @@ With ``graph.batch_robust = "gnc"`` the solve is graduated non-convexity instead
 Huber kernels (``ForwardPass.fix_twins``), every other factor (priors, IMU, VO, landmark
 priors) is a known inlier, and the marginals leave out the fixes GNC weighted below 0.5.
 GNC clones every factor, which GTSAM's Python ``CustomFactor`` cannot do: graphs with the
-VO calibration or the relative mode are refused with a clear error.
+VO calibration, the relative mode or a state source's samples are refused with a clear error.
 """
 
 from __future__ import annotations
@@ -92,8 +92,8 @@ def _gnc(fp: ForwardPass, initial: gtsam.Values, lm: gtsam.LevenbergMarquardtPar
         if isinstance(graph.at(i), gtsam.CustomFactor):  # GncOptimizer clones every factor
             raise MllaError(
                 "graph.batch_robust = gnc: GTSAM's GncOptimizer cannot clone the graph's Python factors (the VO "
-                "calibration's and the relative mode's CustomFactor); use huber, or the absolute mode without VO "
-                "calibration (graph.vo_scale_sigma: 0, vo_heading_sigma_deg: 0)"
+                "calibration's, the relative mode's and the state sources' CustomFactor); use huber, or the absolute "
+                "mode without VO calibration (graph.vo_scale_sigma: 0, vo_heading_sigma_deg: 0) and without streams"
             )
     params = gtsam.GncLMParams(lm)
     params.setLossType(gtsam.GncLossType.TLS)
