@@ -13,6 +13,7 @@ import pytest
 from mlla_graph import DataError
 from mlla_graph.config import Config, StateSourceConfig, config_from_dict
 from mlla_graph.data.dataset import load_dataset, write_dataset
+from mlla_graph.data.summary import summarize
 from mlla_graph.estimators.ekf import run_ekf
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.online import run_online
@@ -57,6 +58,7 @@ def test_streams_round_trip_and_refuse_bad_files(paper, tmp_path):
     ds = replace(paper.dataset, streams={"wheel": wheel_stream(paper.dataset)})
     back = load_dataset(write_dataset(ds, tmp_path / "run"))
     assert back.streams["wheel"].columns == WHEEL_COLUMNS
+    assert f"stream wheel      {len(ds.streams['wheel'].t_s)} samples" in summarize(back).format()
     np.testing.assert_allclose(back.streams["wheel"].values, ds.streams["wheel"].values, rtol=1e-11, atol=1e-12)
     path = tmp_path / "run" / "streams" / "wheel.csv"
     good = path.read_text().splitlines()
