@@ -120,9 +120,11 @@ def test_shipped_weights_find_near_landmarks(paper):
 
 
 def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
-    """scripts/export_detector.py on the untrained model: "auto" then runs ONNX Runtime, with
-    the boxes and confidences of PyTorch (to float32 rounding); a model exported from other
-    weights is not used; asking for ONNX Runtime without an export is a clear error."""
+    """scripts/export_detector.py on the untrained model: "auto" then runs ONNX Runtime
+    without ultralytics' predictor, with the boxes and confidences of PyTorch through it (to
+    float32 rounding; the same boxes kept by the non-maximum suppression); a model exported
+    from other weights is not used; asking for ONNX Runtime without an export, or a broken
+    export, is a clear error."""
     import shutil
     import sys
     from pathlib import Path
@@ -150,3 +152,7 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     np.testing.assert_allclose([d.confidence for d in a], [d.confidence for d in b], atol=1e-4)
     (tmp_path / "model.onnx.json").write_text('{"source_sha256": "0123"}')
     assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    export(w)
+    (tmp_path / "model.onnx").write_bytes(b"not a model")
+    with pytest.raises(MllaError, match="model.onnx: not an exported YOLO model"):
+        YoloDetector(ds.camera, ds.stereo, w)

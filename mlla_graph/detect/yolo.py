@@ -11,8 +11,12 @@ image border is partial. ``true_id`` is -1: an image detector does not know the 
 Inference backend: ONNX Runtime when the weights have an exported model beside them
 (``NAME.onnx`` from ``scripts/export_detector.py``, with ``NAME.onnx.json`` holding the
 SHA-256 of the checkpoint it was exported from, so a model left behind by retrained weights
-is not used), PyTorch otherwise; ``backend`` chooses one. Both run through ultralytics'
-predictor (the same letterbox, decoding and thresholds) at the image's own size.
+is not used), PyTorch otherwise; ``backend`` chooses one. PyTorch runs through ultralytics'
+predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
+scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
+IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
+never imports ultralytics or torch. Both run at the image's own size (480 x 640: no
+letterbox padding).
 
 Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
 its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
@@ -22,6 +26,7 @@ its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and set
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import json
 import os
@@ -77,6 +82,76 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
     os.environ["YOLO_OFFLINE"] = "1"
 
 
+NMS_IOU = 0.7  # ultralytics' predictor default
+MAX_BOXES = 300  # ultralytics' max_det
+
+
+class OnnxBoxes:
+    """The exported model under ONNX Runtime (module doc): ``boxes`` gives a grey image's
+    boxes (xyxy [px]), model class indices and confidences above ``conf``."""
+
+    def __init__(self, onnx: Path):
+        import onnxruntime
+
+        try:
+            self.session = onnxruntime.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
+            meta = self.session.get_modelmeta().custom_metadata_map
+            self.names: dict[int, str] = ast.literal_eval(meta["names"])
+        except Exception as err:  # onnxruntime raises its own kinds on a bad model
+            raise MllaError(f"{onnx}: not an exported YOLO model ({type(err).__name__}: {err})".splitlines()[0]) from None
+        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
+        self.input_name, self.input_hw = inp.name, tuple(inp.shape[2:])
+        if out.shape[:2] != [1, 4 + len(self.names)]:
+            raise MllaError(f"{onnx}: output {out.shape} is not the one-to-many head (1, 4 + classes, boxes)")
+
+    def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        import cv2
+
+        if image.shape != self.input_hw:
+            raise MllaError(f"the ONNX model takes {self.input_hw} images, got {image.shape} (re-export it)")
+        x = np.broadcast_to(image.astype(np.float32) / np.float32(255.0), (1, 3, *image.shape))
+        pred = self.session.run(None, {self.input_name: np.ascontiguousarray(x)})[0][0].T  # (boxes, 4 + classes)
+        scores = pred[:, 4:]
+        cls = scores.argmax(axis=1)
+        p = scores[np.arange(len(cls)), cls]
+        keep = p > conf
+        xywh, cls, p = pred[keep, :4].astype(float), cls[keep], p[keep]
+        corner = xywh[:, :2] - 0.5 * xywh[:, 2:]
+        xywh_corner = np.hstack([corner, xywh[:, 2:]]).tolist()
+        kept = cv2.dnn.NMSBoxesBatched(xywh_corner, p.tolist(), cls.tolist(), conf, NMS_IOU)  # by score, descending
+        best = np.asarray(kept, dtype=int).reshape(-1)[:MAX_BOXES]
+        h, w = image.shape
+        box = np.hstack([corner[best], corner[best] + xywh[best, 2:]])
+        box = np.clip(box, 0.0, [w, h, w, h])
+        return box, cls[best], p[best].astype(float)
+
+
+class UltralyticsBoxes:
+    """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``."""
+
+    def __init__(self, weights: Path, settings_dir: str | Path | None):
+        offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
+        from ultralytics import YOLO
+
+        try:
+            self.model = YOLO(str(weights), task="detect")
+        except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
+            raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
+        self.names = dict(self.model.names)
+
+    def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        from ultralytics.engine.results import Results
+
+        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=conf,
+                                     device="cpu", verbose=False)
+        res = next(iter(results))  # one image, not streamed: a list of one Results
+        boxes = res.boxes if isinstance(res, Results) else None
+        if boxes is None:
+            raise MllaError(f"the detector returned no boxes (a {type(res).__name__}): not a detection model")
+        return (_host(boxes.xyxy).astype(float).reshape(-1, 4), _host(boxes.cls).astype(int),
+                _host(boxes.conf).astype(float))
+
+
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
     names are the ``LandmarkClass`` labels), at ``conf`` and above; ``backend`` "auto" takes
@@ -87,20 +162,13 @@ class YoloDetector:
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
-        offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
-        from ultralytics import YOLO
-
         onnx = exported_model(weights) if backend != "pytorch" else None
         if backend == "onnxruntime" and onnx is None:
             raise MllaError(f"{weights}: no ONNX model exported from these weights (make it with scripts/export_detector.py)")
-        model_file = onnx or weights
-        try:
-            self.model = YOLO(str(model_file), task="detect")
-        except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
-            raise MllaError(f"{model_file}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
+        self.model: OnnxBoxes | UltralyticsBoxes = OnnxBoxes(onnx) if onnx else UltralyticsBoxes(weights, settings_dir)
         self.backend = "onnxruntime" if onnx else "pytorch"
         labels = {c.label: c for c in LandmarkClass}
-        names = dict(self.model.names)
+        names = self.model.names
         if sorted(names.values()) != sorted(labels):
             raise MllaError(f"{weights}: the model's classes {sorted(names.values())} are not {sorted(labels)}")
         self._cls = np.array([int(labels[names[k]]) for k in sorted(names)])  # model class index -> LandmarkClass
@@ -111,17 +179,8 @@ class YoloDetector:
         cam = self.camera
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
-        from ultralytics.engine.results import Results
-
-        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=self.conf,
-                                     device="cpu", verbose=False)
-        res = next(iter(results))  # one image, not streamed: a list of one Results
-        boxes = res.boxes if isinstance(res, Results) else None
-        if boxes is None:
-            raise MllaError(f"the detector returned no boxes (a {type(res).__name__}): not a detection model")
-        box = _host(boxes.xyxy).astype(float).reshape(-1, 4)
-        cls = self._cls[_host(boxes.cls).astype(int)]
-        conf = _host(boxes.conf).astype(float)
+        box, model_cls, conf = self.model.boxes(image, self.conf)
+        cls = self._cls[model_cls]
         centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
         iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
         iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)
