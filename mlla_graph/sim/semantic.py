@@ -69,6 +69,7 @@ _FP_MAX_WIDTH_PX = 40.0
 _FP_HEIGHT_RATIO = (0.2, 1.0)
 _CLASSES = tuple(LandmarkClass)
 _N_CLASSES = len(_CLASSES)
+_CLASS_OBJECTS = np.array(_CLASSES, dtype=object)  # class number -> LandmarkClass
 # Cell size of the grid prefilter [m].
 _CELL_M = 10.0
 
@@ -172,9 +173,14 @@ def _boxes(extent_G: np.ndarray, R_CtoG: np.ndarray, p_CinG: np.ndarray, camera:
     pts_C = (extent_G - p_CinG) @ R_CtoG
     z = pts_C[..., 2]
     front = z > _MIN_DEPTH_M
-    inv_z = camera.focal_px / np.where(front, z, 1.0)
+    # Usually every sample is in front: then the masking below would change nothing.
+    all_front = bool(front.all())
+    inv_z = camera.focal_px / (z if all_front else np.where(front, z, 1.0))
     u = pts_C[..., 0] * inv_z + camera.cx_px
     v = pts_C[..., 1] * inv_z + camera.cy_px
+    if all_front:
+        box = np.stack([u.min(axis=1), v.min(axis=1), u.max(axis=1), v.max(axis=1)], axis=1)
+        return box, _beyond_image(box, camera)
     box = np.stack(
         [
             np.where(front, u, np.inf).min(axis=1),
@@ -205,31 +211,36 @@ def _circle_boxes(centre_C: np.ndarray, radius: np.ndarray, R_CtoG: np.ndarray, 
     r = radius[:, None]
     b0, b1, b2 = centre_C[:, 2:3], r * e1[2], r * e2[2]
     whole = (b0[:, 0] - np.hypot(b1[:, 0], b2[:, 0])) > _MIN_DEPTH_M
-    lo_hi = []
-    for axis, c_px in ((0, camera.cx_px), (1, camera.cy_px)):
-        a0, a1, a2 = centre_C[:, axis : axis + 1], r * e1[axis], r * e2[axis]
-        A, B, C = a2 * b0 - a0 * b2, a0 * b1 - a1 * b0, a2 * b1 - a1 * b2
-        rho = np.hypot(A, B)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            half = np.arccos(np.clip(np.where(rho > 0, -C / rho, 1.0), -1.0, 1.0))
-        phi = np.arctan2(B, A) + np.concatenate([half, -half], axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = (a0 + a1 * np.cos(phi) + a2 * np.sin(phi)) / (b0 + b1 * np.cos(phi) + b2 * np.sin(phi))
-        lo_hi.append((camera.focal_px * ratio.min(axis=1) + c_px, camera.focal_px * ratio.max(axis=1) + c_px))
-    box = np.column_stack([lo_hi[0][0], lo_hi[1][0], lo_hi[0][1], lo_hi[1][1]])
+    # Both image axes at once, (M, 2): column 0 the x ratio (u), column 1 the y ratio (v).
+    a0, a1, a2 = centre_C[:, :2], r * e1[:2], r * e2[:2]
+    A, B, C = a2 * b0 - a0 * b2, a0 * b1 - a1 * b0, a2 * b1 - a1 * b2
+    rho = np.hypot(A, B)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half = np.arccos(np.clip(np.where(rho > 0, -C / rho, 1.0), -1.0, 1.0))
+    phi = np.arctan2(B, A)[:, :, None] + np.stack([half, -half], axis=2)
+    cos_phi, sin_phi = np.cos(phi), np.sin(phi)
+    a0, a1, a2, b0, b1, b2 = (c[:, :, None] for c in (a0, a1, a2, b0, b1, b2))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = (a0 + a1 * cos_phi + a2 * sin_phi) / (b0 + b1 * cos_phi + b2 * sin_phi)
+    c_px = (camera.cx_px, camera.cy_px)
+    box = np.concatenate([camera.focal_px * ratio.min(axis=2) + c_px, camera.focal_px * ratio.max(axis=2) + c_px], axis=1)
     box[~whole] = np.nan
     return box, whole
 
 
-def _possible_occluders(geo: _SceneGeometry, near: np.ndarray, xyz_near: np.ndarray, targets_C: np.ndarray) -> np.ndarray:
-    """Rocks among ``near`` (centres at camera coordinates ``xyz_near``) whose bounding
-    sphere can meet a sight line from the camera to a target point (``targets_C``, camera
-    coordinates): nearer than the farthest target and, for a sphere wholly in front of the
-    camera, with a footprint in normalised image coordinates that overlaps the targets'
-    (a sight line keeps one normalised coordinate along its length)."""
+def _possible_occluders(
+    geo: _SceneGeometry, near: np.ndarray, xyz_near: np.ndarray, dist_near: np.ndarray, targets_C: np.ndarray
+) -> np.ndarray:
+    """Rocks among ``near`` (centres at camera coordinates ``xyz_near``, distances
+    ``dist_near``) whose bounding sphere can meet a sight line from the camera to a target
+    point (``targets_C``, camera coordinates): nearer than the farthest target and, for a
+    sphere wholly in front of the camera, with a footprint in normalised image coordinates
+    that overlaps the targets' (a sight line keeps one normalised coordinate along its length)."""
+    rock = geo.is_rock[near]
+    near, xyz_near, dist_near = near[rock], xyz_near[rock], dist_near[rock]
     r = geo.extent_radius[near]
     x, y, z = xyz_near[:, 0], xyz_near[:, 1], xyz_near[:, 2]
-    ok = geo.is_rock[near] & (z + r > 0.0) & (np.linalg.norm(xyz_near, axis=1) - r < np.linalg.norm(targets_C, axis=1).max())
+    ok = (z + r > 0.0) & (dist_near - r < np.linalg.norm(targets_C, axis=1).max())
     if np.all(targets_C[:, 2] > 0.0):
         ahead = z > r
         for c, t in ((x, targets_C[:, 0] / targets_C[:, 2]), (y, targets_C[:, 1] / targets_C[:, 2])):
@@ -262,11 +273,10 @@ def _rock_occluded(
     cos_half = np.sqrt(np.clip(1.0 - (occ_radius / np.maximum(dist_o, 1e-12)) ** 2, 0.0, 1.0))
     cos_half = np.where(dist_o <= occ_radius, -1.0, cos_half)
     cosang = (to_t / dist_t[:, None]) @ (to_o / dist_o[:, None]).T
-    ti, oi = np.nonzero(
-        (cosang >= cos_half[None, :])
-        & (dist_o[None, :] - occ_radius[None, :] < dist_t[:, None])
-        & (occ_ids[None, :] != target_ids[:, None])
-    )
+    ti, oi = np.nonzero(cosang >= cos_half[None, :])
+    # The few pairs in a cone are cheaper to test further one by one than as a matrix.
+    nearer = (dist_o[oi] - occ_radius[oi] < dist_t[ti]) & (occ_ids[oi] != target_ids[ti])
+    ti, oi = ti[nearer], oi[nearer]
     if len(ti) == 0:
         return occluded
     o = (p_CinG - occ_centre[oi]) / occ_axes[oi]
@@ -341,7 +351,7 @@ def simulate_frames(
         range_raw = depth_raw * dist[is_cand] / z[is_cand]
         sel, box, cut = _visible(
             geo, scene.terrain, cand, np.isfinite(range_raw), d_C[is_cand], dist[is_cand], near, d_C,
-            R_CtoG, p_CinG, camera, det_cfg, sin_min_elev, los_step_m,
+            dist, R_CtoG, p_CinG, camera, det_cfg, sin_min_elev, los_step_m,
         )
         detections = _detect(
             geo.cls[cand[sel]], geo.id[cand[sel]], box, cut, range_raw[sel], camera, stereo, det_cfg, rng_detector
@@ -359,6 +369,7 @@ def _visible(
     dist_cand: np.ndarray,
     near: np.ndarray,
     xyz_near: np.ndarray,
+    dist_near: np.ndarray,
     R_CtoG: np.ndarray,
     p_CinG: np.ndarray,
     camera: PinholeCamera,
@@ -405,7 +416,7 @@ def _visible(
         sel = sel[clear]
     if len(sel):
         targets = geo.visible_point[cand[sel]]
-        occ = _possible_occluders(geo, near, xyz_near, (targets - p_CinG) @ R_CtoG)
+        occ = _possible_occluders(geo, near, xyz_near, dist_near, (targets - p_CinG) @ R_CtoG)
         hidden = _rock_occluded(
             targets,
             geo.id[cand[sel]],
@@ -451,9 +462,7 @@ def _visible_boxes(
     if len(rocks):
         box[rocks], cut[rocks] = _boxes(geo.rock_extent[geo.rock_index[cand[sel[rocks]]]], R_CtoG, p_CinG, camera)
     with np.errstate(invalid="ignore"):
-        box = np.column_stack(
-            [np.clip(box[:, 0], 0, w_px), np.clip(box[:, 1], 0, h_px), np.clip(box[:, 2], 0, w_px), np.clip(box[:, 3], 0, h_px)]
-        )
+        box = np.clip(box, 0.0, (w_px, h_px, w_px, h_px))
         big = (box[:, 2] - box[:, 0] >= det_cfg.min_box_px) & (box[:, 3] > box[:, 1])
     return sel[big], box[big], cut[big]
 
@@ -483,39 +492,24 @@ def _detect(
     conf = 1.0 - _CONF_JITTER * rng.uniform(size=n)
 
     noisy = box + edge_noise
-    noisy = np.column_stack(
-        [
-            np.clip(np.minimum(noisy[:, 0], noisy[:, 2]), 0, w_px),
-            np.clip(np.minimum(noisy[:, 1], noisy[:, 3]), 0, h_px),
-            np.clip(np.maximum(noisy[:, 0], noisy[:, 2]), 0, w_px),
-            np.clip(np.maximum(noisy[:, 1], noisy[:, 3]), 0, h_px),
-        ]
+    noisy = np.clip(
+        np.concatenate([np.minimum(noisy[:, :2], noisy[:, 2:]), np.maximum(noisy[:, :2], noisy[:, 2:])], axis=1),
+        0.0,
+        (w_px, h_px, w_px, h_px),
     )
     partial = camera.touches_border(noisy) | cut if n else np.zeros(0, dtype=bool)
     size = (noisy[:, 2] - noisy[:, 0]) * range_m / f_px * (1.0 + det_cfg.size_noise_rel * size_noise)
     out_cls = np.where(u_confuse < det_cfg.class_confusion, (cls + class_shift) % _N_CLASSES, cls)
+    columns = [noisy, out_cls, conf, range_m, size, partial, ids]
     kept = u_omit >= det_cfg.omission_rate
-
+    if not kept.all():
+        columns = [c[kept] for c in columns]
     n_fp = int(rng.poisson(det_cfg.commission_rate))
-    fp_w = np.minimum(rng.uniform(det_cfg.min_box_px, max(det_cfg.min_box_px, _FP_MAX_WIDTH_PX), size=n_fp), w_px)
-    fp_h = np.minimum(fp_w * rng.uniform(*_FP_HEIGHT_RATIO, size=n_fp), h_px)
-    fp_u0 = rng.uniform(size=n_fp) * (w_px - fp_w)
-    fp_v0 = rng.uniform(size=n_fp) * (h_px - fp_h)
-    fp_box = np.column_stack([fp_u0, fp_v0, fp_u0 + fp_w, fp_v0 + fp_h])
-    fp_cls = rng.integers(0, _N_CLASSES, size=n_fp)
-    fp_range = np.exp(rng.uniform(math.log(stereo.min_range_m), math.log(stereo.max_range_m), size=n_fp))
-    fp_conf = rng.uniform(*_FP_CONF_RANGE, size=n_fp)
-    fp_partial = camera.touches_border(fp_box) if n_fp else np.zeros(0, dtype=bool)
-
-    all_box = np.concatenate([noisy[kept], fp_box]).reshape(-1, 4)
-    all_cls = np.concatenate([out_cls[kept], fp_cls])
-    all_conf = np.concatenate([conf[kept], fp_conf])
-    all_range = np.concatenate([range_m[kept], fp_range])
-    all_size = np.concatenate([size[kept], fp_w * fp_range / f_px])
-    all_partial = np.concatenate([partial[kept], fp_partial])
-    all_id = np.concatenate([ids[kept], np.full(n_fp, -1, dtype=np.int64)])
+    if n_fp:
+        columns = [np.concatenate([c, fp]) for c, fp in zip(columns, _false_positives(n_fp, camera, stereo, det_cfg, rng))]
+    all_box, all_cls, all_conf, all_range, all_size, all_partial, all_id = columns
     order = np.lexsort((all_box[:, 1] + all_box[:, 3], all_box[:, 0] + all_box[:, 2]))
-    classes = [_CLASSES[c] for c in all_cls[order].tolist()]
+    classes = _CLASS_OBJECTS[all_cls[order]].tolist()
     boxes = zip(*all_box[order].T.tolist())  # rows as tuples of Python floats
     # Detection's fields in order: cls, bbox_px, confidence, range_m, size_m, partial, true_id.
     return tuple(
@@ -524,3 +518,23 @@ def _detect(
             all_partial[order].tolist(), all_id[order].tolist(),
         )
     )
+
+
+def _false_positives(
+    n_fp: int, camera: PinholeCamera, stereo: StereoModel, det_cfg: DetectorConfig, rng: np.random.Generator
+) -> list[np.ndarray]:
+    """``n_fp`` false positives, as ``_detect``'s columns: box, class, confidence, range,
+    size, partial flag, true id (-1)."""
+    w_px, h_px, f_px = float(camera.width_px), float(camera.height_px), camera.focal_px
+    fp_w = np.minimum(rng.uniform(det_cfg.min_box_px, max(det_cfg.min_box_px, _FP_MAX_WIDTH_PX), size=n_fp), w_px)
+    fp_h = np.minimum(fp_w * rng.uniform(*_FP_HEIGHT_RATIO, size=n_fp), h_px)
+    fp_u0 = rng.uniform(size=n_fp) * (w_px - fp_w)
+    fp_v0 = rng.uniform(size=n_fp) * (h_px - fp_h)
+    fp_box = np.column_stack([fp_u0, fp_v0, fp_u0 + fp_w, fp_v0 + fp_h])
+    fp_cls = rng.integers(0, _N_CLASSES, size=n_fp)
+    fp_range = np.exp(rng.uniform(math.log(stereo.min_range_m), math.log(stereo.max_range_m), size=n_fp))
+    fp_conf = rng.uniform(*_FP_CONF_RANGE, size=n_fp)
+    return [
+        fp_box, fp_cls, fp_conf, fp_range, fp_w * fp_range / f_px, camera.touches_border(fp_box),
+        np.full(n_fp, -1, dtype=np.int64),
+    ]

@@ -48,9 +48,11 @@ class Terrain:
         self._x, self._y, self._h = x, y, h
         self._dx = float(x[1] - x[0])
         self._dy = float(y[1] - y[0])
-        # Corner heights (h00, h10, h01, h11) of every cell, float32, for bilinear lookups.
+        # Per cell, float32, for bilinear lookups: the corner heights h00 and h01 and the
+        # steps h10 - h00 and h11 - h01 along x (what every lookup would subtract anew).
         h32 = h.astype(np.float32)
-        self._corners = np.stack([h32[:-1, :-1], h32[1:, :-1], h32[:-1, 1:], h32[1:, 1:]], axis=-1).reshape(-1, 4)
+        h00, h10, h01, h11 = h32[:-1, :-1], h32[1:, :-1], h32[:-1, 1:], h32[1:, 1:]
+        self._cells = np.stack([h00, h10 - h00, h01, h11 - h01], axis=-1).reshape(-1, 4)
         self._spline = RectBivariateSpline(x, y, h, kx=3, ky=3, s=0)
 
     @classmethod
@@ -157,13 +159,15 @@ class Terrain:
             return np.zeros(n, dtype=bool)
         owner = np.repeat(np.arange(n), counts)
         k = (np.arange(total) - np.repeat(np.cumsum(counts) - counts - k_first, counts)).astype(np.float32)
-        step_x = (delta[:, 0] * per_sample / self._dx).astype(np.float32)
-        step_y = (delta[:, 1] * per_sample / self._dy).astype(np.float32)
-        step_z = (delta[:, 2] * per_sample).astype(np.float32)
-        fx = np.float32((p_from[0] - self._x[0]) / self._dx) + k * np.take(step_x, owner)
-        fy = np.float32((p_from[1] - self._y[0]) / self._dy) + k * np.take(step_y, owner)
-        ray_z = np.float32(p_from[2] - clearance_m) + k * np.take(step_z, owner)
-        blocked_sample = ray_z < self._bilinear_grid(fx, fy)
+        # Rows x, y in grid units and z of the ray, all three gathered and stepped at once.
+        step = np.stack([delta[:, 0] * per_sample / self._dx, delta[:, 1] * per_sample / self._dy, delta[:, 2] * per_sample])
+        start = np.array(
+            [(p_from[0] - self._x[0]) / self._dx, (p_from[1] - self._y[0]) / self._dy, p_from[2] - clearance_m], np.float32
+        )
+        ray = np.take(step.astype(np.float32), owner, axis=1)
+        ray *= k
+        ray += start[:, None]
+        blocked_sample = ray[2] < self._bilinear_grid(ray[0], ray[1])
         return np.bincount(owner[blocked_sample], minlength=n) > 0
 
     def grid_height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -182,12 +186,16 @@ class Terrain:
         np.clip(fy, 0.0, ny - 1, out=fy)
         ix = np.minimum(fx.astype(np.int32), nx - 2)
         iy = np.minimum(fy.astype(np.int32), ny - 2)
-        fx -= ix
-        fy -= iy
-        h00, h10, h01, h11 = np.take(self._corners, ix * (ny - 1) + iy, axis=0).T
-        low = h00 + fx * (h10 - h00)
-        high = h01 + fx * (h11 - h01)
-        return low + fy * (high - low)
+        # ix is fx truncated (or nx - 2), a float32 value itself: the float32 difference is exact.
+        fx -= ix.astype(np.float32)
+        fy -= iy.astype(np.float32)
+        h00, dx0, h01, dx1 = np.take(self._cells, ix * (ny - 1) + iy, axis=0).T
+        low = h00 + fx * dx0
+        high = h01 + fx * dx1
+        high -= low
+        high *= fy
+        high += low
+        return high
 
     def _checked_points(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x, y = np.broadcast_arrays(np.asarray(x, dtype=float), np.asarray(y, dtype=float))
