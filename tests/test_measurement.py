@@ -11,6 +11,7 @@ from mlla_graph.config import Config
 from mlla_graph.geometry import exp_so3
 from mlla_graph.mlla import Matcher
 from mlla_graph.mlla.measurement import (
+    LeverArms,
     detection_arrays,
     landmark_in_B,
     landmark_measurements,
@@ -162,6 +163,25 @@ def test_state_cov_at_landmark_matches_monte_carlo():
     xi = rng.multivariate_normal(np.zeros(6), P6, 20000)
     pts = np.array([x[3:] + exp_so3(x[:3]) @ R @ w_B[0] for x in xi])
     np.testing.assert_allclose(np.cov(pts.T), pred, rtol=0.05, atol=1e-3)
+
+
+def test_lever_arms_rows_are_the_bits_of_each_row_alone():
+    """The matcher forms a frame's lever-arm terms once for all detections and takes the
+    matches' rows: each row must be the bits of ``lever_arm_cov`` / ``state_cov_at_landmark``
+    of that row alone (the matcher's output is bit-reproducible); rows beside NaN arms too
+    (a NaN arm's row is NaN, its sign bit not reproducible, and the matcher never reads it)."""
+    rng = np.random.default_rng(5)
+    w_G = rng.normal(0.0, 30.0, (40, 3))
+    w_G[::7] = np.nan  # detections without a range
+    A = rng.normal(0.0, 1.0, (6, 6)) * np.r_[[0.01] * 3, [0.5] * 3][:, None]
+    P6 = A @ A.T
+    arms = LeverArms(w_G, P6[:3, :3])
+    full = arms.state_cov(P6[3:, 3:], P6[:3, 3:])
+    assert np.isnan(full[0]).all()
+    for i in (1, 6, 8, 39):
+        alone = state_cov_at_landmark(w_G[i:i + 1], P6[3:, 3:], P6[:3, :3], P6[:3, 3:])
+        assert full[i:i + 1].tobytes() == alone.tobytes()
+        assert arms.att[i:i + 1].tobytes() == LeverArms(w_G[i:i + 1], P6[:3, :3]).att.tobytes()
 
 
 def _fix_mahalanobis_sq(sc, noise_free: bool, seed: int) -> np.ndarray:

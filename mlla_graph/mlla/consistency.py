@@ -121,6 +121,11 @@ class _ReprojectionTest:
         return m2 <= self.k2, np.hypot(x, y), m2
 
 
+def prior_information(P_prior: np.ndarray) -> np.ndarray:
+    """The information matrix of a prior position, ``(P_prior + (1 um)^2 I)^-1`` (3, 3)."""
+    return np.linalg.inv(P_prior + _MIN_PRIOR_VAR_M2 * _I3)
+
+
 def frame_consistency(
     camera: PinholeCamera,
     R_BtoG: np.ndarray,
@@ -134,6 +139,7 @@ def frame_consistency(
     p_LinC_obs: np.ndarray,
     gate_px: float,
     probability: float,
+    info_prior: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Stage-1 test of a frame's matches, each against the leave-one-out pose.
 
@@ -146,10 +152,12 @@ def frame_consistency(
     a look-alike along the line of sight is caught once the other matches pin the pose.
     The worst failing match (largest squared distance over its gate) is dropped and the
     test repeated until all remaining ones pass.
+    ``info_prior``: ``prior_information(P_prior)`` where the caller has it already.
     Returns (passed (N,), residual norm [px] (N,) against the last reference pose).
     """
     n = len(fix_p)
-    info_prior = np.linalg.inv(P_prior + _MIN_PRIOR_VAR_M2 * _I3)
+    if info_prior is None:
+        info_prior = prior_information(P_prior)
     info_fix = np.linalg.inv(fix_cov)
     eta_fix = np.einsum("nij,nj->ni", info_fix, fix_p)
     eta_prior = info_prior @ p_prior

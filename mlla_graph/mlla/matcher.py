@@ -69,14 +69,14 @@ from mlla_graph.config import Config, MapModelConfig
 from mlla_graph.detect.calibration import ConfidenceCalibration, run_calibration
 from mlla_graph.geometry import skew_batch
 from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
-from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency
+from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency, prior_information
 from mlla_graph.mlla.index import MapGrid, RegionCandidates
 from mlla_graph.mlla.measurement import (
+    LeverArms,
     MeasurementArrays,
     StereoObservations,
     detection_arrays,
     landmark_in_B,
-    lever_arm_cov,
     ray_covariance,
     state_cov_at_landmark,
     stereo_observations,
@@ -132,6 +132,7 @@ def refined_position(
     P_pos: np.ndarray,
     P_att: np.ndarray | None,
     P_att_pos: np.ndarray | None,
+    info_prior: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """The position estimate fused with a frame's fixes, for the second matching pass.
 
@@ -142,9 +143,11 @@ def refined_position(
     ``M = sum C_i^-1 [w_i]_x`` and ``dp = p_true - estimate``:
     ``cov(dp_f) = P_f + P_f (M P_att M^T + P^-1 P_att_pos^T M^T + M P_att_pos P^-1) P_f``
     and ``E[dtheta dp_f^T] = (P_att_pos P^-1 + P_att M^T) P_f``.
+    ``info_prior``: ``consistency.prior_information(P_pos)`` where the caller has it.
     Returns (p_f, its covariance, its cross-covariance with the attitude or None).
     """
-    info_prior = np.linalg.inv(P_pos + 1e-12 * np.eye(3))
+    if info_prior is None:
+        info_prior = prior_information(P_pos)
     C_inv = np.linalg.inv(fix_cov)
     P_f = np.linalg.inv(info_prior + C_inv.sum(axis=0))
     eta = info_prior @ p_BinG + np.einsum("nij,nj->i", C_inv, fix_p)
@@ -291,21 +294,22 @@ class Matcher:
         if P_att_pos is not None and P_att is None:
             raise ValueError("P_att_pos needs P_att")
         fo = self._observe(frame, R_BtoG)
-        prior = (p_BinG, P_pos)
+        arms = None if P_att is None else LeverArms(fo.w_G, P_att)
+        prior = (p_BinG, P_pos, prior_information(P_pos))  # what both passes' stage-1 checks fuse against
         region = self.search_region(R_BtoG, p_BinG, P_pos, P_att)
         rc = RegionCandidates(region, self.region_candidates(region), self._xy, self._cls)
-        dec = self._decide(fo, rc, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior)
+        dec = self._decide(fo, rc, R_BtoG, p_BinG, P_pos, arms, P_att_pos, prior)
         refined = False
         map_xy, prior_xy = self.cov_map[0, 0] + self.cov_map[1, 1], P_pos[0, 0] + P_pos[1, 1]
         # The refined covariance is positive semi-definite: it can only halve the sum with
         # the map's when the prior's trace exceeds the map's.
         if self.cfg.refine_pass and len(dec.fix_idx) and prior_xy > map_xy:
             p_ref, P_ref, P_att_pos_ref = refined_position(
-                dec.fix_p, dec.fix_cov, fo.w_G.take(dec.fix_idx, axis=0), p_BinG, P_pos, P_att, P_att_pos
+                dec.fix_p, dec.fix_cov, fo.w_G.take(dec.fix_idx, axis=0), p_BinG, P_pos, P_att, P_att_pos, prior[2]
             )
             if P_ref[0, 0] + P_ref[1, 1] + map_xy <= _REFINE_MIN_GAIN * (prior_xy + map_xy):
                 p_BinG, refined = p_ref, True
-                dec = self._decide(fo, rc, R_BtoG, p_ref, P_ref, P_att, P_att_pos_ref, prior)
+                dec = self._decide(fo, rc, R_BtoG, p_ref, P_ref, arms, P_att_pos_ref, prior)
         return self._result(frame, fo, rc, dec, R_BtoG, p_BinG, refined)
 
     def _observe(self, frame: Frame, R_BtoG: np.ndarray) -> _FrameObs:
@@ -344,17 +348,23 @@ class Matcher:
             size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
             size_var=s_det**2 * (var_rel + self._size_var_map),
             false_odds=false_odds,
+            log_unmapped=np.empty(len(dets)), unmapped_done=np.zeros(len(dets), dtype=bool),
         )
 
-    def _decide(self, fo: _FrameObs, rc: RegionCandidates, R_BtoG, p_BinG, P_pos, P_att, P_att_pos, prior) -> _Decision:
+    def _decide(
+        self, fo: _FrameObs, rc: RegionCandidates, R_BtoG, p_BinG, P_pos, arms: LeverArms | None, P_att_pos, prior
+    ) -> _Decision:
         """One matching pass over the region candidates from the position estimate
         (p_BinG, P_pos): preselection, likelihoods, assignment, ambiguity and the stage-1
-        check, which always fuses against ``prior`` (the caller's estimate)."""
+        check, which always fuses against ``prior`` (the caller's estimate). ``arms``: the
+        attitude covariance's terms at the detections' lever arms (None without one), which
+        both passes share."""
         n, w_G = len(fo.dets), fo.w_G
         reason = fo.reason.copy()
         # Covariance of the landmark predicted from the state and the detection (eq. 5-9);
         # NaN for a detection without a range, which is not live and pairs with nothing.
-        S = state_cov_at_landmark(w_G, P_pos, P_att, P_att_pos) + fo.cov_meas_G + self.cov_map
+        state = state_cov_at_landmark(w_G, P_pos) if arms is None else arms.state_cov(P_pos, P_att_pos)
+        S = state + fo.cov_meas_G + self.cov_map
         p_CinG = p_BinG + R_BtoG @ self.camera.p_CinB_m
         pairs = self._score_pairs(fo, rc, p_CinG, p_BinG + w_G, S, reason)
         chosen = assign(pairs, n, self.cfg.joint_assignment)
@@ -370,9 +380,9 @@ class Matcher:
         ok = np.zeros(len(acc), dtype=bool)
         if len(acc):
             # The attitude error moves a landmark's reprojection and its fix by [w]_x dtheta.
-            att = np.zeros((len(acc), 3, 3)) if P_att is None else lever_arm_cov(w_acc, P_att)[0]
+            att = np.zeros((len(acc), 3, 3)) if arms is None else arms.att.take(acc, axis=0)
             cov_points = self.cov_map + att
-            p_prior, P_prior = prior
+            p_prior, P_prior, info_prior = prior
             ok, reproj[acc] = frame_consistency(
                 self.camera,
                 R_BtoG,
@@ -386,6 +396,7 @@ class Matcher:
                 fo.obs.p_LinC_m.take(acc, axis=0),
                 self.cfg.reprojection_gate_px,
                 self.cfg.gate_probability,
+                info_prior,
             )
             reason[acc[~ok]] = CODE[RejectReason.REPROJECTION]
         # Scores of the chosen candidate, or of the best one where none was chosen (NaN
@@ -453,6 +464,18 @@ class Matcher:
         var_rel = self._size_var_rel[cls] + self._box_var_px2 / np.maximum(width_px, 1.0) ** 2 + rel_range**2
         return s_det, var_rel
 
+    def _log_unmapped(self, fo: _FrameObs, dets: np.ndarray) -> np.ndarray:
+        """``UnmappedPrior.log_alternative`` of detections ``dets``, formed once per detection
+        of the frame: the second pass mostly tests the first one's detections again."""
+        todo = dets[~fo.unmapped_done[dets]]
+        if len(todo):
+            odds = None if fo.false_odds is None else fo.false_odds[todo]
+            fo.log_unmapped[todo] = self._unmapped.log_alternative(
+                fo.cls[todo], fo.s_det[todo], fo.var_rel[todo], odds, self._false_density
+            )
+            fo.unmapped_done[todo] = True
+        return fo.log_unmapped[dets]
+
     def _score_pairs(self, fo: _FrameObs, rc: RegionCandidates, p_CinG, p_pred, S, reason) -> Pairs:
         """The (detection, candidate) pairs of the frame that pass class and size gates,
         scored at once; a pair is eligible ("gated") inside both chi-square gates and, with
@@ -508,11 +531,8 @@ class Matcher:
         n_inside = np.bincount(det[gated], minlength=n)
         if c.unmapped_test:
             g = gated.nonzero()[0]
-            dg = det[g]
-            unmapped = self._unmapped.likelier(
-                fo.cls[dg], fo.s_det[dg], fo.var_rel[dg], d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), self._log_ambiguity,
-                None if fo.false_odds is None else fo.false_odds[dg], self._false_density,
-            )
+            log_alt = self._log_unmapped(fo, det[g])
+            unmapped = self._unmapped.likelier(d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), log_alt, self._log_ambiguity)
             gated[g[unmapped]] = False
         n_gated = np.bincount(det[gated], minlength=n)
         # Each stage passed implies the ones before it; the first one failed names the reason.
@@ -527,7 +547,6 @@ class Matcher:
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
             logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
         )
-
 
 
 def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
@@ -561,6 +580,8 @@ class _FrameObs:
     size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
     size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
     false_odds: np.ndarray | None  # (n,) (1 - P) / P of the calibrated confidence; None: no calibration
+    log_unmapped: np.ndarray  # (n,) the unmapped alternative's log density, where unmapped_done (``_log_unmapped``)
+    unmapped_done: np.ndarray  # (n,) bool
 
 
 @dataclass(frozen=True, eq=False)

@@ -235,11 +235,7 @@ def state_cov_at_landmark(
     """
     if P_att is None:
         return np.repeat(np.asarray(P_pos, dtype=float)[None], len(w_G), axis=0)
-    att, cross = lever_arm_cov(w_G, P_att, P_att_pos)
-    out = att + P_pos
-    if cross is not None:
-        out += cross + cross.transpose(0, 2, 1)
-    return out
+    return LeverArms(w_G, P_att).state_cov(P_pos, P_att_pos)
 
 
 def lever_arm_cov(
@@ -247,7 +243,7 @@ def lever_arm_cov(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """What the attitude error adds to the covariance of points ``p_BinG + R_BtoG w_B`` at
     lever arms ``w_G = R_BtoG w_B`` (n, 3) in G, the one model of it that the matcher and
-    both estimators share.
+    both estimators share (``LeverArms``).
 
     With the attitude error a rotation vector about the axes of G (``R = Exp(dtheta)
     R_hat``), ``d(p + R w_B) = dp - [w_G]_x dtheta``: the attitude term
@@ -255,9 +251,31 @@ def lever_arm_cov(
     cross term ``E[(-[w_G]_x dtheta) dp^T] = -[w_G]_x P_att_pos`` (n, 3, 3), else None;
     the covariance is ``P_pos + attitude + cross + cross^T``.
     """
-    Wx = skew_batch(w_G)
-    att = Wx @ P_att @ Wx.transpose(0, 2, 1)
-    return att, (None if P_att_pos is None else -Wx @ P_att_pos)
+    arms = LeverArms(w_G, P_att)
+    return arms.att, (None if P_att_pos is None else arms.cross(P_att_pos))
+
+
+class LeverArms:
+    """``lever_arm_cov`` of lever arms ``w_G`` (n, 3) and one attitude covariance, its
+    attitude term ``att`` (n, 3, 3) formed once: the matcher's passes over a frame share it,
+    with different position covariances (each row the same bits as ``lever_arm_cov`` of
+    that row alone)."""
+
+    def __init__(self, w_G: np.ndarray, P_att: np.ndarray):
+        self.Wx = skew_batch(w_G)  # [w_G]_x (n, 3, 3)
+        self.att = self.Wx @ P_att @ self.Wx.transpose(0, 2, 1)
+
+    def cross(self, P_att_pos: np.ndarray) -> np.ndarray:
+        """The cross term ``-[w_G]_x P_att_pos`` (n, 3, 3)."""
+        return -self.Wx @ P_att_pos
+
+    def state_cov(self, P_pos: np.ndarray, P_att_pos: np.ndarray | None = None) -> np.ndarray:
+        """``state_cov_at_landmark`` of these lever arms and attitude covariance (n, 3, 3)."""
+        out = self.att + P_pos
+        if P_att_pos is not None:
+            cross = self.cross(P_att_pos)
+            out += cross + cross.transpose(0, 2, 1)
+        return out
 
 
 _I3 = np.eye(3)

@@ -25,17 +25,14 @@ class UnmappedPrior:
         self.D, self.w_n = unmapped_prior(mm)
 
     def likelier(
-        self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray, d2_4: np.ndarray, z2: np.ndarray, z3: np.ndarray,
-        L: np.ndarray, log_ambiguity: float, false_odds: np.ndarray | None = None, false_density: np.ndarray | None = None,
+        self, d2_4: np.ndarray, z2: np.ndarray, z3: np.ndarray, L: np.ndarray, log_alternative: np.ndarray,
+        log_ambiguity: float,
     ) -> np.ndarray:
-        """True where the unmapped hypothesis wins for pairs of detections of classes
-        ``cls``, detected sizes ``s_det`` and their relative variances ``var_rel``: a
-        candidate must be ``exp(log_ambiguity)`` (``ambiguity_ratio``) times likelier: its
-        Gaussian density in (x, y, size) [1/(m^2 m)] (the 4D covariance's marginal; the
-        height is left to the gates) against the density of unmapped landmarks of the
-        class at the detected size (``size_density``), plus, given the pairs' odds
-        ``(1 - P) / P`` that the box is a false positive, those odds times the density
-        ``false_density`` [1/(m^2 m)] per class value of a false positive (module doc).
+        """True where the unmapped hypothesis wins for pairs whose detections' alternative
+        density has the logs ``log_alternative`` (``log_alternative``): a candidate must be
+        ``exp(log_ambiguity)`` (``ambiguity_ratio``) times likelier, by its Gaussian density
+        in (x, y, size) [1/(m^2 m)] (the 4D covariance's marginal; the height is left to
+        the gates).
 
         From the pairs' 4D factors L (m, 4, 4) over [x, y, z, size], their 4D distances
         ``d2_4 = |z|^2`` and the last two components z2, z3 of ``z = L^-1 r``: with
@@ -47,12 +44,23 @@ class UnmappedPrior:
         quad = d2_4 - cz * cz / cc
         log_det = 2.0 * np.log(L[:, 0, 0] * L[:, 1, 1] * l22 * l33) + np.log(cc)
         log_match = -0.5 * (3.0 * math.log(2.0 * math.pi) + log_det + quad)
+        return log_match < log_alternative + log_ambiguity
+
+    def log_alternative(
+        self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray, false_odds: np.ndarray | None = None,
+        false_density: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Log of the alternative's density [log 1/(m^2 m)] for detections of classes
+        ``cls``, detected sizes ``s_det`` and their relative variances ``var_rel``: the
+        density of unmapped landmarks of the class at the detected size
+        (``size_density``), plus, given the detections' odds ``(1 - P) / P`` that the box
+        is a false positive, those odds times the density ``false_density`` [1/(m^2 m)] per
+        class value of a false positive (module doc); -inf where it is zero."""
         density = self.size_density(cls, s_det, var_rel)
         if false_odds is not None and false_density is not None:
             density = density + false_odds * false_density[cls]
         with np.errstate(divide="ignore"):
-            log_unmapped = np.log(density)
-        return log_match < log_unmapped + log_ambiguity
+            return np.log(density)
 
     def size_density(self, cls: np.ndarray, s_det: np.ndarray, var_rel: np.ndarray) -> np.ndarray:
         """Density [1/(m^2 m)] of unmapped landmarks of each class seen with size s_det:
