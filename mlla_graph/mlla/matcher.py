@@ -348,7 +348,6 @@ class Matcher:
             size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
             size_var=s_det**2 * (var_rel + self._size_var_map),
             false_odds=false_odds,
-            log_unmapped=np.empty(len(dets)), unmapped_done=np.zeros(len(dets), dtype=bool),
         )
 
     def _decide(
@@ -464,18 +463,6 @@ class Matcher:
         var_rel = self._size_var_rel[cls] + self._box_var_px2 / np.maximum(width_px, 1.0) ** 2 + rel_range**2
         return s_det, var_rel
 
-    def _log_unmapped(self, fo: _FrameObs, dets: np.ndarray) -> np.ndarray:
-        """``UnmappedPrior.log_alternative`` of detections ``dets``, formed once per detection
-        of the frame: the second pass mostly tests the first one's detections again."""
-        todo = dets[~fo.unmapped_done[dets]]
-        if len(todo):
-            odds = None if fo.false_odds is None else fo.false_odds[todo]
-            fo.log_unmapped[todo] = self._unmapped.log_alternative(
-                fo.cls[todo], fo.s_det[todo], fo.var_rel[todo], odds, self._false_density
-            )
-            fo.unmapped_done[todo] = True
-        return fo.log_unmapped[dets]
-
     def _score_pairs(self, fo: _FrameObs, rc: RegionCandidates, p_CinG, p_pred, S, reason) -> Pairs:
         """The (detection, candidate) pairs of the frame that pass class and size gates,
         scored at once; a pair is eligible ("gated") inside both chi-square gates and, with
@@ -531,7 +518,9 @@ class Matcher:
         n_inside = np.bincount(det[gated], minlength=n)
         if c.unmapped_test:
             g = gated.nonzero()[0]
-            log_alt = self._log_unmapped(fo, det[g])
+            dg = det[g]
+            odds = None if fo.false_odds is None else fo.false_odds[dg]
+            log_alt = self._unmapped.log_alternative(fo.cls[dg], fo.s_det[dg], fo.var_rel[dg], odds, self._false_density)
             unmapped = self._unmapped.likelier(d2_4[g], z[2][g], z[3][g], L.take(g, axis=0), log_alt, self._log_ambiguity)
             gated[g[unmapped]] = False
         n_gated = np.bincount(det[gated], minlength=n)
@@ -580,8 +569,6 @@ class _FrameObs:
     size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
     size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
     false_odds: np.ndarray | None  # (n,) (1 - P) / P of the calibrated confidence; None: no calibration
-    log_unmapped: np.ndarray  # (n,) the unmapped alternative's log density, where unmapped_done (``_log_unmapped``)
-    unmapped_done: np.ndarray  # (n,) bool
 
 
 @dataclass(frozen=True, eq=False)

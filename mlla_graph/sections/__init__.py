@@ -17,3 +17,8 @@ class Section(BaseModel):
     """A config section: unknown keys are errors, values cannot be reassigned."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+    def require_above(self, high: str, low: str) -> None:
+        """A validator's check that field ``high`` exceeds field ``low`` (ValueError naming both)."""
+        if getattr(self, high) <= getattr(self, low):
+            raise ValueError(f"{high} must exceed {low}")

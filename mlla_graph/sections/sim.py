@@ -174,8 +174,7 @@ class StereoConfig(Section):
 
     @model_validator(mode="after")
     def _range(self) -> "StereoConfig":
-        if self.max_range_m <= self.min_range_m:
-            raise ValueError("max_range_m must exceed min_range_m")
+        self.require_above("max_range_m", "min_range_m")
         return self
 
 
@@ -280,8 +279,7 @@ class GnssConfig(Section):
 
     @model_validator(mode="after")
     def _ranges(self) -> "GnssConfig":
-        if self.outlier_max_m <= self.outlier_min_m:
-            raise ValueError("outlier_max_m must exceed outlier_min_m")
+        self.require_above("outlier_max_m", "outlier_min_m")
         for start, duration in self.outages:
             if start < 0 or duration <= 0:
                 raise ValueError(f"outage [{start}, {duration}]: start_s must be >= 0 and duration_s > 0")
@@ -303,8 +301,7 @@ class WheelConfig(Section):
 
     @model_validator(mode="after")
     def _slips(self) -> "WheelConfig":
-        if self.slip_max_mps <= self.slip_min_mps:
-            raise ValueError("slip_max_mps must exceed slip_min_mps")
+        self.require_above("slip_max_mps", "slip_min_mps")
         return self
 
 

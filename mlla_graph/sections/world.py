@@ -34,8 +34,7 @@ class CraterConfig(Section):
 
     @model_validator(mode="after")
     def _range(self) -> "CraterConfig":
-        if self.max_diameter_m <= self.min_diameter_m:
-            raise ValueError("max_diameter_m must exceed min_diameter_m")
+        self.require_above("max_diameter_m", "min_diameter_m")
         return self
 
 
@@ -54,8 +53,7 @@ class RockConfig(Section):
 
     @model_validator(mode="after")
     def _range(self) -> "RockConfig":
-        if self.max_size_m <= self.min_size_m:
-            raise ValueError("max_size_m must exceed min_size_m")
+        self.require_above("max_size_m", "min_size_m")
         return self
 
 
