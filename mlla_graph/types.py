@@ -14,6 +14,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum
+from functools import cached_property
+from itertools import chain
+from operator import attrgetter
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
@@ -163,9 +166,9 @@ class InitialState:
     sigma_bias_accel_mps2: np.ndarray  # (3,)
 
 
-@dataclass(frozen=True, eq=False)
-class Detection:
-    """One detector output in one frame, with stereo range and size.
+class Detection(NamedTuple):
+    """One detector output in one frame, with stereo range and size (an immutable record:
+    a NamedTuple, the lightest one Python has, since a simulated run makes ~200 000).
 
     ``bbox_px`` is (u_min, v_min, u_max, v_max) in pixels. ``range_m`` is the raw stereo
     range to the landmark (not bias-corrected; see ``stereo.correct_depth``), measured along
@@ -183,12 +186,46 @@ class Detection:
     true_id: int = -1
 
 
+class DetectionColumns(NamedTuple):
+    """A frame's detections as read-only columns (``Frame.columns``)."""
+
+    bbox_px: np.ndarray  # (n, 4) [px]
+    range_m: np.ndarray  # (n,) raw stereo ranges [m]
+    size_m: np.ndarray  # (n,) detector sizes [m]
+    partial: np.ndarray  # (n,) bool
+    cls: np.ndarray  # (n,) class values (intp)
+    confidence: np.ndarray  # (n,)
+    true_id: np.ndarray  # (n,) int64, -1 for a false positive
+
+
+_DETECTION_COLUMNS = attrgetter("bbox_px", "range_m", "size_m", "partial", "cls", "confidence", "true_id")
+
+
 @dataclass(frozen=True, eq=False)
 class Frame:
     """One processed camera frame and its detections."""
 
     t_s: float
     detections: tuple[Detection, ...]
+
+    @cached_property
+    def columns(self) -> DetectionColumns:
+        """The detections as columns, read in one pass when first asked for; the
+        estimators of a run share the frame, so its columns are read-only."""
+        dets, n = self.detections, len(self.detections)
+        box, rng, size, partial, cls, conf, true_id = zip(*map(_DETECTION_COLUMNS, dets)) if n else ((),) * 7
+        cols = DetectionColumns(
+            np.fromiter(chain.from_iterable(box), dtype=float, count=4 * n).reshape(n, 4),
+            np.fromiter(rng, dtype=float, count=n),
+            np.fromiter(size, dtype=float, count=n),
+            np.fromiter(partial, dtype=bool, count=n),
+            np.fromiter(cls, dtype=np.intp, count=n),
+            np.fromiter(conf, dtype=float, count=n),
+            np.fromiter(true_id, dtype=np.int64, count=n),
+        )
+        for a in cols:
+            a.flags.writeable = False
+        return cols
 
 
 @dataclass(frozen=True, eq=False)

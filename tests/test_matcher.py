@@ -568,7 +568,7 @@ def test_a_weak_box_needs_a_clearer_likelihood_ratio():
     identity = ConfidenceCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, dtype=int))  # P = confidence
 
     def outcome(conf, calibration):
-        d = replace(det, confidence=conf)
+        d = det._replace(confidence=conf)
         m = Matcher(lm, cfg, calibration=calibration)
         return m.match_frame(Frame(t_s=0.0, detections=(d,)), R, p, 9.0 * np.eye(3)).outcomes[0]
 

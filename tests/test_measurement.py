@@ -12,7 +12,6 @@ from mlla_graph.geometry import exp_so3
 from mlla_graph.mlla import Matcher
 from mlla_graph.mlla.measurement import (
     LeverArms,
-    detection_arrays,
     landmark_in_B,
     landmark_measurements,
     measurement_cov_G,
@@ -21,7 +20,7 @@ from mlla_graph.mlla.measurement import (
     stereo_observations,
 )
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Detection, LandmarkClass, Landmarks
+from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
 from mlla_graph.world.orbital_map import map_covariance
 from tests.test_matcher import synthetic_scenario
 
@@ -39,22 +38,29 @@ def _detection_at(uv, range_m, cls=LandmarkClass.CRATER_FLAT, half_px=5.0, true_
 def _observations(dets, cam, st):
     """Observations with the bearing through each box's pixel midpoint (the tests place
     the landmark there; the matcher reads the edge-ray bisector, box_centre_px)."""
-    box, range_raw, *_ = detection_arrays(dets)
-    return stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), range_raw, cam, st)
+    cols = Frame(0.0, tuple(dets)).columns
+    box = cols.bbox_px
+    return stereo_observations(0.5 * (box[:, :2] + box[:, 2:]), cols.range_m, cam, st)
 
 
-def test_detection_arrays_read_every_field():
-    dets = [
-        Detection(LandmarkClass.ROCK, (1.0, 2.0, 3.0, 5.0), 0.9, 12.5, 0.7, True),
+def test_frame_columns_read_every_field_once_and_read_only():
+    dets = (
+        Detection(LandmarkClass.ROCK, (1.0, 2.0, 3.0, 5.0), 0.9, 12.5, 0.7, True, 7),
         Detection(LandmarkClass.CRATER_RIMMED, (10.0, 20.0, 30.0, 40.0), 0.5, np.nan, 3.0, False),
-    ]
-    box, range_raw, size, partial, cls = detection_arrays(dets)
-    np.testing.assert_array_equal(box, [d.bbox_px for d in dets])
-    np.testing.assert_array_equal(range_raw, [12.5, np.nan])
-    np.testing.assert_array_equal(size, [0.7, 3.0])
-    np.testing.assert_array_equal(partial, [True, False])
-    np.testing.assert_array_equal(cls, [LandmarkClass.ROCK, LandmarkClass.CRATER_RIMMED])
-    assert [a.shape for a in detection_arrays([])] == [(0, 4), (0,), (0,), (0,), (0,)]
+    )
+    frame = Frame(1.0, dets)
+    cols = frame.columns
+    assert frame.columns is cols  # read once, shared by every estimator of the run
+    np.testing.assert_array_equal(cols.bbox_px, [d.bbox_px for d in dets])
+    np.testing.assert_array_equal(cols.range_m, [12.5, np.nan])
+    np.testing.assert_array_equal(cols.size_m, [0.7, 3.0])
+    np.testing.assert_array_equal(cols.partial, [True, False])
+    np.testing.assert_array_equal(cols.cls, [LandmarkClass.ROCK, LandmarkClass.CRATER_RIMMED])
+    np.testing.assert_array_equal(cols.confidence, [0.9, 0.5])
+    np.testing.assert_array_equal(cols.true_id, [7, -1])
+    with pytest.raises(ValueError, match="read-only"):
+        cols.range_m[0] = 1.0
+    assert [a.shape for a in Frame(0.0, ()).columns] == [(0, 4), (0,), (0,), (0,), (0,), (0,), (0,)]
 
 
 def test_matcher_map_covariance_is_eq9():

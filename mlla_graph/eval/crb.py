@@ -40,7 +40,7 @@ from mlla_graph.estimators.graph.builder import ImuFeed, keyframe_schedule
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
 from mlla_graph.estimators.sources import matched_frames
 from mlla_graph.geometry import quat_to_matrix
-from mlla_graph.mlla.measurement import detection_arrays, stereo_observations
+from mlla_graph.mlla.measurement import stereo_observations
 from mlla_graph.world.orbital_map import map_covariance
 
 
@@ -167,13 +167,14 @@ def _sightings(
     graph, seen, n = gtsam.NonlinearFactorGraph(), set(), 0
     for frame in frames:
         k = index[round(frame.t_s, 6)]
-        box, rng, _, partial, _ = detection_arrays(frame.detections)
-        obs = stereo_observations(cam.box_centre_px(box), rng, cam, stereo)
-        ok = obs.valid & ~partial & ~cam.touches_border(box) & (obs.range_m <= cfg.mlla.sector_range_m)
-        sel = [d for d in np.flatnonzero(ok).tolist() if frame.detections[d].true_id in mapped]
+        cols = frame.columns
+        obs = stereo_observations(cam.box_centre_px(cols.bbox_px), cols.range_m, cam, stereo)
+        ok = obs.valid & ~cols.partial & ~cam.touches_border(cols.bbox_px) & (obs.range_m <= cfg.mlla.sector_range_m)
+        ids = cols.true_id.tolist()
+        sel = [d for d in np.flatnonzero(ok).tolist() if ids[d] in mapped]
         if not sel:
             continue
-        lids = [int(frame.detections[d].true_id) for d in sel]
+        lids = [ids[d] for d in sel]
         R, p = poses[k].rotation().matrix(), poses[k].translation()
         levers = (R.T @ (np.array([truth[i] for i in lids]) - p)[:, :, None])[:, :, 0]  # rows R^T (x_L - p)
         cov_B = cam.R_CtoB @ obs.cov_C_m2[sel] @ cam.R_CtoB.T

@@ -75,7 +75,6 @@ from mlla_graph.mlla.measurement import (
     LeverArms,
     MeasurementArrays,
     StereoObservations,
-    detection_arrays,
     landmark_in_B,
     ray_covariance,
     state_cov_at_landmark,
@@ -316,10 +315,10 @@ class Matcher:
         """What the detections say independently of the position estimate: partial and
         range rejections, landmark vectors (eq. 6-12), measurement covariances, sizes and
         the size's terms of the 4x4 covariance (module docstring, step 4)."""
-        dets = frame.detections
-        box, range_raw, size_raw, is_partial, cls = detection_arrays(dets)
+        dets, cols = frame.detections, frame.columns
+        box, range_raw, size_raw, cls = cols.bbox_px, cols.range_m, cols.size_m, cols.cls
         obs = stereo_observations(self.camera.box_centre_px(box), range_raw, self.camera, self.stereo)
-        is_partial |= self.camera.touches_border(box)
+        is_partial = cols.partial | self.camera.touches_border(box)
         reason = np.where(obs.valid, NO_REASON, CODE[RejectReason.RANGE])
         reason = np.where(is_partial, CODE[RejectReason.PARTIAL], reason)
         live = reason == NO_REASON
@@ -329,8 +328,7 @@ class Matcher:
         s_det, var_rel = self._sizes(box, range_raw, size_raw, cls, obs.range_m, rel_range)
         false_odds = None
         if self.calibration is not None:
-            conf = np.fromiter((d.confidence for d in dets), dtype=float, count=len(dets))
-            p_true = np.clip(self.calibration.probability(cls, conf, obs.range_m), 1e-9, 1.0)
+            p_true = np.clip(self.calibration.probability(cls, cols.confidence, obs.range_m), 1e-9, 1.0)
             false_odds = (1.0 - p_true) / p_true
         return _FrameObs(
             dets=dets,
@@ -441,7 +439,7 @@ class Matcher:
         landmark_id = np.full(n, -1, dtype=np.int64)
         landmark_id[keep] = self._ids[rows_k]
         scores = (dec.pairs.n_class, np.sqrt(dec.d2), dec.log_lik, dec.ratio, dec.reproj)
-        columns = OutcomeColumns(fo.dets, landmark_id, dec.reason, scores, keep.tolist(), arrays)
+        columns = OutcomeColumns(frame, landmark_id, dec.reason, scores, keep.tolist(), arrays)
         return FrameMatchResult(
             t_s=frame.t_s, region=rc.region, n_region_landmarks=len(rc.rows), _columns=columns,
             _pose_problem=pose_problem, refined=refined,

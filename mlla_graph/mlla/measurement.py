@@ -32,8 +32,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from itertools import chain
-from operator import attrgetter
 from typing import NamedTuple
 
 import numpy as np
@@ -41,7 +39,7 @@ import numpy as np
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.geometry import skew_batch
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Detection, PositionFix
+from mlla_graph.types import PositionFix
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,23 +74,6 @@ def ray_covariance(v: np.ndarray, sigma_r: np.ndarray, sigma_lat: np.ndarray) ->
     unit rays v (n, 3), in the frame of v (eq. 7-8, ray aligned)."""
     vvT = v[:, :, None] * v[:, None, :]
     return sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (_I3 - vvT)
-
-
-def detection_arrays(detections: Sequence[Detection]) -> tuple[np.ndarray, ...]:
-    """A frame's detections as columns, read in one pass: boxes (n, 4) [px], raw stereo
-    ranges (n,) [m], detector sizes (n,) [m], partial flags (n,) bool, classes (n,) int."""
-    n = len(detections)
-    boxes, ranges, sizes, partial, cls = zip(*map(_DETECTION_FIELDS, detections)) if n else ((),) * 5
-    return (
-        np.fromiter(chain.from_iterable(boxes), dtype=float, count=4 * n).reshape(n, 4),
-        np.fromiter(ranges, dtype=float, count=n),
-        np.fromiter(sizes, dtype=float, count=n),
-        np.fromiter(partial, dtype=bool, count=n),
-        np.fromiter(cls, dtype=np.intp, count=n),
-    )
-
-
-_DETECTION_FIELDS = attrgetter("bbox_px", "range_m", "size_m", "partial", "cls")
 
 
 def stereo_observations(

@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 from enum import Enum
 from functools import cached_property, partial
 from itertools import repeat
-from operator import attrgetter
 
 import numpy as np
 
 from mlla_graph.mlla.measurement import LandmarkMeasurement, MeasurementArrays
 from mlla_graph.mlla.pnp import PoseFix
 from mlla_graph.mlla.search_region import SearchRegion
-from mlla_graph.types import Detection, LandmarkClass, MatchRow
+from mlla_graph.types import Detection, Frame, LandmarkClass, MatchRow
 
 
 class RejectReason(str, Enum):
@@ -111,8 +110,7 @@ class FrameMatchResult:
 
     def matched_true_ids(self) -> list[int]:
         """``Detection.true_id`` of the matches, in detection order (without building outcomes)."""
-        dets = self._columns.detections
-        return [dets[i].true_id for i in self._columns.matched]
+        return self._columns.frame.columns.true_id[self._columns.matched].tolist()
 
     def rows(self) -> list[MatchRow]:
         """Every outcome as a ``MatchRow`` (from the columns, without building outcomes)."""
@@ -127,17 +125,17 @@ class FrameMatchResult:
 
 
 class OutcomeColumns:
-    """A frame's outcomes as per-detection columns: the detections, map ids, reason codes
+    """A frame's outcomes as per-detection columns: the frame, map ids, reason codes
     (int8, ``NO_REASON`` for a match) and the scores (arrays in ``DetectionOutcome``'s
     field order, from n_candidates on); the matched detections (ascending) and their
     landmark measurements. ``outcomes`` builds each ``DetectionOutcome`` once."""
 
-    def __init__(self, detections, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
+    def __init__(self, frame: Frame, landmark_id, codes, scores: tuple[np.ndarray, ...], matched: list[int],
                  arrays: MeasurementArrays):
         self.codes = codes
         self.matched = matched
         self.arrays = arrays
-        self.detections = detections
+        self.frame = frame
         self._landmark_id = landmark_id
         self._scores = scores
         self._built: list[DetectionOutcome | None] = [None] * len(codes)
@@ -156,7 +154,7 @@ class OutcomeColumns:
             built = map(
                 DetectionOutcome,
                 todo,
-                [self.detections[i] for i in todo],
+                [self.frame.detections[i] for i in todo],
                 self._landmark_id[todo].tolist(),
                 [None if k < 0 else REASONS[k] for k in self.codes[todo].tolist()],
                 *(a[todo].tolist() for a in self._scores),
@@ -167,22 +165,21 @@ class OutcomeColumns:
         return [self._built[i] for i in index]
 
     def rows(self, t_s: float) -> list[MatchRow]:
-        dets = self.detections
-        if not dets:
+        cols = self.frame.columns
+        if not len(cols.cls):
             return []
         n_cand, maha, _, ratio, reproj = (a.tolist() for a in self._scores)
-        cls, confidence, range_m, true_id = zip(*map(_ROW_FIELDS, dets))
         # MatchRow's fields in order, each row made by tuple.__new__ (NamedTuple's own
         # __new__ is a Python function: ~180 rows a frame).
         return list(map(_new_row, zip(
-            repeat(t_s), range(len(dets)), map(_LABELS.__getitem__, cls), confidence, range_m,
+            repeat(t_s), range(len(cols.cls)), map(_LABELS.__getitem__, cols.cls.tolist()), cols.confidence.tolist(),
+            cols.range_m.tolist(),
             map(_OUTCOMES.__getitem__, (self.codes + 1).tolist()), self._landmark_id.tolist(), n_cand, maha, ratio, reproj,
-            true_id,
+            cols.true_id.tolist(),
         )))
 
 
 # MatchRow labels: a class's, and an outcome's by reason code + 1 (0: matched).
-_LABELS = {c: c.label for c in LandmarkClass}
+_LABELS = [c.label for c in LandmarkClass]
 _OUTCOMES = ["matched"] + [r.value for r in REASONS]
-_ROW_FIELDS = attrgetter("cls", "confidence", "range_m", "true_id")
 _new_row = partial(tuple.__new__, MatchRow)

@@ -70,7 +70,7 @@ def with_true_ids(detected: Frame, truth_id: np.ndarray, truth_box_px: np.ndarra
             break
         if ids[i] < 0 and not taken[j]:
             ids[i], taken[j] = truth_id[j], True
-    return replace(detected, detections=tuple(replace(d, true_id=int(t)) for d, t in zip(detected.detections, ids)))
+    return replace(detected, detections=tuple(d._replace(true_id=int(t)) for d, t in zip(detected.detections, ids)))
 
 
 def detect_rendered(

@@ -39,6 +39,7 @@ carries no ground truth.
 from __future__ import annotations
 
 import math
+from functools import partial
 
 import numpy as np
 
@@ -70,6 +71,7 @@ _FP_HEIGHT_RATIO = (0.2, 1.0)
 _CLASSES = tuple(LandmarkClass)
 _N_CLASSES = len(_CLASSES)
 _CLASS_OBJECTS = np.array(_CLASSES, dtype=object)  # class number -> LandmarkClass
+_new_detection = partial(tuple.__new__, Detection)
 # Cell size of the grid prefilter [m].
 _CELL_M = 10.0
 
@@ -511,11 +513,13 @@ def _detect(
     order = np.lexsort((all_box[:, 1] + all_box[:, 3], all_box[:, 0] + all_box[:, 2]))
     classes = _CLASS_OBJECTS[all_cls[order]].tolist()
     boxes = zip(*all_box[order].T.tolist())  # rows as tuples of Python floats
-    # Detection's fields in order: cls, bbox_px, confidence, range_m, size_m, partial, true_id.
+    # Detection's fields in order: cls, bbox_px, confidence, range_m, size_m, partial, true_id;
+    # each made by tuple.__new__ (NamedTuple's own __new__ is a Python function).
     return tuple(
         map(
-            Detection, classes, boxes, all_conf[order].tolist(), all_range[order].tolist(), all_size[order].tolist(),
-            all_partial[order].tolist(), all_id[order].tolist(),
+            _new_detection,
+            zip(classes, boxes, all_conf[order].tolist(), all_range[order].tolist(), all_size[order].tolist(),
+                all_partial[order].tolist(), all_id[order].tolist()),
         )
     )
 
