@@ -2,13 +2,18 @@
 finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 64-67] [--every 60] [--weights PATH] [--conf 0.05]
+        [--box-conf 0.25]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``YoloDetector`` at confidence ``conf``, below the matcher's use so
 that the calibration sees weak boxes too), names each box's true landmark from the instance
 buffer (``sim.rendered.with_true_ids``), fits P(true | class, confidence, range)
-(``detect.calibration``; a box is true when it names a landmark of its own class) and
-writes it beside the weights. Prints the recall of the labels (``sim.labels``) within 30 m
+(``detect.calibration``; a box is true when it names a landmark of its own class) and the
+noise of the true boxes beyond the stated measurement model (``BoxNoise``: against the
+landmark's true position in the camera at the true pose, the range error along the box's
+bearing, the distance across it, and the size against the landmark's apparent size), and
+writes both beside the weights; the box noise from the true boxes at ``box-conf`` and
+above, the matcher's operating point. Prints the recall of the labels (``sim.labels``) within 30 m
 and the share of true boxes per confidence band, and replaces the section "## Held-out
 frames" of docs/detector.md.
 """
@@ -17,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -26,28 +32,50 @@ from benchlib import ROOT, replace_section  # noqa: E402
 from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.detect.calibration import calibration_path, fit_calibration  # noqa: E402
+from mlla_graph.detect.calibration import calibration_path, fit_box_noise, fit_calibration  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, YoloDetector, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
+from mlla_graph.mlla import Matcher  # noqa: E402
+from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
 from mlla_graph.random_streams import spawn_streams  # noqa: E402
 from mlla_graph.sim.labels import image_labels  # noqa: E402
 from mlla_graph.sim.render import Renderer  # noqa: E402
 from mlla_graph.sim.rendered import ANY_PIXELS, label_ranges, labels_found, with_true_ids  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
+from mlla_graph.types import Frame  # noqa: E402
 
 NEAR_M = 30.0
 
 
+BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_err", "sigma_lat", "size_err", "var_rel")
+
+
+def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_CinG: np.ndarray) -> dict[str, np.ndarray]:
+    """The true boxes' errors against their landmarks' true positions (module doc), for
+    ``detect.calibration.fit_box_noise``; ``rows``: each box's landmark row."""
+    cols = frame.columns
+    obs = stereo_observations(matcher.camera.box_centre_px(cols.bbox_px), cols.range_m, matcher.camera, matcher.stereo)
+    p_true_C = (matcher.landmarks_map.position_m[rows] - p_CinG) @ R_CtoG
+    along = np.einsum("ij,ij->i", p_true_C, obs.bearing_C)
+    s_det, var_rel = matcher.detected_sizes(cols, obs)
+    return {"box_cls": cols.cls, "size": cols.size_m * obs.range_m / cols.range_m, "range_err": obs.range_m - along,
+            "sigma_r": obs.sigma_range_m, "lateral_err": np.linalg.norm(p_true_C - along[:, None] * obs.bearing_C, axis=1),
+            "sigma_lat": obs.sigma_lateral_m, "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0,
+            "var_rel": var_rel}
+
+
 def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> dict[str, np.ndarray]:
     """Per YOLO box on the frames: class, confidence, range, true (right landmark and class);
-    per label: within NEAR_M of the camera, found (a box of its class at IoU >= 0.5)."""
+    per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
+    (a box of its class at IoU >= 0.5)."""
     cfg = Config()
-    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found")}
+    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found", "box_conf", *BOX_KEYS)}
     for seed in seeds:
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
         det = YoloDetector(ds.camera, ds.stereo, weights, conf)
+        truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         row_of = {int(i): k for k, i in enumerate(lm.id)}
         gt = ds.groundtruth
         for k in range(0, len(ds.frames), every):
@@ -55,11 +83,19 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> 
             img = renderer.render(quat_to_matrix(gt.q_BtoG[j]), gt.p_BinG_m[j], rng)
             shown = image_labels(img, lm, cfg.render.sun_elevation_deg, ANY_PIXELS)
             frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, img.depth_m, rng), shown.id, shown.box_px, cfg.detector.truth_iou)
-            for d in frame.detections:
+            true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
+            for d, t in zip(frame.detections, true):
                 out["cls"].append(int(d.cls))
                 out["conf"].append(d.confidence)
                 out["range"].append(d.range_m)
-                out["true"].append(d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls))
+                out["true"].append(t)
+            if any(true):
+                kept = Frame(frame.t_s, tuple(d for d, t in zip(frame.detections, true) if t))
+                R_CtoG, p_CinG = ds.camera.pose_in_G(quat_to_matrix(gt.q_BtoG[j]), gt.p_BinG_m[j])
+                errors = _box_errors(kept, truth, [row_of[d.true_id] for d in kept.detections], R_CtoG, p_CinG)
+                for key in BOX_KEYS:
+                    out[key].extend(errors[key].tolist())
+                out["box_conf"].extend(d.confidence for d in kept.detections)
             labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
             out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
             out["found"].extend(labels_found(labels, frame))
@@ -72,9 +108,13 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=60)
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--conf", type=float, default=0.05)
+    ap.add_argument("--box-conf", type=float, default=0.25,
+                    help="smallest confidence of the true boxes the box noise is fitted on (configs/paper_yolo.yaml's)")
     args = ap.parse_args()
     b = held_out_boxes(args.seeds, args.every, args.weights, args.conf)
-    calib = fit_calibration(b["cls"], b["conf"], b["range"], b["true"])
+    used = b["box_conf"] >= args.box_conf
+    boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS))
+    calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes)
     calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
@@ -85,14 +125,21 @@ def main() -> None:
         p = calib.probability(b["cls"][m], b["conf"][m], b["range"][m]).mean() if m.any() else float("nan")
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
-    body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g}` "
+    body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
+            f"--box-conf {args.box_conf:g}` "
             f"(weights `{args.weights.name}`). Held-out seeds, the paper's sun, {len(b['cls'])} boxes at confidence >= "
             f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
             "Calibration (`NAME.calibration.json`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
             + "; ".join(f"{c}: a {w[0]:.2f}, b {w[1]:.2f}, c {w[2]:.2f} ({n} boxes)"
                         for c, w, n in zip(("rimmed", "flat", "rock"), calib.weights, calib.n_boxes))
-            + ".\n\n| confidence | boxes | true share | mean calibrated P |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            + ".\n\n| confidence | boxes | true share | mean calibrated P |\n|---|---|---|---|\n" + "\n".join(rows) + "\n"
+            + f"\nBox noise of the true boxes at confidence >= {args.box_conf:g} beyond the stated measurement model "
+            "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
+            "per axis | size sigma (relative) |\n|---|---|---|---|---|---|\n"
+            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} s | {ss:.3f} |" for c, n, rb, rs, la, ss in zip(
+                ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
+                boxes.size_sigma_rel)) + "\n")
     print(body)
     replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
 

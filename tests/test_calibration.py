@@ -1,5 +1,6 @@
-"""Calibrated detector confidence (detect/calibration.py): the logistic fit recovers a known
-model, a class without boxes keeps P = confidence, and the JSON file is tied to its weights."""
+"""A detector's calibration (detect/calibration.py): the logistic fit recovers a known model,
+a class without boxes keeps P = confidence, the box-noise fit recovers a known model
+despite gross outliers, and the JSON file is tied to its weights."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ from scipy.special import expit, logit
 
 from mlla_graph import MllaError
 from mlla_graph.detect.calibration import (
-    ConfidenceCalibration,
+    DetectorCalibration,
     calibration_path,
     fit_calibration,
     load_calibration,
@@ -38,7 +39,7 @@ def test_calibration_file_belongs_to_its_weights(tmp_path):
     w = tmp_path / "model.pt"
     w.write_bytes(b"weights one")
     assert load_calibration(w) is None
-    calib = ConfidenceCalibration(np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]]), np.array([10, 0, 5]))
+    calib = DetectorCalibration(np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]]), np.array([10, 0, 5]))
     calibration_path(w).write_text(calib.to_json(sha256_of(w)))
     back = load_calibration(w)
     np.testing.assert_array_equal(back.weights, calib.weights)
@@ -46,7 +47,7 @@ def test_calibration_file_belongs_to_its_weights(tmp_path):
     w.write_bytes(b"weights two")
     assert load_calibration(w) is None
     calibration_path(w).write_text('{"source_sha256": "x", "classes": {}}')
-    with pytest.raises(MllaError, match=r"model.calibration.json: not a confidence calibration"):
+    with pytest.raises(MllaError, match=r"model.calibration.json: not a detector calibration"):
         load_calibration(w)
 
 
@@ -60,7 +61,7 @@ def test_the_run_names_its_calibration(tmp_path):
 
     w = tmp_path / "model.pt"
     w.write_bytes(b"weights")
-    calib = ConfidenceCalibration(np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]]), np.array([10, 0, 5]))
+    calib = DetectorCalibration(np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]]), np.array([10, 0, 5]))
     semantic = SimpleNamespace(config=config_from_dict({}, "test"))
     yolo = SimpleNamespace(config=config_from_dict({"detector": {"source": "yolo", "yolo_weights": str(w)}}, "test"))
     auto = config_from_dict({}, "test")
@@ -68,9 +69,66 @@ def test_the_run_names_its_calibration(tmp_path):
     calibration_path(w).write_text(calib.to_json(sha256_of(w)))
     np.testing.assert_array_equal(run_calibration(yolo, auto).weights, calib.weights)
     assert run_calibration(semantic, auto) is None
-    named = config_from_dict({"mlla": {"confidence_calibration": str(calibration_path(w))}}, "test")
+    named = config_from_dict({"mlla": {"detector_calibration": str(calibration_path(w))}}, "test")
     np.testing.assert_array_equal(run_calibration(semantic, named).weights, calib.weights)
-    assert run_calibration(yolo, config_from_dict({"mlla": {"confidence_calibration": None}}, "test")) is None
-    missing = config_from_dict({"mlla": {"confidence_calibration": str(tmp_path / "none.json")}}, "test")
-    with pytest.raises(MllaError, match="mlla.confidence_calibration: .*none.json: no such file"):
+    assert run_calibration(yolo, config_from_dict({"mlla": {"detector_calibration": None}}, "test")) is None
+    missing = config_from_dict({"mlla": {"detector_calibration": str(tmp_path / "none.json")}}, "test")
+    with pytest.raises(MllaError, match="mlla.detector_calibration: .*none.json: no such file"):
         run_calibration(semantic, missing)
+
+
+def _box_sample(rng, n, cls, bias, k_r, k_lat, k_size):
+    """True boxes whose errors follow BoxNoise (bias, k_r, k_lat, k_size per class value) on
+    top of stated sigmas, 3 % of them gross outliers (a nested crater's box)."""
+    s = rng.uniform(0.5, 6.0, n)
+    sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.5, n), rng.uniform(0.01, 0.1, n), rng.uniform(0.005, 0.02, n)
+    range_err = bias[cls] * s + rng.normal(size=n) * np.hypot(sigma_r, k_r[cls] * s)
+    lateral = np.linalg.norm(rng.normal(size=(n, 2)), axis=1) * np.hypot(sigma_lat, k_lat[cls] * s)
+    size_err = rng.normal(size=n) * np.sqrt(var_rel + k_size[cls] ** 2)
+    gross = rng.uniform(size=n) < 0.03
+    range_err[gross] += rng.choice([-1.0, 1.0], gross.sum()) * 3.0 * s[gross]
+    return s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel
+
+
+def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
+    from mlla_graph.detect.calibration import MIN_BOXES, fit_box_noise
+
+    rng = np.random.default_rng(12)
+    n = 3000
+    cls = rng.choice([0, 2], n, p=[0.6, 0.4])
+    cls[:5] = 1  # too few flat craters: the pooled fit
+    bias, k_r = np.array([0.27, 0.0, -0.4]), np.array([0.08, 0.0, 0.1])
+    k_lat, k_size = np.array([0.08, 0.0, 0.05]), np.array([0.15, 0.0, 0.2])
+    boxes = fit_box_noise(cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))
+    for c in (0, 2):
+        np.testing.assert_allclose([boxes.range_bias[c], boxes.range_sigma[c], boxes.lateral[c], boxes.size_sigma_rel[c]],
+                                   [bias[c], k_r[c], k_lat[c], k_size[c]], rtol=0.12, atol=0.01)
+    assert boxes.n_boxes[1] == 0 and 5 < MIN_BOXES
+    assert -0.4 < boxes.range_bias[1] < 0.27  # the pooled fit: between the classes' biases
+    assert boxes.n_boxes[0] < int((cls == 0).sum())  # the gross ones left out
+    with pytest.raises(MllaError, match="box noise: 3 true boxes"):
+        fit_box_noise(*(a[:3] for a in (cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))))
+
+
+def test_box_noise_travels_in_the_calibration_file(tmp_path):
+    from mlla_graph.detect.calibration import BoxNoise
+
+    w = tmp_path / "model.pt"
+    w.write_bytes(b"weights")
+    weights = np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]])
+    boxes = BoxNoise(range_bias=np.array([0.27, 0.28, -0.4]), range_sigma=np.array([0.08, 0.05, 0.4]),
+                     lateral=np.array([0.08, 0.06, 0.05]), size_sigma_rel=np.array([0.1, 0.15, 0.2]),
+                     n_boxes=np.array([41, 56, 88]))
+    calibration_path(w).write_text(DetectorCalibration(weights, np.array([10, 0, 5]), boxes).to_json(sha256_of(w)))
+    back = load_calibration(w).boxes
+    for f in ("range_bias", "range_sigma", "lateral", "size_sigma_rel", "n_boxes"):
+        np.testing.assert_array_equal(getattr(back, f), getattr(boxes, f))
+    calibration_path(w).write_text(DetectorCalibration(weights, np.array([10, 0, 5])).to_json(sha256_of(w)))
+    assert load_calibration(w).boxes is None  # a file fitted before box noise: boxes taken for exact
+    text = DetectorCalibration(weights, np.array([10, 0, 5]), boxes).to_json(sha256_of(w))
+    calibration_path(w).write_text(text.replace('"lateral": 0.08', '"lateral": NaN', 1))
+    with pytest.raises(MllaError, match="model.calibration.json: box_noise: each class needs finite"):
+        load_calibration(w)
+    calibration_path(w).write_text(text.replace('"range_sigma"', '"range_sd"', 1))
+    with pytest.raises(MllaError, match="model.calibration.json: not a detector calibration"):
+        load_calibration(w)

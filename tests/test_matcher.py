@@ -558,14 +558,14 @@ def test_a_weak_box_needs_a_clearer_likelihood_ratio():
     is taken for a landmark; with a confidence calibration, the same box at P(true) = 0.5
     still matches, at P(true) ~ 1e-4 it is rejected as a likely false positive (the false
     hypothesis's density is ~1e-6 per m^2 m, the match's ~4e-4 from a 3 m prior)."""
-    from mlla_graph.detect.calibration import ConfidenceCalibration
+    from mlla_graph.detect.calibration import DetectorCalibration
 
     cfg = Config()
     R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
     lm = Landmarks(id=np.array([9]), cls=np.full(1, LandmarkClass.CRATER_FLAT, np.int8),
                    position_m=np.array([[40.0, 0.0, 0.0]]), size_m=np.array([[3.5, 3.5, 0.0]]))
     det = _detection_of(cfg, np.array([40.0, 0.0, 0.0]), R, p, size_m=3.5)
-    identity = ConfidenceCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, dtype=int))  # P = confidence
+    identity = DetectorCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, dtype=int))  # P = confidence
 
     def outcome(conf, calibration):
         d = det._replace(confidence=conf)
@@ -578,3 +578,39 @@ def test_a_weak_box_needs_a_clearer_likelihood_ratio():
     # At P = 1 the test is the one without a calibration, to the bit.
     a, b = outcome(1.0, identity), outcome(1.0, None)
     assert a.matched and a.likelihood_ratio == b.likelihood_ratio
+
+
+def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
+    """A detector's boxes (detect.calibration.BoxNoise): the measured body -> landmark vector
+    shortens by the range bias along the bearing, and its covariance grows by the extra
+    range and lateral sigmas, all in units of the box's size, exactly; without box noise
+    the calibration changes nothing of the measurement."""
+    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+
+    cfg = Config()
+    cam = PinholeCamera.from_config(cfg.camera)
+    R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
+    lm = Landmarks(id=np.array([9]), cls=np.full(1, LandmarkClass.CRATER_FLAT, np.int8),
+                   position_m=np.array([[25.0, 1.0, 0.0]]), size_m=np.array([[3.5, 3.5, 0.0]]))
+    det = _detection_of(cfg, lm.position_m[0], R, p, size_m=3.5)
+    identity = np.tile([0.0, 1.0, 0.0], (3, 1))
+    noise = BoxNoise(range_bias=np.full(3, 0.2), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
+                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 50))
+
+    def measurement(calibration):
+        res = Matcher(lm, cfg, calibration=calibration).match_frame(Frame(0.0, (det,)), R, p, 9.0 * np.eye(3))
+        assert res.outcomes[0].matched
+        return res.outcomes[0].measurement
+
+    plain, exact, noisy = measurement(None), measurement(DetectorCalibration(identity, np.zeros(3, int))), \
+        measurement(DetectorCalibration(identity, np.zeros(3, int), noise))
+    np.testing.assert_array_equal(exact.p_LinB_m, plain.p_LinB_m)
+    np.testing.assert_array_equal(exact.cov_LinB_m2, plain.cov_LinB_m2)
+    p_LinC = cam.R_CtoB.T @ (plain.p_LinB_m - cam.p_CinB_m)
+    r_hat = np.linalg.norm(p_LinC)
+    v_C = p_LinC / r_hat
+    s = det.size_m * r_hat / det.range_m
+    np.testing.assert_allclose(plain.p_LinB_m - noisy.p_LinB_m, 0.2 * s * cam.R_CtoB @ v_C, atol=1e-12)
+    vvT = np.outer(v_C, v_C)
+    grown = cam.R_CtoB @ ((0.1 * s) ** 2 * vvT + (0.05 * s) ** 2 * (np.eye(3) - vvT)) @ cam.R_CtoB.T
+    np.testing.assert_allclose(noisy.cov_LinB_m2 - plain.cov_LinB_m2, grown, atol=1e-12)

@@ -1,4 +1,5 @@
-"""Calibrated detector confidence: P(the box shows a true landmark | class, confidence, range).
+"""A detector's calibration: P(the box shows a true landmark | class, confidence, range), and
+what its boxes add to the measurement model of a detection (``BoxNoise``).
 
 A detector's confidence is a score, not a probability, and a box far away is less often a
 true landmark at the same score. Per class, a logistic model
@@ -8,20 +9,39 @@ true landmark at the same score. Per class, a logistic model
 is fitted by maximum likelihood (scipy, with a weak Gaussian prior on the weights so that a
 class with few boxes stays near ``P = confidence``) to validation frames' boxes, each known
 true or false from the rendered instance buffer (``sim.rendered.with_true_ids``). The
-matcher uses P in its false-positive hypothesis (``mlla.matcher``). A calibration is saved
-as JSON beside the weights (``NAME.calibration.json``) with the SHA-256 of the weights it
-was fitted for; ``load_calibration`` returns None for other weights.
+matcher uses P in its false-positive hypothesis (``mlla.matcher``).
+
+The measurement model of a detection (``mlla.measurement``: the stereo range and sigma,
+the bearing cone, box edges of ``mlla.box_edge_sigma_px``) is the semantic camera's, whose
+boxes are exact. A trained detector's box is not: its centre is off the landmark by a share
+of the box, and the depth at its centre pixel lies beyond a crater's centre (the ray meets
+the far inner wall). ``BoxNoise`` states, per class and in units of the box's size ``s``
+(its width at the stereo range [m]), what the true boxes of validation frames show beyond
+the stated model: the range's bias ``range_bias * s`` (the matcher subtracts it), an extra
+range sigma ``range_sigma * s``, an extra sigma ``lateral * s`` on each axis across the ray,
+and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
+likelihood with the stated sigma of each box in quadrature, on the boxes inside the fit's
+99.9 % chi-square gates (``fit_box_noise``: a true box's error is a measurement's, the
+rare gross one the matcher's gates are for); a class with fewer than ``MIN_BOXES`` true
+boxes takes the fit of all classes together.
+
+A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
+SHA-256 of the weights it was fitted for; ``load_calibration`` returns None for other
+weights. A file without ``box_noise`` (fitted before it existed) has none: the boxes are
+then taken for exact.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
 from scipy.special import expit, log_expit, logit
+from scipy.stats import chi2
 
 from mlla_graph import MllaError
 from mlla_graph.detect.yolo import sha256_of
@@ -29,7 +49,11 @@ from mlla_graph.types import LandmarkClass
 
 RANGE_SCALE_M = 10.0
 PRIOR_SIGMA = 3.0  # prior sigma of each weight about (0, 1, 0): P = confidence
+MIN_BOXES = 10  # true boxes a class needs for its own BoxNoise fit
+_BOX_GATE = 0.999  # chi-square probability of the BoxNoise fit's inlier gates
+_BOX_FIT_ROUNDS = 10
 _EPS = 1e-6
+_BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 
 
 def _features(conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
@@ -39,9 +63,31 @@ def _features(conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class ConfidenceCalibration:
+class BoxNoise:
+    """What a detector's boxes add to a detection's measurement model, per LandmarkClass
+    value, in units of the box's size s [m] (module doc)."""
+
+    range_bias: np.ndarray  # (classes,) the range's bias / s: the matcher subtracts range_bias * s
+    range_sigma: np.ndarray  # (classes,) extra range sigma / s
+    lateral: np.ndarray  # (classes,) extra sigma on each axis across the ray / s
+    size_sigma_rel: np.ndarray  # (classes,) extra relative sigma of the detected size
+    n_boxes: np.ndarray  # (classes,) true boxes each class was fitted on, inliers (0: fewer than MIN_BOXES, the pooled fit)
+
+    def terms(self, cls: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
+        extra range and lateral sigmas [m] and the extra relative size variance."""
+        cls = np.asarray(cls, int)
+        return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m,
+                self.size_sigma_rel[cls] ** 2)
+
+
+@dataclass(frozen=True)
+class DetectorCalibration:
+    """A detector's calibration (module doc): its confidence model and its boxes' noise."""
+
     weights: np.ndarray  # (classes, 3): a, b, c per LandmarkClass value
     n_boxes: np.ndarray  # (classes,) boxes each class was fitted on
+    boxes: BoxNoise | None = None  # None: the boxes are taken for exact
 
     def probability(self, cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         """P(true landmark) per box (module doc); a NaN range counts as RANGE_SCALE_M."""
@@ -50,26 +96,40 @@ class ConfidenceCalibration:
         return expit(np.einsum("ij,ij->i", X, self.weights[np.asarray(cls, int)]))
 
     def to_json(self, source_sha256: str) -> str:
-        return json.dumps({"source_sha256": source_sha256, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
-                           "classes": {c.label: {"abc": self.weights[int(c)].tolist(), "n_boxes": int(self.n_boxes[int(c)])}
-                                       for c in LandmarkClass}}, indent=1) + "\n"
+        spec: dict = {"source_sha256": source_sha256, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
+                      "classes": {c.label: {"abc": self.weights[int(c)].tolist(), "n_boxes": int(self.n_boxes[int(c)])}
+                                  for c in LandmarkClass}}
+        if self.boxes is not None:
+            b = self.boxes
+            spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]", "classes": {
+                c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)])}
+                for c in LandmarkClass}}
+        return json.dumps(spec, indent=1) + "\n"
 
     @classmethod
-    def from_json(cls, text: str, path: Path) -> tuple["ConfidenceCalibration", str]:
+    def from_json(cls, text: str, path: Path) -> tuple["DetectorCalibration", str]:
         try:
             spec = json.loads(text)
             rows = [spec["classes"][c.label] for c in LandmarkClass]
             w = np.array([r["abc"] for r in rows], dtype=float)
             n = np.array([r["n_boxes"] for r in rows], dtype=int)
             source = str(spec["source_sha256"])
+            boxes = None
+            if "box_noise" in spec:
+                box_rows = [spec["box_noise"]["classes"][c.label] for c in LandmarkClass]
+                boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
+                                 n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int))
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
-            raise MllaError(f"{path}: not a confidence calibration ({type(err).__name__}: {err})") from None
+            raise MllaError(f"{path}: not a detector calibration ({type(err).__name__}: {err})") from None
         if w.shape != (len(LandmarkClass), 3) or not np.all(np.isfinite(w)):
             raise MllaError(f"{path}: each class needs three finite weights 'abc'")
-        return cls(w, n), source
+        if boxes is not None and not all(np.all(np.isfinite(a)) for a in (boxes.range_bias, boxes.range_sigma,
+                                                                          boxes.lateral, boxes.size_sigma_rel)):
+            raise MllaError(f"{path}: box_noise: each class needs finite {', '.join(_BOX_FIELDS)}")
+        return cls(w, n, boxes), source
 
 
-def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> ConfidenceCalibration:
+def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> DetectorCalibration:
     """Per-class logistic fit of ``is_true`` on confidence and range (module doc)."""
     cls, y = np.asarray(cls, int), np.asarray(is_true, bool)
     X = _features(conf, np.where(np.isfinite(range_m), range_m, RANGE_SCALE_M))
@@ -89,21 +149,89 @@ def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_t
             return -np.sum(log_expit(sign * z)) + 0.5 * d @ d / PRIOR_SIGMA**2, Xc.T @ grad_z + d / PRIOR_SIGMA**2
 
         W[int(c)] = minimize(nll, prior, jac=True, method="BFGS").x
-    return ConfidenceCalibration(W, N)
+    return DetectorCalibration(W, N)
 
 
-def run_calibration(ds, cfg) -> ConfidenceCalibration | None:
-    """The calibration ``cfg.mlla.confidence_calibration`` names for a run (a ``Dataset``):
+def _sigma_fit(nll, n_params: int) -> np.ndarray:
+    """Maximum-likelihood parameters of ``nll`` (Nelder-Mead from zero bias, 10 % sigma)."""
+    x0 = np.array([0.0, math.log(0.1)] if n_params == 2 else [math.log(0.1)])
+    return minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000}).x
+
+
+def _fit_box_class(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel) -> tuple[tuple[float, ...], int]:
+    """(range_bias, range_sigma, lateral, size_sigma_rel) of one class's true boxes (module
+    doc), fitted on the boxes inside the 99.9 % chi-square gates of the fit (refitted until
+    the inliers settle: a true box matched to a nested crater would otherwise set the
+    sigmas); and the number of inliers."""
+    g1, g2 = chi2.ppf(_BOX_GATE, 1), chi2.ppf(_BOX_GATE, 2)
+    cols = (s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel)
+    inlier = np.ones(len(s), dtype=bool)
+    for _ in range(_BOX_FIT_ROUNDS):
+        fit = _fit_box_terms(*(a[inlier] for a in cols))
+        bias, k_r, k_lat, k_size = fit
+        z_r = (range_err - bias * s) ** 2 / (sigma_r**2 + (k_r * s) ** 2)
+        z_lat = lateral_err**2 / (sigma_lat**2 + (k_lat * s) ** 2)
+        z_size = size_err**2 / (var_rel + k_size**2)
+        new = (z_r <= g1) & (z_lat <= g2) & (z_size <= g1)
+        if np.array_equal(new, inlier) or new.sum() < MIN_BOXES:
+            break
+        inlier = new
+    return fit, int(inlier.sum())
+
+
+def _fit_box_terms(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel) -> tuple[float, float, float, float]:
+    """Maximum-likelihood (range_bias, range_sigma, lateral, size_sigma_rel) of boxes."""
+
+    def nll_range(x):
+        v = sigma_r**2 + (math.exp(x[1]) * s) ** 2
+        return 0.5 * np.sum((range_err - x[0] * s) ** 2 / v + np.log(v))
+
+    def nll_lateral(x):  # |e|^2 over two axes, each of variance v
+        v = sigma_lat**2 + (math.exp(x[0]) * s) ** 2
+        return np.sum(0.5 * lateral_err**2 / v + np.log(v))
+
+    def nll_size(x):
+        v = var_rel + math.exp(2.0 * x[0])
+        return 0.5 * np.sum(size_err**2 / v + np.log(v))
+
+    bias, log_k = _sigma_fit(nll_range, 2)
+    return float(bias), math.exp(log_k), math.exp(_sigma_fit(nll_lateral, 1)[0]), math.exp(_sigma_fit(nll_size, 1)[0])
+
+
+def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m, size_err_rel,
+                  var_rel) -> BoxNoise:
+    """``BoxNoise`` of true boxes (module doc), each with its class value ``cls``, size
+    ``size_m`` [m], range error ``range_err_m`` (along the ray, beyond the landmark point
+    [m]) and its stated sigma, lateral error ``lateral_err_m`` (distance across the ray
+    [m]) and its stated per-axis sigma, and relative size error ``size_err_rel`` with its
+    stated variance ``var_rel``; all (n,)."""
+    cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m,
+                                           size_err_rel, var_rel)]
+    cls = np.asarray(cls, int)
+    ok = np.all(np.isfinite(np.column_stack(cols)), axis=1) & (cols[0] > 0)
+    if ok.sum() < MIN_BOXES:
+        raise MllaError(f"box noise: {int(ok.sum())} true boxes with finite geometry, at least {MIN_BOXES} needed")
+    pooled, _ = _fit_box_class(*(a[ok] for a in cols))
+    fits, n = [], np.zeros(len(LandmarkClass), dtype=int)
+    for c in LandmarkClass:
+        m = ok & (cls == int(c))
+        fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols)) if m.sum() >= MIN_BOXES else (pooled, 0)
+        fits.append(fit)
+    return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
+
+
+def run_calibration(ds, cfg) -> DetectorCalibration | None:
+    """The calibration ``cfg.mlla.detector_calibration`` names for a run (a ``Dataset``):
     "auto": the one beside the YOLO weights when the run's detections are YOLO's (its
     config's ``detector.source``), a path: that file (for any weights), None: none."""
-    choice = cfg.mlla.confidence_calibration
+    choice = cfg.mlla.detector_calibration
     if choice is None:
         return None
     if choice != "auto":
         path = Path(choice)
         if not path.is_file():
-            raise MllaError(f"mlla.confidence_calibration: {path}: no such file")
-        return ConfidenceCalibration.from_json(path.read_text(), path)[0]
+            raise MllaError(f"mlla.detector_calibration: {path}: no such file")
+        return DetectorCalibration.from_json(path.read_text(), path)[0]
     det = getattr(getattr(ds, "config", None), "detector", None)
     if det is None or det.source != "yolo":
         return None
@@ -116,10 +244,10 @@ def calibration_path(weights: Path) -> Path:
     return Path(weights).with_suffix(".calibration.json")
 
 
-def load_calibration(weights: Path) -> ConfidenceCalibration | None:
+def load_calibration(weights: Path) -> DetectorCalibration | None:
     """The calibration fitted for ``weights`` (module doc), or None."""
     path = calibration_path(weights)
     if not path.is_file():
         return None
-    calib, source = ConfidenceCalibration.from_json(path.read_text(), path)
+    calib, source = DetectorCalibration.from_json(path.read_text(), path)
     return calib if source == sha256_of(weights) else None

@@ -35,12 +35,13 @@ from scipy.linalg import lapack
 
 from mlla_graph import MllaError
 from mlla_graph.config import Config, GraphConfig
+from mlla_graph.detect.calibration import run_calibration
 from mlla_graph.estimators.graph import factors as F
 from mlla_graph.estimators.graph.builder import ImuFeed, keyframe_schedule
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
 from mlla_graph.estimators.sources import matched_frames
 from mlla_graph.geometry import quat_to_matrix
-from mlla_graph.mlla.measurement import stereo_observations
+from mlla_graph.mlla.measurement import detection_observations
 from mlla_graph.world.orbital_map import map_covariance
 
 
@@ -161,6 +162,8 @@ def _sightings(
     """Landmark factors of the true matches and the map priors (module doc); inserts the
     landmarks' true positions into ``values``; returns (graph, landmarks, sightings)."""
     cam, stereo = ds.camera, ds.stereo
+    calibration = run_calibration(ds, cfg)  # a detector's boxes: the noise its calibration states
+    boxes = None if calibration is None else calibration.boxes
     truth = {int(i): p for i, p in zip(ds.true_landmarks.id, ds.true_landmarks.position_m)}
     mapped = {int(i) for i in ds.map_landmarks.id}
     prior = F.gaussian(map_covariance(ds.map_model))
@@ -168,7 +171,7 @@ def _sightings(
     for frame in frames:
         k = index[round(frame.t_s, 6)]
         cols = frame.columns
-        obs = stereo_observations(cam.box_centre_px(cols.bbox_px), cols.range_m, cam, stereo)
+        obs, _ = detection_observations(cols, cam, stereo, boxes)
         ok = obs.valid & ~cols.partial & ~cam.touches_border(cols.bbox_px) & (obs.range_m <= cfg.mlla.sector_range_m)
         ids = cols.true_id.tolist()
         sel = [d for d in np.flatnonzero(ok).tolist() if ids[d] in mapped]

@@ -2,6 +2,9 @@
 
 Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
 
+0. the detections as stereo observations (``measurement``); a trained detector's boxes
+   with the noise its calibration states (``detect.calibration.BoxNoise``: the range's
+   bias, extra range, lateral and size sigmas, in units of the box's size);
 1. search region (Alg. 1-3, ``search_region``): the k-sigma ellipse of the horizontal
    position covariance (+) the detectable sector at the camera. The ellipse also holds the
    map error (``P_xy + Sigma_map,xy``: a mapped landmark may sit that far from the true
@@ -66,7 +69,7 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
-from mlla_graph.detect.calibration import ConfidenceCalibration, run_calibration
+from mlla_graph.detect.calibration import DetectorCalibration, run_calibration
 from mlla_graph.geometry import skew_batch
 from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency, prior_information
@@ -75,17 +78,17 @@ from mlla_graph.mlla.measurement import (
     LeverArms,
     MeasurementArrays,
     StereoObservations,
+    detection_observations,
     landmark_in_B,
     ray_covariance,
     state_cov_at_landmark,
-    stereo_observations,
 )
 from mlla_graph.mlla.outcomes import CODE, NO_REASON, FrameMatchResult, OutcomeColumns, RejectReason
 from mlla_graph.mlla.pnp import solve_pose_pnp
 from mlla_graph.mlla.search_region import SearchRegion, search_region
 from mlla_graph.mlla.unmapped import UnmappedPrior
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
+from mlla_graph.types import Detection, DetectionColumns, Frame, LandmarkClass, Landmarks
 from mlla_graph.world.orbital_map import map_covariance
 
 # The second pass runs only when the refined horizontal covariance plus the map's has at
@@ -168,12 +171,13 @@ class Matcher:
 
     def __init__(
         self, landmarks_map: Landmarks, cfg: Config, camera: PinholeCamera | None = None, stereo: StereoModel | None = None,
-        map_model: MapModelConfig | None = None, calibration: ConfidenceCalibration | None = None,
+        map_model: MapModelConfig | None = None, calibration: DetectorCalibration | None = None,
     ):
         """``camera`` and ``stereo`` default to the config's, ``map_model`` to
         ``cfg.mlla.map_model`` or the paper's; ``for_run`` takes all three from a run, and
-        the detector's confidence ``calibration`` (``unmapped``; None: every box is taken
-        for a landmark)."""
+        the detector's ``calibration``: its confidence model (``unmapped``) and its boxes'
+        noise, added to each detection's measurement model (``measurement.with_box_noise``);
+        None: every box is taken for a landmark, and for exact."""
         n = len(landmarks_map)
         if n == 0:
             raise MllaError("MLLA matcher: the orbital map is empty; it needs at least one landmark to match against")
@@ -210,6 +214,7 @@ class Matcher:
         self._alt_d2 = self._gate_d2_4 + 2.0 * self._log_ambiguity
         self._unmapped = UnmappedPrior(mm)
         self.calibration = calibration
+        self._boxes = None if calibration is None else calibration.boxes
         # A false positive's density per class value: the detectable area, sizes up to the largest mapped one.
         area = math.radians(self.cfg.sector_fov_deg) * 0.5 * self.cfg.sector_range_m**2
         if self.cfg.detectable_area == "circle":
@@ -316,8 +321,8 @@ class Matcher:
         range rejections, landmark vectors (eq. 6-12), measurement covariances, sizes and
         the size's terms of the 4x4 covariance (module docstring, step 4)."""
         dets, cols = frame.detections, frame.columns
-        box, range_raw, size_raw, cls = cols.bbox_px, cols.range_m, cols.size_m, cols.cls
-        obs = stereo_observations(self.camera.box_centre_px(box), range_raw, self.camera, self.stereo)
+        box, range_raw, cls = cols.bbox_px, cols.range_m, cols.cls
+        obs, var_rel_box = detection_observations(cols, self.camera, self.stereo, self._boxes)
         is_partial = cols.partial | self.camera.touches_border(box)
         reason = np.where(obs.valid, NO_REASON, CODE[RejectReason.RANGE])
         reason = np.where(is_partial, CODE[RejectReason.PARTIAL], reason)
@@ -325,10 +330,11 @@ class Matcher:
         w_B = landmark_in_B(self.camera, obs.p_LinC_m)
         v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
         sigma_r, rel_range = obs.sigma_range_m, obs.sigma_range_m / obs.range_m
-        s_det, var_rel = self._sizes(box, range_raw, size_raw, cls, obs.range_m, rel_range)
+        s_det, var_rel = self.detected_sizes(cols, obs)
+        var_rel = var_rel + var_rel_box
         false_odds = None
-        if self.calibration is not None:
-            p_true = np.clip(self.calibration.probability(cls, cols.confidence, obs.range_m), 1e-9, 1.0)
+        if self.calibration is not None:  # fitted on the raw stereo range
+            p_true = np.clip(self.calibration.probability(cls, cols.confidence, range_raw), 1e-9, 1.0)
             false_odds = (1.0 - p_true) / p_true
         return _FrameObs(
             dets=dets,
@@ -445,10 +451,13 @@ class Matcher:
             _pose_problem=pose_problem, refined=refined,
         )
 
-    def _sizes(self, box, range_raw, size_raw, cls, range_m, rel_range) -> tuple[np.ndarray, np.ndarray]:
-        """Detected sizes rescaled to the box's angular width and the corrected range (n,),
-        and their relative variance without the map's size error (n,) (module docstring,
-        step 4); ``rel_range`` is sigma_r / r."""
+    def detected_sizes(self, cols: DetectionColumns, obs: StereoObservations) -> tuple[np.ndarray, np.ndarray]:
+        """Sizes of detections (``Frame.columns``) rescaled to the box's angular width and
+        the range of their observations ``obs`` (n,) [m], and their stated relative variance
+        without the map's size error and a detector's box noise (n,) (module docstring,
+        step 4)."""
+        box, range_raw, size_raw, cls, range_m = cols.bbox_px, cols.range_m, cols.size_m, cols.cls, obs.range_m
+        rel_range = obs.sigma_range_m / range_m
         width_px = box[:, 2] - box[:, 0]
         # The detector's size w r / f takes the box width as an angle w / f; off the axis a
         # pixel spans less angle (u = f tan(alpha)), by cos^2(alpha): 18 % at the image

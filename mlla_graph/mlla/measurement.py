@@ -30,16 +30,19 @@ that carries the map error as states reads them as they are.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.geometry import skew_batch
 from mlla_graph.stereo import StereoModel
-from mlla_graph.types import PositionFix
+from mlla_graph.types import DetectionColumns, PositionFix
+
+if TYPE_CHECKING:
+    from mlla_graph.detect.calibration import BoxNoise
 
 
 @dataclass(frozen=True, eq=False)
@@ -100,6 +103,39 @@ def stereo_observations(
         sigma_lateral_m=stereo.sigma_lateral(rng),
         p_LinC_m=rng[:, None] * v,
         valid=ok,
+    )
+
+
+def detection_observations(
+    cols: DetectionColumns, camera: PinholeCamera, stereo: StereoModel, boxes: BoxNoise | None
+) -> tuple[StereoObservations, np.ndarray | float]:
+    """A frame's detections (``Frame.columns``) as stereo observations, a detector's boxes
+    with the noise ``boxes`` states (``with_box_noise``); and the boxes' extra relative
+    size variance (n,) (0 without)."""
+    obs = stereo_observations(camera.box_centre_px(cols.bbox_px), cols.range_m, camera, stereo)
+    if boxes is None:
+        return obs, 0.0
+    bias, sigma_r, sigma_lat, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m)
+    return with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m), var_rel
+
+
+def with_box_noise(
+    obs: StereoObservations, range_bias_m: np.ndarray, sigma_range_m: np.ndarray, sigma_lateral_m: np.ndarray,
+    min_range_m: float,
+) -> StereoObservations:
+    """The observations of a detector's boxes (``detect.calibration.BoxNoise``): each range
+    less its bias ``range_bias_m`` (n,) [m], and the extra range and lateral sigmas (n,) [m]
+    added in quadrature; a range that falls below ``min_range_m`` is no range."""
+    rng = obs.range_m - range_bias_m
+    valid = obs.valid & (rng >= min_range_m)
+    rng = np.where(valid, rng, np.nan)
+    return replace(
+        obs,
+        range_m=rng,
+        sigma_range_m=np.hypot(obs.sigma_range_m, sigma_range_m),
+        sigma_lateral_m=np.hypot(obs.sigma_lateral_m, sigma_lateral_m),
+        p_LinC_m=rng[:, None] * obs.bearing_C,
+        valid=valid,
     )
 
 

@@ -80,11 +80,13 @@ class MllaConfig(Section):
         description="reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark "
         "too small for the map (the crater/rock size-frequency laws below the orbital map's limits)",
     )
-    confidence_calibration: str | None = Field(
+    detector_calibration: str | None = Field(
         "auto",
-        description="P(true landmark | class, confidence, range) of the detector (detect/calibration.py) in the "
-        "unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio: 'auto' (the "
-        "calibration beside the YOLO weights when the run's detections are YOLO's), a calibration JSON file, or null (none)",
+        description="the detector's calibration (detect/calibration.py): P(true landmark | class, confidence, range) in "
+        "the unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio, and its boxes' "
+        "noise (range bias, range, lateral and size sigmas in units of the box size) added to each detection's "
+        "measurement model: 'auto' (the calibration beside the YOLO weights when the run's detections are YOLO's), a "
+        "calibration JSON file, or null (none: the boxes are exact, as the semantic camera's)",
     )
     reprojection_gate_px: float = Field(
         20.0, gt=0,
