@@ -1,7 +1,7 @@
 """Fit the detector's confidence calibration on held-out rendered frames and report what it
 finds there:
 
-    .venv/bin/python scripts/calibrate_detector.py [--seeds 64-67] [--every 60] [--weights PATH] [--conf 0.05]
+    .venv/bin/python scripts/calibrate_detector.py [--seeds 64-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
@@ -105,7 +105,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=seed_range, default=seed_range("64-67"))
-    ap.add_argument("--every", type=int, default=60)
+    ap.add_argument("--every", type=int, default=20)
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--conf", type=float, default=0.05)
     ap.add_argument("--box-conf", type=float, default=0.25,

@@ -96,7 +96,7 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
     rng = np.random.default_rng(12)
     n = 3000
     cls = rng.choice([0, 2], n, p=[0.6, 0.4])
-    cls[:5] = 1  # too few flat craters: the pooled fit
+    cls[:5] = 1  # too few flat craters
     bias, k_r = np.array([0.27, 0.0, -0.4]), np.array([0.08, 0.0, 0.1])
     k_lat, k_size = np.array([0.08, 0.0, 0.05]), np.array([0.15, 0.0, 0.2])
     boxes = fit_box_noise(cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))
@@ -104,7 +104,7 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
         np.testing.assert_allclose([boxes.range_bias[c], boxes.range_sigma[c], boxes.lateral[c], boxes.size_sigma_rel[c]],
                                    [bias[c], k_r[c], k_lat[c], k_size[c]], rtol=0.12, atol=0.01)
     assert boxes.n_boxes[1] == 0 and 5 < MIN_BOXES
-    assert -0.4 < boxes.range_bias[1] < 0.27  # the pooled fit: between the classes' biases
+    np.testing.assert_allclose(boxes.range_bias[1], boxes.range_bias[0], rtol=0.05)  # too few flat: the craters' fit
     assert boxes.n_boxes[0] < int((cls == 0).sum())  # the gross ones left out
     with pytest.raises(MllaError, match="box noise: 3 true boxes"):
         fit_box_noise(*(a[:3] for a in (cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))))

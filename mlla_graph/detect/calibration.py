@@ -23,7 +23,8 @@ and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by ma
 likelihood with the stated sigma of each box in quadrature, on the boxes inside the fit's
 99.9 % chi-square gates (``fit_box_noise``: a true box's error is a measurement's, the
 rare gross one the matcher's gates are for); a class with fewer than ``MIN_BOXES`` true
-boxes takes the fit of all classes together.
+boxes takes the fit of its kind (the craters, rimmed and flat, share their geometry), else
+of all classes together.
 
 A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
 SHA-256 of the weights it was fitted for; ``load_calibration`` returns None for other
@@ -71,7 +72,7 @@ class BoxNoise:
     range_sigma: np.ndarray  # (classes,) extra range sigma / s
     lateral: np.ndarray  # (classes,) extra sigma on each axis across the ray / s
     size_sigma_rel: np.ndarray  # (classes,) extra relative sigma of the detected size
-    n_boxes: np.ndarray  # (classes,) true boxes each class was fitted on, inliers (0: fewer than MIN_BOXES, the pooled fit)
+    n_boxes: np.ndarray  # (classes,) true boxes each class was fitted on, inliers (0: fewer than MIN_BOXES, its kind's fit)
 
     def terms(self, cls: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
@@ -211,11 +212,15 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_
     ok = np.all(np.isfinite(np.column_stack(cols)), axis=1) & (cols[0] > 0)
     if ok.sum() < MIN_BOXES:
         raise MllaError(f"box noise: {int(ok.sum())} true boxes with finite geometry, at least {MIN_BOXES} needed")
-    pooled, _ = _fit_box_class(*(a[ok] for a in cols))
+    is_crater = np.isin(cls, [int(c) for c in LandmarkClass if c.is_crater])
     fits, n = [], np.zeros(len(LandmarkClass), dtype=int)
     for c in LandmarkClass:
         m = ok & (cls == int(c))
-        fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols)) if m.sum() >= MIN_BOXES else (pooled, 0)
+        if m.sum() >= MIN_BOXES:
+            fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols))
+        else:  # the class's kind (crater or rock), else all
+            kind = ok & (is_crater == c.is_crater)
+            fit, _ = _fit_box_class(*(a[kind if kind.sum() >= MIN_BOXES else ok] for a in cols))
         fits.append(fit)
     return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
 
