@@ -13,9 +13,13 @@ noise of the true boxes beyond the stated measurement model (``BoxNoise``: again
 landmark's true position in the camera at the true pose, the range error along the box's
 bearing, the distance across it, and the size against the landmark's apparent size), and
 writes both beside the weights; the box noise from the true boxes at ``box-conf`` and
-above, the matcher's operating point. Prints the recall of the labels (``sim.labels``) within 30 m
-and the share of true boxes per confidence band, and replaces the section "## Held-out
-frames" of docs/detector.md.
+above, the matcher's operating point. Each sampled frame is rendered a second time
+``PAIR_DT_S`` later (the estimators' match interval with YOLO, configs/paper_yolo.yaml):
+the true boxes of one landmark in both give the share of a detection's range and lateral
+error that its landmark's sightings have in common (``BoxNoise.shared_range``,
+``shared_lateral``: ``fit_shared``). Prints the recall of the labels (``sim.labels``)
+within 30 m and the share of true boxes per confidence band, and replaces the section
+"## Held-out frames" of docs/detector.md.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from benchlib import ROOT, replace_section  # noqa: E402
 from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.detect.calibration import calibration_path, fit_box_noise, fit_calibration  # noqa: E402
+from mlla_graph.detect.calibration import calibration_path, fit_box_noise, fit_calibration, fit_shared  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, YoloDetector, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
@@ -45,9 +49,10 @@ from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.types import Frame  # noqa: E402
 
 NEAR_M = 30.0
-
+PAIR_DT_S = 1.0  # the second rendering of a sampled frame, this much later [s]
 
 BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_err", "sigma_lat", "size_err", "var_rel")
+PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_G", "sigma_lat")
 
 
 def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_CinG: np.ndarray) -> dict[str, np.ndarray]:
@@ -57,19 +62,23 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
     obs = stereo_observations(matcher.camera.box_centre_px(cols.bbox_px), cols.range_m, matcher.camera, matcher.stereo)
     p_true_C = (matcher.landmarks_map.position_m[rows] - p_CinG) @ R_CtoG
     along = np.einsum("ij,ij->i", p_true_C, obs.bearing_C)
+    lateral_C = along[:, None] * obs.bearing_C - p_true_C  # the box's point less the landmark's, across the ray
     s_det, var_rel = matcher.detected_sizes(cols, obs)
     return {"box_cls": cols.cls, "size": cols.size_m * obs.range_m / cols.range_m, "range_err": obs.range_m - along,
-            "sigma_r": obs.sigma_range_m, "lateral_err": np.linalg.norm(p_true_C - along[:, None] * obs.bearing_C, axis=1),
+            "sigma_r": obs.sigma_range_m, "lateral_err": np.linalg.norm(lateral_C, axis=1), "lateral_G": lateral_C @ R_CtoG.T,
             "sigma_lat": obs.sigma_lateral_m, "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0,
             "var_rel": var_rel}
 
 
-def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> dict[str, np.ndarray]:
+def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float) -> dict[str, np.ndarray]:
     """Per YOLO box on the frames: class, confidence, range, true (right landmark and class);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
-    (a box of its class at IoU >= 0.5)."""
+    (a box of its class at IoU >= 0.5); per landmark with a true box at ``box_conf`` or
+    more in a frame and in its second rendering PAIR_DT_S later: the pair's class and
+    ``pair_*`` (2, n) errors of both boxes."""
     cfg = Config()
-    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found", "box_conf", *BOX_KEYS)}
+    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found", "box_conf", *BOX_KEYS,
+                                           "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS))}
     for seed in seeds:
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
@@ -78,28 +87,52 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float) -> 
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         row_of = {int(i): k for k, i in enumerate(lm.id)}
         gt = ds.groundtruth
-        for k in range(0, len(ds.frames), every):
+
+        def true_boxes(k: int):
+            """Frame k rendered at the true pose: its image, detections, which are true, and
+            the true boxes' errors (None without one)."""
             j = int(np.argmin(np.abs(gt.t_s - ds.frames[k].t_s)))
-            img = renderer.render(quat_to_matrix(gt.q_BtoG[j]), gt.p_BinG_m[j], rng)
+            R_BtoG = quat_to_matrix(gt.q_BtoG[j])
+            img = renderer.render(R_BtoG, gt.p_BinG_m[j], rng)
             shown = image_labels(img, lm, cfg.render.sun_elevation_deg, ANY_PIXELS)
-            frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, img.depth_m, rng), shown.id, shown.box_px, cfg.detector.truth_iou)
+            frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, img.depth_m, rng), shown.id, shown.box_px,
+                                  cfg.detector.truth_iou)
             true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
+            if not any(true):
+                return img, frame, true, None, None
+            kept = Frame(frame.t_s, tuple(d for d, t in zip(frame.detections, true) if t))
+            R_CtoG, p_CinG = ds.camera.pose_in_G(R_BtoG, gt.p_BinG_m[j])
+            return img, frame, true, kept, _box_errors(kept, truth, [row_of[d.true_id] for d in kept.detections], R_CtoG, p_CinG)
+
+        t_frames = np.array([f.t_s for f in ds.frames])
+        for k in range(0, len(ds.frames), every):
+            img, frame, true, kept, errors = true_boxes(k)
             for d, t in zip(frame.detections, true):
                 out["cls"].append(int(d.cls))
                 out["conf"].append(d.confidence)
                 out["range"].append(d.range_m)
                 out["true"].append(t)
-            if any(true):
-                kept = Frame(frame.t_s, tuple(d for d, t in zip(frame.detections, true) if t))
-                R_CtoG, p_CinG = ds.camera.pose_in_G(quat_to_matrix(gt.q_BtoG[j]), gt.p_BinG_m[j])
-                errors = _box_errors(kept, truth, [row_of[d.true_id] for d in kept.detections], R_CtoG, p_CinG)
+            if kept is not None:
                 for key in BOX_KEYS:
                     out[key].extend(errors[key].tolist())
                 out["box_conf"].extend(d.confidence for d in kept.detections)
+                k2 = int(np.argmin(np.abs(t_frames - (t_frames[k] + PAIR_DT_S))))
+                kept2, errors2 = true_boxes(k2)[3:] if k2 != k else (None, None)
+                if kept2 is not None and errors2 is not None:
+                    at = {d.true_id: i for i, d in enumerate(kept2.detections) if d.confidence >= box_conf}
+                    for i, d in enumerate(kept.detections):
+                        if d.confidence >= box_conf and d.true_id in at:
+                            out["pair_cls"].append(int(d.cls))
+                            for key in PAIR_KEYS:
+                                out[f"pair_{key}"].append((errors[key][i], errors2[key][at[d.true_id]]))
             labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
             out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
             out["found"].extend(labels_found(labels, frame))
-    return {k: np.array(v) for k, v in out.items()}
+    b = {k: np.array(v) for k, v in out.items()}
+    for key in PAIR_KEYS:  # (n, 2, ...) as (2, n, ...): the earlier boxes, the later
+        shape = (len(b["pair_cls"]), 2) + ((3,) if key == "lateral_G" else ())
+        b[f"pair_{key}"] = np.moveaxis(b[f"pair_{key}"].reshape(shape), 1, 0)
+    return b
 
 
 def main() -> None:
@@ -111,9 +144,11 @@ def main() -> None:
     ap.add_argument("--box-conf", type=float, default=0.25,
                     help="smallest confidence of the true boxes the box noise is fitted on (configs/paper_yolo.yaml's)")
     args = ap.parse_args()
-    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf)
+    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf)
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS))
+    shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
+    boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes)
     calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
     near = b["near"]
@@ -135,11 +170,15 @@ def main() -> None:
                         for c, w, n in zip(("rimmed", "flat", "rock"), calib.weights, calib.n_boxes))
             + ".\n\n| confidence | boxes | true share | mean calibrated P |\n|---|---|---|---|\n" + "\n".join(rows) + "\n"
             + f"\nBox noise of the true boxes at confidence >= {args.box_conf:g} beyond the stated measurement model "
-            "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
-            "per axis | size sigma (relative) |\n|---|---|---|---|---|---|\n"
-            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} s | {ss:.3f} |" for c, n, rb, rs, la, ss in zip(
-                ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
-                boxes.size_sigma_rel)) + "\n")
+            "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit; "
+            f"shared: the correlation of the whitened range and lateral errors of a landmark's true boxes {PAIR_DT_S:g} s "
+            "apart, on the pairs of them):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
+            "per axis | size sigma (relative) | pairs | shared range / lateral |\n|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} s | {ss:.3f} | {npair} | {sr:.2f} / {sl:.2f} |"
+                        for c, n, rb, rs, la, ss, npair, sr, sl in zip(
+                            ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
+                            boxes.size_sigma_rel, np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range,
+                            shared_lateral)) + "\n")
     print(body)
     replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
 

@@ -1,8 +1,11 @@
 """A detector's calibration (detect/calibration.py): the logistic fit recovers a known model,
 a class without boxes keeps P = confidence, the box-noise fit recovers a known model
-despite gross outliers, and the JSON file is tied to its weights."""
+despite gross outliers, the share of it a landmark's sightings have in common is recovered
+from pairs, and the JSON file is tied to its weights."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -132,3 +135,67 @@ def test_box_noise_travels_in_the_calibration_file(tmp_path):
     calibration_path(w).write_text(text.replace('"range_sigma"', '"range_sd"', 1))
     with pytest.raises(MllaError, match="model.calibration.json: not a detector calibration"):
         load_calibration(w)
+
+
+def test_shared_box_noise_fit_recovers_the_common_share():
+    """Pairs of one landmark's boxes whose whitened range and lateral errors are correlated
+    by a known share (rho_range, rho_lateral per class), 2 % gross ones: ``fit_shared``
+    gives each class's shares; a class with too few pairs takes its kind's (the craters')."""
+    from mlla_graph.detect.calibration import MIN_BOXES, SHARE_MAX, BoxNoise, fit_shared
+
+    rng = np.random.default_rng(21)
+    n = 4000
+    cls = rng.choice([0, 2], n, p=[0.5, 0.5])
+    cls[:4] = 1
+    rho_r, rho_lat = np.array([0.8, 0.0, 0.1]), np.array([0.7, 0.0, 0.75])
+    boxes = BoxNoise(range_bias=np.array([0.25, 0.25, -0.4]), range_sigma=np.array([0.1, 0.1, 0.08]),
+                     lateral=np.array([0.08, 0.08, 0.05]), size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 100))
+    s = np.tile(rng.uniform(0.5, 6.0, n), (2, 1)) * rng.uniform(0.95, 1.05, (2, n))
+    sigma_r, sigma_lat = rng.uniform(0.02, 0.3, (2, n)), rng.uniform(0.01, 0.1, (2, n))
+    total_r = np.sqrt(sigma_r**2 + (boxes.range_sigma[cls] * s) ** 2)
+    total_lat = np.sqrt(sigma_lat**2 + (boxes.lateral[cls] * s) ** 2)
+
+    def correlated(rho, shape):  # two unit-variance draws per pair, correlated by rho
+        common = rng.normal(size=shape)
+        r = np.sqrt(rho).reshape((n,) + (1,) * (len(shape) - 1))
+        return np.array([r * common + np.sqrt(1 - r**2) * rng.normal(size=shape) for _ in range(2)])
+    range_err = boxes.range_bias[cls] * s + correlated(rho_r[cls], (n,)) * total_r
+    lateral = correlated(rho_lat[cls], (n, 2)) * total_lat[:, :, None]
+    lateral = np.concatenate([lateral, np.zeros((2, n, 1))], axis=2)  # across a ray along z
+    gross = rng.uniform(size=n) < 0.02
+    range_err[1, gross] += 4.0 * s[1, gross]
+    shared_r, shared_lat = fit_shared(cls, s, range_err, sigma_r, lateral, sigma_lat, boxes)
+    np.testing.assert_allclose(shared_r[[0, 2]], rho_r[[0, 2]], atol=0.05)
+    np.testing.assert_allclose(shared_lat[[0, 2]], rho_lat[[0, 2]], atol=0.05)
+    assert (cls == 1).sum() < MIN_BOXES and abs(shared_r[1] - shared_r[0]) < 0.01  # too few flat pairs: the craters'
+    turned = lateral.copy()
+    turned[1] = lateral[1][:, [1, 0, 2]] * [1.0, -1.0, 1.0]  # the later box's lateral error a quarter turn about the ray
+    assert np.all(fit_shared(cls, s, range_err, sigma_r, turned, sigma_lat, boxes)[1][[0, 2]] < 0.05)
+    same = fit_shared(cls, s[[0, 0]], range_err[[0, 0]], sigma_r[[0, 0]], lateral[[0, 0]], sigma_lat[[0, 0]], boxes)
+    np.testing.assert_array_equal(same, np.full((2, 3), SHARE_MAX))  # a repeated error: capped, a sighting keeps its own
+
+
+def test_shared_box_noise_travels_in_the_calibration_file(tmp_path):
+    from mlla_graph.detect.calibration import BoxNoise
+
+    w = tmp_path / "model.pt"
+    w.write_bytes(b"weights")
+    weights = np.tile([0.0, 1.0, 0.0], (3, 1))
+    boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
+                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), shared_range=np.array([0.8, 0.7, 0.1]),
+                     shared_lateral=np.array([0.6, 0.5, 0.75]))
+    text = DetectorCalibration(weights, np.zeros(3, int), boxes).to_json(sha256_of(w))
+    calibration_path(w).write_text(text)
+    back = load_calibration(w).boxes
+    np.testing.assert_array_equal(back.shared_range, boxes.shared_range)
+    np.testing.assert_array_equal(back.shared_lateral, boxes.shared_lateral)
+    share_r, share_lat = back.share(np.array([2, 0]))
+    np.testing.assert_array_equal(share_r, [0.1, 0.8])
+    np.testing.assert_array_equal(share_lat, [0.75, 0.6])
+    without = DetectorCalibration(weights, np.zeros(3, int), replace(boxes, shared_range=None, shared_lateral=None))
+    calibration_path(w).write_text(without.to_json(sha256_of(w)))
+    assert load_calibration(w).boxes.shared_range is None and load_calibration(w).boxes.share(np.array([0])) is None
+    for bad in ("1.5", "1.0", "-0.1"):  # a share of 1 would leave a sighting no noise of its own
+        calibration_path(w).write_text(text.replace('"shared_range": 0.7', f'"shared_range": {bad}', 1))
+        with pytest.raises(MllaError, match=r"model.calibration.json: box_noise: 'shared_range' of each class must lie in \[0, 0.9\]"):
+            load_calibration(w)

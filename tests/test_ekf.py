@@ -304,3 +304,25 @@ def test_recorded_frames_equal_stopping_at_each_frame(paper):
     for a, b in ((lazy.cov_pos, forced.cov_pos), (lazy.cov_att, forced.cov_att)):
         trace = np.einsum("nii->n", b)[:, None, None]
         assert np.all(np.abs(a - b) <= 1e-3 * trace)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.8])
+def test_shared_box_noise_sits_in_the_landmark_prior(rho):
+    """N sightings of a new landmark at once, each with noise C of which rho C is shared by
+    the landmark's sightings (LandmarkMeasurement.cov_shared_G_m2), update the rover exactly
+    as one position fix of covariance Sigma_map + rho C + (1 - rho) C / N: the shared part
+    does not average down (rho = 0: the independent sightings' Sigma_map + C / N)."""
+    rng = np.random.default_rng(8)
+    s = _state(rng)
+    cov_map, C, n = np.diag([0.2, 0.3, 0.1]), np.array([[0.5, 0.1, 0.0], [0.1, 0.4, 0.05], [0.0, 0.05, 0.6]]), 10
+    w_B = np.array([18.0, -2.0, -0.7])
+    x_map = s.p_BinG + s.R_BtoG @ w_B + np.array([0.3, -0.2, 0.1])
+    shared = None if rho == 0 else rho * C
+    ms = [LandmarkMeasurement(1.0, 7, x_map, cov_map, w_B, C, s.R_BtoG, shared) for _ in range(n)]
+    new, outs = update_landmark_measurements(s, ms, None)
+    assert all(o.accepted for o in outs)
+    fix = PositionFix(t_s=1.0, p_BinG_m=x_map - s.R_BtoG @ w_B, cov_m2=cov_map + rho * C + (1 - rho) * C / n,
+                      source="mlla", landmark_id=7, p_LinB_m=w_B)
+    one, _ = update_position_fixes(s, [fix], None)
+    np.testing.assert_allclose(new.P[:DIM, :DIM], one.P, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(new.p_BinG, one.p_BinG, rtol=0, atol=1e-9)

@@ -1,6 +1,7 @@
 """The factor-graph estimator end to end on the paper scenario (seed 0): noise-free
 recovery, online/batch agreement, the Huber kernel against a 20 m false fix, MLLA in both
-forms against the graph alone, keyframes by distance, and the clear errors.
+forms against the graph alone, keyframes by distance, the landmark prior that holds a
+shared box noise, and the clear errors.
 
 One simulation serves the whole module (about 8 s); the MLLA runs take about 7 s each.
 """
@@ -329,3 +330,27 @@ def test_gnc_batch_matches_huber_on_external_fixes_and_refuses_custom_factors(wi
     assert d.max() < 0.05
     with pytest.raises(MllaError, match="GncOptimizer cannot clone"):
         run_batch(with_fixes, _cfg(batch_robust="gnc"), "off")
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.8])
+def test_shared_box_noise_sits_in_the_landmark_prior(rho):
+    """The landmark form: N sightings of one landmark from one keyframe, each with noise C
+    of which rho C its sightings share (AttachedFix.cov_shared), constrain the keyframe's
+    position as one fix of covariance Sigma_map + rho C + (1 - rho) C / N would."""
+    from mlla_graph.estimators.graph.fixes import AttachedFix, FixBatcher
+    from mlla_graph.estimators.graph.keys import X
+
+    cov_map, C, n = np.diag([0.2, 0.3, 0.1]), np.array([[0.5, 0.1, 0.0], [0.1, 0.4, 0.05], [0.0, 0.05, 0.6]]), 10
+    w = np.array([18.0, -2.0, -0.7])
+    batcher = FixBatcher("absolute", n, None, cov_map, "landmarks")
+    for _ in range(n):
+        batcher.add(AttachedFix(0, 1.0, w, w, C + cov_map, C, np.eye(3), 7, 7, "mlla", 1.0, None,
+                                None if rho == 0 else rho * C))
+    graph, values, _ = batcher.take()
+    prior_pos = 4.0 * np.eye(3)
+    graph.add(gtsam.PriorFactorPose3(X(0), gtsam.Pose3(), gtsam.noiseModel.Gaussian.Covariance(
+        np.block([[1e-10 * np.eye(3), np.zeros((3, 3))], [np.zeros((3, 3)), prior_pos]]))))
+    values.insert(X(0), gtsam.Pose3())
+    P = gtsam.Marginals(graph, values).marginalCovariance(X(0))[3:, 3:]
+    fix = cov_map + rho * C + (1 - rho) * C / n
+    np.testing.assert_allclose(P, np.linalg.inv(np.linalg.inv(prior_pos) + np.linalg.inv(fix)), rtol=1e-5, atol=1e-6)

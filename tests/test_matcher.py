@@ -583,8 +583,9 @@ def test_a_weak_box_needs_a_clearer_likelihood_ratio():
 def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
     """A detector's boxes (detect.calibration.BoxNoise): the measured body -> landmark vector
     shortens by the range bias along the bearing, and its covariance grows by the extra
-    range and lateral sigmas, all in units of the box's size, exactly; without box noise
-    the calibration changes nothing of the measurement."""
+    range and lateral sigmas, all in units of the box's size, exactly; the share of them a
+    landmark's sightings have in common is stated apart; without box noise the calibration
+    changes nothing of the measurement."""
     from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
 
     cfg = Config()
@@ -614,3 +615,14 @@ def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
     vvT = np.outer(v_C, v_C)
     grown = cam.R_CtoB @ ((0.1 * s) ** 2 * vvT + (0.05 * s) ** 2 * (np.eye(3) - vvT)) @ cam.R_CtoB.T
     np.testing.assert_allclose(noisy.cov_LinB_m2 - plain.cov_LinB_m2, grown, atol=1e-12)
+    assert plain.cov_shared_G_m2 is None and noisy.cov_shared_G_m2 is None
+    # The share of the error common to the landmark's sightings is stated apart, within the
+    # same total (R = I: G is B): all of it at 0.6 / 0.6, only the range's at 0.6 / 0.
+    def shared(rho_r, rho_lat):
+        m = measurement(DetectorCalibration(identity, np.zeros(3, int), replace(
+            noise, shared_range=np.full(3, rho_r), shared_lateral=np.full(3, rho_lat))))
+        np.testing.assert_array_equal(m.cov_meas_G_m2, noisy.cov_meas_G_m2)
+        return m.cov_shared_G_m2
+    np.testing.assert_allclose(shared(0.6, 0.6), 0.6 * noisy.cov_meas_G_m2, atol=1e-12)
+    v_B = cam.R_CtoB @ v_C
+    np.testing.assert_allclose(shared(0.6, 0.0), 0.6 * (v_B @ noisy.cov_meas_G_m2 @ v_B) * np.outer(v_B, v_B), atol=1e-12)

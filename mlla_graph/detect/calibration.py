@@ -26,6 +26,22 @@ rare gross one the matcher's gates are for); a class with fewer than ``MIN_BOXES
 boxes takes the fit of its kind (the craters, rimmed and flat, share their geometry), else
 of all classes together.
 
+A box's error is not white: the same landmark seen a second later, from nearly the same
+place, is boxed the same way, and its error repeats. An estimator that took each
+sighting's error as independent would average it down over a landmark's sightings, which
+the data do not. ``BoxNoise.shared_range`` and ``shared_lateral`` are, per class, the
+correlation of a true box's whitened range error (and of its lateral error, across the
+ray) with that of the same landmark's box one match interval later (``fit_shared``, on
+pairs of true boxes inside the fit's gates, against the whole stated sigma, the box noise
+in quadrature: the bearing cone of a box centre that sits off its landmark is no more
+white than the box noise), clipped to [0, ``SHARE_MAX``]: a sighting keeps a tenth of its
+variance as its own (a landmark's track error drifts as the view changes, and a sighting
+without noise of its own would pin the landmark along that axis: with a share of 1 the
+graph diverged by tens of metres on held-out seeds). The matcher states that share of each
+detection's covariance apart (``LandmarkMeasurement.cov_shared_G_m2``); an estimator
+that carries landmarks as variables puts it into the landmark's prior with the map error,
+where it is shared by the sightings, and only the rest into each sighting's noise.
+
 A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
 SHA-256 of the weights it was fitted for; ``load_calibration`` returns None for other
 weights. A file without ``box_noise`` (fitted before it existed) has none: the boxes are
@@ -51,10 +67,12 @@ from mlla_graph.types import LandmarkClass
 RANGE_SCALE_M = 10.0
 PRIOR_SIGMA = 3.0  # prior sigma of each weight about (0, 1, 0): P = confidence
 MIN_BOXES = 10  # true boxes a class needs for its own BoxNoise fit
+SHARE_MAX = 0.9  # the largest share of a detection's variance its landmark's sightings may have in common
 _BOX_GATE = 0.999  # chi-square probability of the BoxNoise fit's inlier gates
 _BOX_FIT_ROUNDS = 10
 _EPS = 1e-6
 _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
+_SHARED_FIELDS = ("shared_range", "shared_lateral")
 
 
 def _features(conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
@@ -73,6 +91,8 @@ class BoxNoise:
     lateral: np.ndarray  # (classes,) extra sigma on each axis across the ray / s
     size_sigma_rel: np.ndarray  # (classes,) extra relative sigma of the detected size
     n_boxes: np.ndarray  # (classes,) true boxes each class was fitted on, inliers (0: fewer than MIN_BOXES, its kind's fit)
+    shared_range: np.ndarray | None = None  # (classes,) range error's correlation across a landmark's sightings; None: 0
+    shared_lateral: np.ndarray | None = None  # (classes,) the same of the lateral error; None: 0
 
     def terms(self, cls: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
@@ -80,6 +100,16 @@ class BoxNoise:
         cls = np.asarray(cls, int)
         return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m,
                 self.size_sigma_rel[cls] ** 2)
+
+    def share(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """Per box of class values ``cls`` (n,): the shares of its range and of its lateral
+        variance that its landmark's sightings have in common; None where nothing is shared."""
+        if self.shared_range is None or self.shared_lateral is None:
+            return None
+        if not (np.any(self.shared_range) or np.any(self.shared_lateral)):
+            return None
+        cls = np.asarray(cls, int)
+        return self.shared_range[cls], self.shared_lateral[cls]
 
 
 @dataclass(frozen=True)
@@ -102,8 +132,11 @@ class DetectorCalibration:
                                   for c in LandmarkClass}}
         if self.boxes is not None:
             b = self.boxes
-            spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]", "classes": {
-                c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)])}
+            spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]; shared_*: the "
+                                          "share of a detection's range / lateral variance its landmark's sightings have in "
+                                          "common", "classes": {
+                c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)]),
+                          **{f: float(getattr(b, f)[int(c)]) for f in _SHARED_FIELDS if getattr(b, f) is not None}}
                 for c in LandmarkClass}}
         return json.dumps(spec, indent=1) + "\n"
 
@@ -118,8 +151,9 @@ class DetectorCalibration:
             boxes = None
             if "box_noise" in spec:
                 box_rows = [spec["box_noise"]["classes"][c.label] for c in LandmarkClass]
+                shared = {f: np.array([r[f] for r in box_rows], dtype=float) for f in _SHARED_FIELDS if f in box_rows[0]}
                 boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
-                                 n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int))
+                                 n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), **shared)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise MllaError(f"{path}: not a detector calibration ({type(err).__name__}: {err})") from None
         if w.shape != (len(LandmarkClass), 3) or not np.all(np.isfinite(w)):
@@ -127,6 +161,10 @@ class DetectorCalibration:
         if boxes is not None and not all(np.all(np.isfinite(a)) for a in (boxes.range_bias, boxes.range_sigma,
                                                                           boxes.lateral, boxes.size_sigma_rel)):
             raise MllaError(f"{path}: box_noise: each class needs finite {', '.join(_BOX_FIELDS)}")
+        for f in _SHARED_FIELDS:
+            v = None if boxes is None else getattr(boxes, f)
+            if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
+                raise MllaError(f"{path}: box_noise: '{f}' of each class must lie in [0, {SHARE_MAX:g}]")
         return cls(w, n, boxes), source
 
 
@@ -223,6 +261,41 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_
             fit, _ = _fit_box_class(*(a[kind if kind.sum() >= MIN_BOXES else ok] for a in cols))
         fits.append(fit)
     return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
+
+
+def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral_m,
+               boxes: BoxNoise) -> tuple[np.ndarray, np.ndarray]:
+    """``BoxNoise.shared_range`` and ``shared_lateral`` per class value (module doc) from n
+    pairs of true boxes of one landmark in consecutive matched frames: class values ``cls``
+    (n,) and per box of each pair (leading axis 2: the earlier, the later) its size
+    ``size_m`` (2, n) [m], range error ``range_err_m`` (2, n) [m, along the ray, the bias
+    not taken off] and its stated sigma (2, n), lateral error vector ``lateral_m`` (2, n, 3)
+    [m, across the ray] and its stated per-axis sigma (2, n). Each error is whitened by its
+    whole sigma (stated and box noise in quadrature); per class, on the pairs whose boxes
+    both lie inside the 99.9 % gates, the correlation ``sum(z_a . z_b) / sqrt(sum |z_a|^2
+    sum |z_b|^2)``, clipped to [0, SHARE_MAX]; a class with fewer than ``MIN_BOXES`` pairs
+    takes its kind's, else all pairs'."""
+    cls = np.asarray(cls, int)
+    s = np.asarray(size_m, float).reshape(2, -1)
+    z_r = (np.asarray(range_err_m, float).reshape(2, -1) - boxes.range_bias[cls] * s) / np.sqrt(
+        np.asarray(sigma_range_m, float).reshape(2, -1) ** 2 + (boxes.range_sigma[cls] * s) ** 2)
+    z_lat = np.asarray(lateral_m, float).reshape(2, -1, 3) / np.sqrt(
+        np.asarray(sigma_lateral_m, float).reshape(2, -1) ** 2 + (boxes.lateral[cls] * s) ** 2)[:, :, None]
+    with np.errstate(invalid="ignore"):
+        inside = (z_r**2 <= chi2.ppf(_BOX_GATE, 1)) & (np.sum(z_lat**2, axis=2) <= chi2.ppf(_BOX_GATE, 2))
+    ok = np.all(inside, axis=0)
+    is_crater = np.isin(cls, [int(c) for c in LandmarkClass if c.is_crater])
+    out = np.zeros((2, len(LandmarkClass)))
+    for c in LandmarkClass:
+        m = ok & (cls == int(c))
+        if m.sum() < MIN_BOXES:
+            kind = ok & (is_crater == c.is_crater)
+            m = kind if kind.sum() >= MIN_BOXES else ok
+        if not m.any():
+            continue
+        for k, (a, b) in enumerate(((z_r[0, m, None], z_r[1, m, None]), (z_lat[0, m], z_lat[1, m]))):
+            out[k, int(c)] = float(np.clip(np.sum(a * b) / math.sqrt(np.sum(a**2) * np.sum(b**2)), 0.0, SHARE_MAX))
+    return out[0], out[1]
 
 
 def run_calibration(ds, cfg) -> DetectorCalibration | None:

@@ -208,12 +208,14 @@ def stated_covariances(cov: np.ndarray, cfg: FixSourceConfig) -> np.ndarray:
 def stated_measurements(ms: list[LandmarkMeasurement], cfg: FixSourceConfig) -> list[LandmarkMeasurement]:
     """MLLA measurements as their source models them, the same in both estimators: each
     measurement's covariance scaled and floored (``stated_covariance``, one stacked call),
-    the map point's (Sigma_map) unchanged."""
+    the part its landmark's sightings share scaled alike, the map point's (Sigma_map)
+    unchanged."""
     if not ms:
         return []
     covs = stated_covariances(np.array([m.cov_meas_G_m2 for m in ms]), cfg)
     return [
-        LandmarkMeasurement(m.t_s, m.landmark_id, m.p_map_G_m, m.cov_map_m2, m.p_LinB_m, c, m.R_BtoG)
+        LandmarkMeasurement(m.t_s, m.landmark_id, m.p_map_G_m, m.cov_map_m2, m.p_LinB_m, c, m.R_BtoG,
+                            None if m.cov_shared_G_m2 is None else cfg.sigma_scale**2 * m.cov_shared_G_m2)
         for m, c in zip(ms, covs)
     ]
 

@@ -171,7 +171,7 @@ def _sightings(
     for frame in frames:
         k = index[round(frame.t_s, 6)]
         cols = frame.columns
-        obs, _ = detection_observations(cols, cam, stereo, boxes)
+        obs = detection_observations(cols, cam, stereo, boxes)[0]
         ok = obs.valid & ~cols.partial & ~cam.touches_border(cols.bbox_px) & (obs.range_m <= cfg.mlla.sector_range_m)
         ids = cols.true_id.tolist()
         sel = [d for d in np.flatnonzero(ok).tolist() if ids[d] in mapped]

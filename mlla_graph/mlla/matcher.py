@@ -4,7 +4,9 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
 
 0. the detections as stereo observations (``measurement``); a trained detector's boxes
    with the noise its calibration states (``detect.calibration.BoxNoise``: the range's
-   bias, extra range, lateral and size sigmas, in units of the box's size);
+   bias, extra range, lateral and size sigmas, in units of the box's size), the part of
+   it that a landmark's sightings share stated apart in the measurements
+   (``LandmarkMeasurement.cov_shared_G_m2``) for the estimators' landmark variables;
 1. search region (Alg. 1-3, ``search_region``): the k-sigma ellipse of the horizontal
    position covariance (+) the detectable sector at the camera. The ellipse also holds the
    map error (``P_xy + Sigma_map,xy``: a mapped landmark may sit that far from the true
@@ -322,7 +324,7 @@ class Matcher:
         the size's terms of the 4x4 covariance (module docstring, step 4)."""
         dets, cols = frame.detections, frame.columns
         box, range_raw, cls = cols.bbox_px, cols.range_m, cols.cls
-        obs, var_rel_box = detection_observations(cols, self.camera, self.stereo, self._boxes)
+        obs, var_rel_box, shared = detection_observations(cols, self.camera, self.stereo, self._boxes)
         is_partial = cols.partial | self.camera.touches_border(box)
         reason = np.where(obs.valid, NO_REASON, CODE[RejectReason.RANGE])
         reason = np.where(is_partial, CODE[RejectReason.PARTIAL], reason)
@@ -344,6 +346,7 @@ class Matcher:
             w_B=w_B,
             w_G=w_B @ R_BtoG.T,
             cov_meas_G=ray_covariance(v_G, sigma_r, obs.sigma_lateral_m),
+            cov_shared_G=None if shared is None else ray_covariance(v_G, *shared),
             s_det=s_det,
             var_rel=var_rel,
             cls=cls,
@@ -425,7 +428,7 @@ class Matcher:
         R_BtoG = R_BtoG.copy()
         arrays = MeasurementArrays(
             float(frame.t_s), points, fo.w_B.take(keep, axis=0), R_BtoG, fo.cov_meas_G.take(keep, axis=0), self.cov_map,
-            self._ids[rows_k],
+            self._ids[rows_k], None if fo.cov_shared_G is None else fo.cov_shared_G.take(keep, axis=0),
         )
         pose_problem = None
         if len(keep) >= self.cfg.min_pnp_landmarks:
@@ -568,6 +571,7 @@ class _FrameObs:
     w_B: np.ndarray  # (n, 3) body -> landmark in B (eq. 6, 12)
     w_G: np.ndarray  # (n, 3) the same in G with the estimated attitude
     cov_meas_G: np.ndarray  # (n, 3, 3) measurement covariance in G (eq. 7-8)
+    cov_shared_G: np.ndarray | None  # (n, 3, 3) the part of it a landmark's sightings share (BoxNoise.share); None: none
     s_det: np.ndarray  # (n,) detected size, angular-width and range corrected [m]
     var_rel: np.ndarray  # (n,) its relative variance, without the map's size error
     cls: np.ndarray  # (n,) class values

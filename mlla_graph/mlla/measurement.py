@@ -108,15 +108,21 @@ def stereo_observations(
 
 def detection_observations(
     cols: DetectionColumns, camera: PinholeCamera, stereo: StereoModel, boxes: BoxNoise | None
-) -> tuple[StereoObservations, np.ndarray | float]:
+) -> tuple[StereoObservations, np.ndarray | float, tuple[np.ndarray, np.ndarray] | None]:
     """A frame's detections (``Frame.columns``) as stereo observations, a detector's boxes
-    with the noise ``boxes`` states (``with_box_noise``); and the boxes' extra relative
-    size variance (n,) (0 without)."""
+    with the noise ``boxes`` states (``with_box_noise``); the boxes' extra relative size
+    variance (n,) (0 without); and the range and lateral sigmas (n,) [m] of the part of
+    each observation's error that its landmark's sightings share (``BoxNoise.share``;
+    None: none shared), which the observations' sigmas include."""
     obs = stereo_observations(camera.box_centre_px(cols.bbox_px), cols.range_m, camera, stereo)
     if boxes is None:
-        return obs, 0.0
+        return obs, 0.0, None
     bias, sigma_r, sigma_lat, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m)
-    return with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m), var_rel
+    obs = with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m)
+    share = boxes.share(cols.cls)
+    if share is None:
+        return obs, var_rel, None
+    return obs, var_rel, (np.sqrt(share[0]) * obs.sigma_range_m, np.sqrt(share[1]) * obs.sigma_lateral_m)
 
 
 def with_box_noise(
@@ -161,6 +167,11 @@ class LandmarkMeasurement:
     attitude estimate the detection was matched with (``R_BtoG``, shared by the frame's
     measurements); ``cov_LinB_m2`` is the same in B. A ``PositionFix`` is built only
     where one is wanted: ``position_fixes`` (a frame's, in one batch) or ``position_fix``.
+    ``cov_shared_G_m2`` is the part of the measurement covariance that the landmark's
+    other sightings share (a trained detector's systematic box error,
+    ``detect.calibration.BoxNoise.share``): an estimator that carries the landmark as a
+    variable adds it to the landmark's prior with Sigma_map and takes the rest as the
+    sighting's noise; a position fix carries all of it.
     """
 
     t_s: float
@@ -170,6 +181,7 @@ class LandmarkMeasurement:
     p_LinB_m: np.ndarray  # (3,) the measured body -> landmark vector w_B in B (eq. 6, 12)
     cov_meas_G_m2: np.ndarray  # (3, 3) the covariance of R_BtoG w_B, ``R Sigma_C R^T`` (eq. 7-8)
     R_BtoG: np.ndarray  # (3, 3) the attitude estimate it was matched with
+    cov_shared_G_m2: np.ndarray | None = None  # (3, 3) the part of cov_meas_G_m2 a landmark's sightings share; None: none
 
     @property
     def cov_LinB_m2(self) -> np.ndarray:
@@ -192,6 +204,7 @@ class MeasurementArrays(NamedTuple):
     cov_meas_G_m2: np.ndarray  # (k, 3, 3) measurement covariances in G
     cov_map_m2: np.ndarray  # (3, 3) Sigma_map
     landmark_ids: np.ndarray  # (k,) map ids
+    cov_shared_G_m2: np.ndarray | None = None  # (k, 3, 3) the parts of cov_meas_G_m2 a landmark's sightings share
 
     def measurements(self) -> list[LandmarkMeasurement]:
         return landmark_measurements(*self)
@@ -205,15 +218,18 @@ def landmark_measurements(
     cov_meas_G: np.ndarray,
     cov_map: np.ndarray,
     landmark_ids: np.ndarray,
+    cov_shared_G: np.ndarray | None = None,
 ) -> list[LandmarkMeasurement]:
     """One ``LandmarkMeasurement`` per match: map points (k, 3), body -> landmark vectors
     w_B (k, 3), their measurement covariances in G with the attitude ``R_BtoG`` (k, 3, 3)
-    (``measurement_cov_G``), the map covariance (3, 3) and the map ids (k,)."""
+    (``measurement_cov_G``), the map covariance (3, 3), the map ids (k,) and the parts of
+    the measurement covariances a landmark's sightings share (k, 3, 3) (None: none)."""
     w_B, x_map_G = np.atleast_2d(w_B), np.atleast_2d(x_map_G)
     t_s = float(t_s)
+    shared = [None] * len(w_B) if cov_shared_G is None else cov_shared_G
     return [
-        LandmarkMeasurement(t_s, int(lid), x, cov_map, w, c, R_BtoG)
-        for lid, x, w, c in zip(np.asarray(landmark_ids).tolist(), x_map_G, w_B, cov_meas_G)
+        LandmarkMeasurement(t_s, int(lid), x, cov_map, w, c, R_BtoG, sh)
+        for lid, x, w, c, sh in zip(np.asarray(landmark_ids).tolist(), x_map_G, w_B, cov_meas_G, shared)
     ]
 
 

@@ -99,14 +99,16 @@ def inject(s: EkfState, dx: np.ndarray, P_new: np.ndarray) -> EkfState:
     )
 
 
-def add_landmarks(s: EkfState, ids: list[int], p_map_G: np.ndarray, cov_map: np.ndarray) -> EkfState:
-    """Append map landmarks at their map positions, uncorrelated, with covariance Sigma_map."""
+def add_landmarks(s: EkfState, ids: list[int], p_map_G: np.ndarray, cov: np.ndarray) -> EkfState:
+    """Append map landmarks at their map positions, uncorrelated, with covariance ``cov``:
+    Sigma_map (3, 3) for all, or one (k, 3, 3) for each."""
     if not ids:
         return s
     n, k = s.P.shape[0], 3 * len(ids)
     P = np.zeros((n + k, n + k))
     P[:n, :n] = s.P
-    P[n:, n:] = np.kron(np.eye(len(ids)), cov_map)
+    for i, c in enumerate(np.broadcast_to(cov, (len(ids), 3, 3))):
+        P[n + 3 * i : n + 3 * i + 3, n + 3 * i : n + 3 * i + 3] = c
     return replace(
         s,
         landmark_ids=s.landmark_ids + tuple(int(i) for i in ids),

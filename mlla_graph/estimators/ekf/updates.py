@@ -105,7 +105,8 @@ def state_observation_model(state: EkfState, obs: Observation) -> tuple[np.ndarr
 def landmark_measurement_model(state: EkfState, m: LandmarkMeasurement, i: int):
     """A sighting of landmark ``i`` of the state: the landmark at x_L = p + R p_LinB + n, so
     with the landmark's estimate r = x_L_hat - R_hat p_LinB - p_hat = dp - [R_hat p_LinB]x
-    dtheta - dx_L + n, and the noise is the measurement's alone (the map error is the state)."""
+    dtheta - dx_L + n, and the noise is the measurement's alone (the map error is the state,
+    and so is the part of the noise the landmark's sightings share)."""
     r, H, R = landmark_measurement_models(state, [m], np.array([i]))
     return r[0], H[0], R[0]
 
@@ -122,7 +123,8 @@ def landmark_measurement_models(state: EkfState, ms: list[LandmarkMeasurement], 
     cols = DIM + 3 * np.asarray(index)[:, None] + np.arange(3)  # (m, 3): each landmark's columns
     H[np.arange(len(ms))[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] = -_I3
     r = state.landmark_pos[index] - w_G - state.p_BinG
-    return r, H, np.array([m.cov_meas_G_m2 for m in ms]).reshape(-1, 3, 3)
+    noise = [m.cov_meas_G_m2 if m.cov_shared_G_m2 is None else m.cov_meas_G_m2 - m.cov_shared_G_m2 for m in ms]
+    return r, H, np.array(noise).reshape(-1, 3, 3)
 
 
 _I3 = np.eye(3)
@@ -159,7 +161,9 @@ def update_landmark_measurements(
     state: EkfState, measurements: list[LandmarkMeasurement], gate_probability: float | None,
 ) -> tuple[EkfState, list[UpdateOutcome]]:
     """MLLA measurements with the map error carried in the state: landmarks not yet in it
-    are added at their map points with prior Sigma_map; each sighting is gated alone
+    are added at their map points with prior Sigma_map (and the part of the first
+    sighting's noise its sightings share, which each sighting's noise then leaves out:
+    ``landmark_measurement_models``); each sighting is gated alone
     (chi-square, 3 dof), the accepted ones are applied together, and landmarks added only
     for rejected sightings are taken out again. Accepted sightings refresh a landmark's
     last-seen time. Sightings of retired (marginalised) landmarks are refused: added again
@@ -199,17 +203,13 @@ def update_landmark_measurements(
 
 
 def _add_new_landmarks(state: EkfState, new: list[LandmarkMeasurement]) -> EkfState:
-    """The landmarks first seen now, at their map points with their prior Sigma_map (one
-    ``add_landmarks`` for each run of measurements that share it: all of one matcher's)."""
-    i = 0
-    while i < len(new):
-        j = i + 1
-        while j < len(new) and np.array_equal(new[j].cov_map_m2, new[i].cov_map_m2):
-            j += 1
-        group = new[i:j]
-        state = add_landmarks(state, [m.landmark_id for m in group], np.array([m.p_map_G_m for m in group]), group[0].cov_map_m2)
-        i = j
-    return state
+    """The landmarks first seen now, at their map points with their prior: Sigma_map and
+    the part of the first sighting's noise that the landmark's sightings share
+    (``LandmarkMeasurement.cov_shared_G_m2``)."""
+    if not new:
+        return state
+    covs = [m.cov_map_m2 if m.cov_shared_G_m2 is None else m.cov_map_m2 + m.cov_shared_G_m2 for m in new]
+    return add_landmarks(state, [m.landmark_id for m in new], np.array([m.p_map_G_m for m in new]), np.array(covs))
 
 
 def update_position_fixes(

@@ -338,6 +338,7 @@ class GraphEstimator:
         w_G = ms.p_LinB_m @ R.T  # R p_LinB: the measurement itself, in G
         p_fix = p_map - w_G  # the fixes (eq. 6), as measurement.position_fixes makes them
         cov_meas = stated_covariances(ms.cov_meas_G_m2, mlla)
+        shared = None if ms.cov_shared_G_m2 is None else mlla.sigma_scale**2 * ms.cov_shared_G_m2
         cov = cov_meas + ms.cov_map_m2
         S = F.fix_innovation_covs(cov, w_G, P_pos, P_att, P_att_pos)
         verdicts = self.mlla_judge.judge_all(t, p_fix - p, cov, S, mlla.gate_in_graph)
@@ -354,7 +355,7 @@ class GraphEstimator:
             if v.accepted:
                 self.batcher.add(AttachedFix(
                     self.k, t, p_map[i], levers[i], cov[i], cov_meas[i], R_k, lids[i], tids[i],
-                    "mlla", v.nis, v.huber_k,
+                    "mlla", v.nis, v.huber_k, None if shared is None else shared[i],
                 ))
 
     def _finish(self) -> None:

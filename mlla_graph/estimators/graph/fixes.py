@@ -29,7 +29,9 @@ class AttachedFix:
     ``cov`` is the fix's covariance (G), ``cov_meas`` the part of it that is measurement
     error (without the map's; all of it for an external fix), ``R_k`` the keyframe's
     attitude estimate when the fix was tied to it, ``huber_k`` the Huber threshold its
-    source chose (``sources.FixJudge``; None: no kernel).
+    source chose (``sources.FixJudge``; None: no kernel), ``cov_shared`` the part of
+    ``cov_meas`` that the landmark's sightings share (``LandmarkMeasurement.cov_shared_G_m2``;
+    None: none), which the landmark form puts into the landmark's prior.
     """
 
     k: int
@@ -44,6 +46,12 @@ class AttachedFix:
     source: str
     nis: float
     huber_k: float | None
+    cov_shared: np.ndarray | None = None
+
+    @property
+    def cov_own(self) -> np.ndarray:
+        """``cov_meas`` less the part the landmark's sightings share (G)."""
+        return self.cov_meas if self.cov_shared is None else self.cov_meas - self.cov_shared
 
 
 class FixBatcher:
@@ -59,8 +67,9 @@ class FixBatcher:
       same, counted once; the measurement errors average), then per (keyframe, landmark)
       with ``absolute_form = "fixes"`` a lever-arm position factor on the map point, or with
       ``"landmarks"`` a bearing-range factor to the landmark as a variable ``L(id)`` that has
-      the map position as prior (covariance Sigma_map), so a landmark's map error is shared
-      by all its sightings, as it is in the data. External fixes: one position factor each.
+      the map position as prior (covariance Sigma_map, and the part of its first sighting's
+      noise that its sightings share), so a landmark's map error is shared by all its
+      sightings, as it is in the data. External fixes: one position factor each.
 
     Absolute factors take each fix's own Huber threshold (a fused group: their mean), the
     relative chain ``huber_k``.
@@ -139,14 +148,14 @@ class FixBatcher:
             R_k = group[0].R_k
             ks = [f.huber_k for f in group if f.huber_k is not None]
             huber_k = None if len(ks) < len(group) else ks[0] if len(ks) == 1 else float(np.mean(ks))
-            lever, cov_B = F.fuse_levers(
-                np.array([f.lever_B for f in group]), np.array([R_k.T @ f.cov_meas @ R_k for f in group])
-            )
+            levers = np.array([f.lever_B for f in group])
             if self.absolute_form == "fixes":
+                lever, cov_B = F.fuse_levers(levers, np.array([R_k.T @ f.cov_meas @ R_k for f in group]))
                 cov = F.symmetric(R_k @ cov_B @ R_k.T + cov_map)
                 p_map = group[0].p_map
                 self._add(graph, twins, F.absolute_position_factor, (X(k), p_map, lever, cov), huber_k)
             else:
+                lever, cov_B = F.fuse_levers(levers, np.array([R_k.T @ f.cov_own @ R_k for f in group]))
                 fused.append((k, lid, group[0], lever, cov_B, huber_k))
         if not fused:
             return
@@ -157,7 +166,8 @@ class FixBatcher:
         for (k, lid, first, lever, cov_B, _), factor in zip(fused, factors):
             if lid not in self._landmarks:
                 self._landmarks.add(lid)
-                graph.add(gtsam.PriorFactorPoint3(L(lid), first.p_map, F.gaussian(cov_map)))
+                prior = cov_map if first.cov_shared is None else F.symmetric(cov_map + first.cov_shared)
+                graph.add(gtsam.PriorFactorPoint3(L(lid), first.p_map, F.gaussian(prior)))
                 values.insert(L(lid), first.p_map)
             twins[graph.size()] = partial(F.landmark_factor, X(k), L(lid), lever, cov_B, None)
             graph.add(factor)
