@@ -13,7 +13,7 @@ noise of the true boxes beyond the stated measurement model (``BoxNoise``: again
 landmark's true position in the camera at the true pose, the range error along the box's
 bearing, the distance across it, and the size against the landmark's apparent size), and
 writes both beside the weights; the box noise from the true boxes at ``box-conf`` and
-above, the matcher's operating point. Each sampled frame is rendered a second time
+above, the matcher's operating point, its gates widened by the runs' map error. Each sampled frame is rendered a second time
 ``PAIR_DT_S`` later (the estimators' match interval with YOLO, configs/paper_yolo.yaml):
 the true boxes of one landmark in both give the share of a detection's range and lateral
 error that its landmark's sightings have in common (``BoxNoise.shared_range``,
@@ -78,13 +78,14 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
     ``pair_*`` (2, n) errors of both boxes."""
     cfg = Config()
     out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found", "box_conf", *BOX_KEYS,
-                                           "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS))}
+                                           "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS), "map_var")}
     for seed in seeds:
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
         det = YoloDetector(ds.camera, ds.stereo, weights, conf)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
+        out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
         row_of = {int(i): k for k, i in enumerate(lm.id)}
         gt = ds.groundtruth
 
@@ -146,7 +147,7 @@ def main() -> None:
     args = ap.parse_args()
     b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf)
     used = b["box_conf"] >= args.box_conf
-    boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS))
+    boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes)
@@ -170,7 +171,8 @@ def main() -> None:
                         for c, w, n in zip(("rimmed", "flat", "rock"), calib.weights, calib.n_boxes))
             + ".\n\n| confidence | boxes | true share | mean calibrated P |\n|---|---|---|---|\n" + "\n".join(rows) + "\n"
             + f"\nBox noise of the true boxes at confidence >= {args.box_conf:g} beyond the stated measurement model "
-            "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit; "
+            "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit, "
+            f"whose gates the map error ({np.sqrt(np.max(b['map_var'])):.2f} m per axis) widens; "
             f"shared: the correlation of the whitened range and lateral errors of a landmark's true boxes {PAIR_DT_S:g} s "
             "apart, on the pairs of them):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
             "per axis | size sigma (relative) | pairs | shared range / lateral |\n|---|---|---|---|---|---|---|---|\n"

@@ -1,7 +1,8 @@
 """A detector's calibration (detect/calibration.py): the logistic fit recovers a known model,
 a class without boxes keeps P = confidence, the box-noise fit recovers a known model
-despite gross outliers, the share of it a landmark's sightings have in common is recovered
-from pairs, and the JSON file is tied to its weights."""
+despite gross outliers and keeps the heavy tail the matcher takes, the share of it a
+landmark's sightings have in common is recovered from pairs, and the JSON file is tied
+to its weights."""
 
 from __future__ import annotations
 
@@ -111,6 +112,29 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
     assert boxes.n_boxes[0] < int((cls == 0).sum())  # the gross ones left out
     with pytest.raises(MllaError, match="box noise: 3 true boxes"):
         fit_box_noise(*(a[:3] for a in (cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))))
+
+
+def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
+    """A fifth of the boxes sit off their landmark by six times the others' lateral sigma
+    (a crater the image shows in part). Gates of the model alone keep the core (0.05 s) and
+    leave the tail out, though the matcher would take those boxes: its gate holds the map
+    error too. Gates widened by the map error's variance keep them, and the lateral sigma
+    is the whole sample's (0.143 s rms)."""
+    from mlla_graph.detect.calibration import fit_box_noise
+
+    rng = np.random.default_rng(13)
+    n = 2000
+    s = rng.uniform(0.5, 3.0, n)
+    sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.2, n), rng.uniform(0.01, 0.05, n), np.full(n, 0.01)
+    k_lat = np.where(rng.uniform(size=n) < 0.2, 0.3, 0.05)
+    range_err = 0.25 * s + rng.normal(size=n) * np.hypot(sigma_r, 0.1 * s)
+    lateral = np.linalg.norm(rng.normal(size=(n, 2)), axis=1) * np.hypot(sigma_lat, k_lat * s)
+    size_err = rng.normal(size=n) * np.sqrt(var_rel + 0.1**2)
+    args = (np.zeros(n, int), s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel)
+    core, whole = fit_box_noise(*args), fit_box_noise(*args, map_var_m2=0.25)
+    assert core.lateral[0] < 0.06 and core.n_boxes[0] < 0.9 * n
+    assert abs(whole.lateral[0] - np.sqrt(np.mean(k_lat**2))) < 0.01 and whole.n_boxes[0] > 0.99 * n
+    np.testing.assert_allclose([whole.range_bias[0], whole.range_sigma[0]], [0.25, 0.1], atol=0.01)
 
 
 def test_box_noise_travels_in_the_calibration_file(tmp_path):

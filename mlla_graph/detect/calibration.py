@@ -21,8 +21,14 @@ the stated model: the range's bias ``range_bias * s`` (the matcher subtracts it)
 range sigma ``range_sigma * s``, an extra sigma ``lateral * s`` on each axis across the ray,
 and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
 likelihood with the stated sigma of each box in quadrature, on the boxes inside the fit's
-99.9 % chi-square gates (``fit_box_noise``: a true box's error is a measurement's, the
-rare gross one the matcher's gates are for); a class with fewer than ``MIN_BOXES`` true
+99.9 % chi-square gates widened by the map error's variance (``fit_box_noise``): a box is
+left out only where the matcher would refuse it even from an exact position, its error
+beyond what its model and the map error allow; every other box reaches the estimators,
+and the model must describe it. (Gates of the model alone, refitted until the inliers
+settled, kept the core of a heavy tail: 16-25 % of the crater boxes fell outside, mostly
+craters the image shows only in part, whose box centre sits off the crater; they passed
+the matcher's gates and updated with covariances too small, position NEES 14 on one
+held-out seed.) A class with fewer than ``MIN_BOXES`` true
 boxes takes the fit of its kind (the craters, rimmed and flat, share their geometry), else
 of all classes together.
 
@@ -197,19 +203,21 @@ def _sigma_fit(nll, n_params: int) -> np.ndarray:
     return minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000}).x
 
 
-def _fit_box_class(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel) -> tuple[tuple[float, ...], int]:
+def _fit_box_class(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel, *,
+                   map_var_m2: float) -> tuple[tuple[float, ...], int]:
     """(range_bias, range_sigma, lateral, size_sigma_rel) of one class's true boxes (module
-    doc), fitted on the boxes inside the 99.9 % chi-square gates of the fit (refitted until
-    the inliers settle: a true box matched to a nested crater would otherwise set the
-    sigmas); and the number of inliers."""
+    doc), fitted on the boxes inside the 99.9 % chi-square gates of the fit and the map
+    error's per-axis variance ``map_var_m2`` (refitted until the inliers settle: a true
+    box of a nested crater the matcher refuses would otherwise set the sigmas); and the
+    number of inliers."""
     g1, g2 = chi2.ppf(_BOX_GATE, 1), chi2.ppf(_BOX_GATE, 2)
     cols = (s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel)
     inlier = np.ones(len(s), dtype=bool)
     for _ in range(_BOX_FIT_ROUNDS):
         fit = _fit_box_terms(*(a[inlier] for a in cols))
         bias, k_r, k_lat, k_size = fit
-        z_r = (range_err - bias * s) ** 2 / (sigma_r**2 + (k_r * s) ** 2)
-        z_lat = lateral_err**2 / (sigma_lat**2 + (k_lat * s) ** 2)
+        z_r = (range_err - bias * s) ** 2 / (sigma_r**2 + (k_r * s) ** 2 + map_var_m2)
+        z_lat = lateral_err**2 / (sigma_lat**2 + (k_lat * s) ** 2 + map_var_m2)
         z_size = size_err**2 / (var_rel + k_size**2)
         new = (z_r <= g1) & (z_lat <= g2) & (z_size <= g1)
         if np.array_equal(new, inlier) or new.sum() < MIN_BOXES:
@@ -238,12 +246,13 @@ def _fit_box_terms(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_
 
 
 def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m, size_err_rel,
-                  var_rel) -> BoxNoise:
+                  var_rel, map_var_m2: float = 0.0) -> BoxNoise:
     """``BoxNoise`` of true boxes (module doc), each with its class value ``cls``, size
     ``size_m`` [m], range error ``range_err_m`` (along the ray, beyond the landmark point
     [m]) and its stated sigma, lateral error ``lateral_err_m`` (distance across the ray
     [m]) and its stated per-axis sigma, and relative size error ``size_err_rel`` with its
-    stated variance ``var_rel``; all (n,)."""
+    stated variance ``var_rel``; all (n,). ``map_var_m2``: the map error's variance per
+    axis [m^2], which widens the fit's position gates (0: the model's own)."""
     cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m,
                                            size_err_rel, var_rel)]
     cls = np.asarray(cls, int)
@@ -255,10 +264,11 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_
     for c in LandmarkClass:
         m = ok & (cls == int(c))
         if m.sum() >= MIN_BOXES:
-            fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols))
+            fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols), map_var_m2=map_var_m2)
         else:  # the class's kind (crater or rock), else all
             kind = ok & (is_crater == c.is_crater)
-            fit, _ = _fit_box_class(*(a[kind if kind.sum() >= MIN_BOXES else ok] for a in cols))
+            fit, _ = _fit_box_class(*(a[kind if kind.sum() >= MIN_BOXES else ok] for a in cols),
+                                    map_var_m2=map_var_m2)
         fits.append(fit)
     return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
 
