@@ -210,6 +210,30 @@ def test_crb_of_a_linear_gaussian_chain_is_the_rts_smoother_covariance():
         np.testing.assert_allclose(g, w, rtol=1e-6, atol=1e-10)
 
 
+def test_crb_takes_the_box_noise_and_its_shared_part(paper, tmp_path):
+    """A detector calibration (by path: any run's detections) with box noise weakens the
+    bound against exact boxes. Shared for the most part by a landmark's sightings (0.9, in
+    the landmark's prior), the same noise bounds less than taken as white: an offset that
+    repeats cancels between the sightings, so the rover's motion between them is better
+    known, while the landmark's position carries the offset once."""
+    from dataclasses import replace as dc_replace
+
+    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+    from mlla_graph.eval.crb import position_crb
+
+    noise = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.1),
+                     size_sigma_rel=np.zeros(3), n_boxes=np.full(3, 50))
+    rms = {}
+    for name, boxes in (("exact", None), ("white", noise),
+                        ("shared", dc_replace(noise, shared_range=np.full(3, 0.9), shared_lateral=np.full(3, 0.9)))):
+        path = tmp_path / f"{name}.calibration.json"
+        path.write_text(DetectorCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, int), boxes).to_json("x"))
+        cfg = config_from_dict({"mlla": {"detector_calibration": str(path)}})
+        rms[name] = position_crb(paper, cfg).metrics()["crb_pos_rms_m"]
+    assert rms["exact"] < rms["shared"] < rms["white"]
+    assert rms["white"] > 1.1 * rms["exact"] and rms["shared"] < 0.99 * rms["white"]
+
+
 def _cv_factor(keys, A, cov) -> gtsam.NonlinearFactor:
     """The linear process factor as a CustomFactor (its Jacobians are the constant blocks A)."""
     def error(this, values, H):

@@ -19,7 +19,10 @@ the Kalman / RTS smoother's covariances). The graph, built here from the run and
   with a valid stereo range within ``mlla.sector_range_m``: a ``BearingRangeFactor3D``
   from its keyframe to the landmark ``L(id)`` at the true body -> landmark vector, with the
   matcher's stated measurement covariance; and per landmark the map prior (Sigma_map of the
-  run's map model). No kernels: every true match is an inlier.
+  run's map model). With a detector's calibration, the part of a sighting's covariance its
+  landmark's sightings share (``BoxNoise.share``) sits in that prior, from the landmark's
+  first sighting, as the estimators' landmark variables hold it. No kernels: every true
+  match is an inlier.
 
 The bound is a smoother's: a causal filter's RMSE lies above it even when efficient.
 """
@@ -41,7 +44,7 @@ from mlla_graph.estimators.graph.builder import ImuFeed, keyframe_schedule
 from mlla_graph.estimators.graph.keys import B, C, L, V, X
 from mlla_graph.estimators.sources import matched_frames
 from mlla_graph.geometry import quat_to_matrix
-from mlla_graph.mlla.measurement import detection_observations
+from mlla_graph.mlla.measurement import detection_observations, ray_covariance
 from mlla_graph.world.orbital_map import map_covariance
 
 
@@ -166,12 +169,13 @@ def _sightings(
     boxes = None if calibration is None else calibration.boxes
     truth = {int(i): p for i, p in zip(ds.true_landmarks.id, ds.true_landmarks.position_m)}
     mapped = {int(i) for i in ds.map_landmarks.id}
-    prior = F.gaussian(map_covariance(ds.map_model))
+    cov_map = map_covariance(ds.map_model)
+    prior = F.gaussian(cov_map)
     graph, seen, n = gtsam.NonlinearFactorGraph(), set(), 0
     for frame in frames:
         k = index[round(frame.t_s, 6)]
         cols = frame.columns
-        obs = detection_observations(cols, cam, stereo, boxes)[0]
+        obs, _, shared = detection_observations(cols, cam, stereo, boxes)
         ok = obs.valid & ~cols.partial & ~cam.touches_border(cols.bbox_px) & (obs.range_m <= cfg.mlla.sector_range_m)
         ids = cols.true_id.tolist()
         sel = [d for d in np.flatnonzero(ok).tolist() if ids[d] in mapped]
@@ -181,13 +185,18 @@ def _sightings(
         R, p = poses[k].rotation().matrix(), poses[k].translation()
         levers = (R.T @ (np.array([truth[i] for i in lids]) - p)[:, :, None])[:, :, 0]  # rows R^T (x_L - p)
         cov_B = cam.R_CtoB @ obs.cov_C_m2[sel] @ cam.R_CtoB.T
+        shared_B = None  # the part of each sighting's error its landmark's sightings share: in the landmark's prior
+        if shared is not None:
+            shared_B = cam.R_CtoB @ ray_covariance(obs.bearing_C[sel], shared[0][sel], shared[1][sel]) @ cam.R_CtoB.T
+            cov_B = cov_B - shared_B
         factors = F.landmark_factors([X(k)] * len(sel), [L(i) for i in lids], levers, cov_B, [None] * len(sel))
-        for lid, factor in zip(lids, factors):
+        for j, (lid, factor) in enumerate(zip(lids, factors)):
             graph.add(factor)
             n += 1
             if lid not in seen:
                 seen.add(lid)
-                graph.add(gtsam.PriorFactorPoint3(L(lid), truth[lid], prior))
+                first = prior if shared_B is None else F.gaussian(F.symmetric(cov_map + R @ shared_B[j] @ R.T))
+                graph.add(gtsam.PriorFactorPoint3(L(lid), truth[lid], first))
                 values.insert(L(lid), truth[lid])
     return graph, len(seen), n
 
