@@ -6,6 +6,7 @@ the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
         [--imgsz 640] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
+        [--lr0 0.01]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
 schedule are fitted to it after the first epoch). On a CPU ultralytics sets torch to
@@ -67,6 +68,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--warmup", type=float, default=None,
                     help="warm-up epochs (default: 3 from scratch, 0 when fine-tuning: a round of a few epochs would spend "
                     "them all warming up)")
+    ap.add_argument("--lr0", type=float, default=0.01,
+                    help="initial SGD learning rate (fine-tuning at 0.01 costs a round its first epochs: R6 0.175 -> 0.135 "
+                    "after epoch 1, R7 0.193 -> 0.151)")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
     args = ap.parse_args(argv)
@@ -86,7 +90,7 @@ def main(argv: list[str] | None = None) -> None:
     YOLO(start).train(
         data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
         workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
-        deterministic=True, optimizer="SGD", lr0=0.01, patience=1000, verbose=False,
+        deterministic=True, optimizer="SGD", lr0=args.lr0, patience=1000, verbose=False,
         warmup_epochs=(3.0 if args.start == "scratch" else 0.0) if args.warmup is None else args.warmup,
     )
     minutes = (time.perf_counter() - t0) / 60
