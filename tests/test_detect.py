@@ -100,7 +100,7 @@ def test_shipped_weights_find_near_landmarks(paper):
     the labels within 30 m (sim/labels.py: what the image shows) that a box of their class
     finds at IoU >= 0.5, at confidence 0.05. The issue's target is 0.8; round R1 (docs/
     detector.md) gave 0.24 (57 of 240), R2 0.25 (61 of 240), R4 0.30 (72 of 240), R5 0.37 (88
-    of 240), R6 0.40 (95 of 240)."""
+    of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
