@@ -6,6 +6,7 @@ to its weights."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -219,6 +220,12 @@ def test_shared_box_noise_travels_in_the_calibration_file(tmp_path):
     without = DetectorCalibration(weights, np.zeros(3, int), replace(boxes, shared_range=None, shared_lateral=None))
     calibration_path(w).write_text(without.to_json(sha256_of(w)))
     assert load_calibration(w).boxes.shared_range is None and load_calibration(w).boxes.share(np.array([0])) is None
+    half = json.loads(text)
+    for row in half["box_noise"]["classes"].values():
+        del row["shared_lateral"]
+    calibration_path(w).write_text(json.dumps(half))
+    with pytest.raises(MllaError, match="model.calibration.json: not a detector calibration .*go together"):
+        load_calibration(w)
     for bad in ("1.5", "1.0", "-0.1"):  # a share of 1 would leave a sighting no noise of its own
         calibration_path(w).write_text(text.replace('"shared_range": 0.7', f'"shared_range": {bad}', 1))
         with pytest.raises(MllaError, match=r"model.calibration.json: box_noise: 'shared_range' of each class must lie in \[0, 0.9\]"):

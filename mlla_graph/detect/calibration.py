@@ -158,6 +158,8 @@ class DetectorCalibration:
             if "box_noise" in spec:
                 box_rows = [spec["box_noise"]["classes"][c.label] for c in LandmarkClass]
                 shared = {f: np.array([r[f] for r in box_rows], dtype=float) for f in _SHARED_FIELDS if f in box_rows[0]}
+                if 0 < len(shared) < len(_SHARED_FIELDS):
+                    raise KeyError(f"{' and '.join(_SHARED_FIELDS)} go together")
                 boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
                                  n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), **shared)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
@@ -259,18 +261,23 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_
     ok = np.all(np.isfinite(np.column_stack(cols)), axis=1) & (cols[0] > 0)
     if ok.sum() < MIN_BOXES:
         raise MllaError(f"box noise: {int(ok.sum())} true boxes with finite geometry, at least {MIN_BOXES} needed")
-    is_crater = np.isin(cls, [int(c) for c in LandmarkClass if c.is_crater])
     fits, n = [], np.zeros(len(LandmarkClass), dtype=int)
     for c in LandmarkClass:
-        m = ok & (cls == int(c))
-        if m.sum() >= MIN_BOXES:
-            fit, n[int(c)] = _fit_box_class(*(a[m] for a in cols), map_var_m2=map_var_m2)
-        else:  # the class's kind (crater or rock), else all
-            kind = ok & (is_crater == c.is_crater)
-            fit, _ = _fit_box_class(*(a[kind if kind.sum() >= MIN_BOXES else ok] for a in cols),
-                                    map_var_m2=map_var_m2)
+        rows, own = _rows_for(c, cls, ok)
+        fit, n_in = _fit_box_class(*(a[rows] for a in cols), map_var_m2=map_var_m2)
+        n[int(c)] = n_in if own else 0
         fits.append(fit)
     return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
+
+
+def _rows_for(c: LandmarkClass, cls: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, bool]:
+    """The rows a class is fitted on: its own usable ones (``ok``) when it has ``MIN_BOXES``,
+    else those of its kind (crater or rock), else all; and whether they are its own."""
+    own = ok & (cls == int(c))
+    if own.sum() >= MIN_BOXES:
+        return own, True
+    kind = ok & np.isin(cls, [int(k) for k in LandmarkClass if k.is_crater == c.is_crater])
+    return (kind if kind.sum() >= MIN_BOXES else ok), False
 
 
 def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral_m,
@@ -294,13 +301,9 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
     with np.errstate(invalid="ignore"):
         inside = (z_r**2 <= chi2.ppf(_BOX_GATE, 1)) & (np.sum(z_lat**2, axis=2) <= chi2.ppf(_BOX_GATE, 2))
     ok = np.all(inside, axis=0)
-    is_crater = np.isin(cls, [int(c) for c in LandmarkClass if c.is_crater])
     out = np.zeros((2, len(LandmarkClass)))
     for c in LandmarkClass:
-        m = ok & (cls == int(c))
-        if m.sum() < MIN_BOXES:
-            kind = ok & (is_crater == c.is_crater)
-            m = kind if kind.sum() >= MIN_BOXES else ok
+        m = _rows_for(c, cls, ok)[0]
         if not m.any():
             continue
         for k, (a, b) in enumerate(((z_r[0, m, None], z_r[1, m, None]), (z_lat[0, m], z_lat[1, m]))):

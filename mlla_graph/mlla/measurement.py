@@ -184,6 +184,11 @@ class LandmarkMeasurement:
     cov_shared_G_m2: np.ndarray | None = None  # (3, 3) the part of cov_meas_G_m2 a landmark's sightings share; None: none
 
     @property
+    def cov_own_G_m2(self) -> np.ndarray:
+        """``cov_meas_G_m2`` less the part the landmark's other sightings share (3, 3)."""
+        return self.cov_meas_G_m2 if self.cov_shared_G_m2 is None else self.cov_meas_G_m2 - self.cov_shared_G_m2
+
+    @property
     def cov_LinB_m2(self) -> np.ndarray:
         """The covariance of ``p_LinB_m`` in B, ``R_CtoB Sigma_C R_CtoB^T`` (3, 3)."""
         return self.R_BtoG.T @ self.cov_meas_G_m2 @ self.R_BtoG

@@ -123,8 +123,7 @@ def landmark_measurement_models(state: EkfState, ms: list[LandmarkMeasurement], 
     cols = DIM + 3 * np.asarray(index)[:, None] + np.arange(3)  # (m, 3): each landmark's columns
     H[np.arange(len(ms))[:, None, None], np.arange(3)[None, :, None], cols[:, None, :]] = -_I3
     r = state.landmark_pos[index] - w_G - state.p_BinG
-    noise = [m.cov_meas_G_m2 if m.cov_shared_G_m2 is None else m.cov_meas_G_m2 - m.cov_shared_G_m2 for m in ms]
-    return r, H, np.array(noise).reshape(-1, 3, 3)
+    return r, H, np.array([m.cov_own_G_m2 for m in ms]).reshape(-1, 3, 3)
 
 
 _I3 = np.eye(3)
