@@ -1,8 +1,9 @@
 """Benchmark: the image detector's CPU latency per 640 x 480 frame, PyTorch and ONNX Runtime
 (the model exported by ``scripts/export_detector.py``; exported here into a temporary copy
-when the shipped one has none), on rendered frames of the paper traverse.
+when the shipped one has none for the size), on rendered frames of the paper traverse, at
+each inference width of ``--imgsz`` (``detector.yolo_imgsz``: the frame resized to it).
 
-    .venv/bin/python scripts/bench_detector.py [--frames 20] [--threads N]
+    .venv/bin/python scripts/bench_detector.py [--frames 20] [--threads N] [--imgsz 640,768]
 
 Each backend runs ``YoloDetector.detect`` (preprocessing, inference, decoding, stereo
 range) on the same frames after two warm-up frames. Prints a markdown table and replaces
@@ -27,7 +28,7 @@ from export_detector import export  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.detect.yolo import WEIGHTS, YoloDetector, exported_model, offline_ultralytics  # noqa: E402
+from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, exported_model, inference_hw, offline_ultralytics  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.sim.render import Renderer  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
@@ -37,24 +38,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--threads", type=int, default=os.cpu_count(), help="torch threads (default: the cores)")
+    ap.add_argument("--imgsz", type=lambda s: [int(x) for x in s.split(",")], default=[640, IMGSZ],
+                    help="inference widths, comma-separated [px] (default: 640 and detector.yolo_imgsz)")
     args = ap.parse_args()
     work = Path(tempfile.mkdtemp(prefix="mlla_bench_det_"))
     offline_ultralytics(work / "ultralytics")
     import torch
 
-    weights = WEIGHTS
-    if exported_model(weights) is None:
-        weights = work / WEIGHTS.name
-        shutil.copyfile(WEIGHTS, weights)
-        export(weights)
     sim = simulate(Config(), 0)
     ds, gt = sim.dataset, sim.dataset.groundtruth
     renderer = Renderer(sim.scene, ds.camera, Config().render, np.random.default_rng(0))
     picks = np.linspace(0, len(gt.t_s) - 1, args.frames + 2).astype(int)
     frames = [renderer.render(quat_to_matrix(gt.q_BtoG[k]), gt.p_BinG_m[k], np.random.default_rng(int(k))) for k in picks]
     rows = []
-    for backend in ("pytorch", "onnxruntime"):
-        det = YoloDetector(ds.camera, ds.stereo, weights, backend=backend)
+    for imgsz, backend in ((s, b) for s in args.imgsz for b in ("pytorch", "onnxruntime")):
+        weights = WEIGHTS
+        if exported_model(weights, inference_hw(ds.camera.width_px, ds.camera.height_px, imgsz)) is None:
+            weights = work / str(imgsz) / WEIGHTS.name
+            if not weights.exists():
+                weights.parent.mkdir()
+                shutil.copyfile(WEIGHTS, weights)
+                export(weights, imgsz)
+        det = YoloDetector(ds.camera, ds.stereo, weights, backend=backend, imgsz=imgsz)
         ms = []
         for i, f in enumerate(frames):
             t0 = time.perf_counter()
@@ -64,11 +69,13 @@ def main() -> None:
             # to min(8, cores - 1) threads on a CPU: set them after it.
             torch.set_num_threads(args.threads)
         ms = np.array(ms[2:])
-        rows.append(f"| {backend} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | {ms.max():.1f} |")
-    body = (f"Command: `python scripts/bench_detector.py --frames {args.frames} --threads {args.threads}"
+        rows.append(f"| {imgsz} | {backend} | {np.median(ms):.1f} | {np.percentile(ms, 90):.1f} | {ms.max():.1f} |")
+    body = (f"Command: `python scripts/bench_detector.py --frames {args.frames} --threads {args.threads} "
+            f"--imgsz {','.join(map(str, args.imgsz))}"
             + f"`  \nMachine: {machine_line()}; torch threads {torch.get_num_threads()}. YOLO26n, one 640 x 480 grey frame "
-            f"(as 3 channels) per call, `YoloDetector.detect` end to end, {args.frames} rendered paper frames.\n\n"
-            "| backend | median [ms] | p90 [ms] | max [ms] |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            f"(as 3 channels) per call, resized to the inference width (both sides), `YoloDetector.detect` end to end, "
+            f"{args.frames} rendered paper frames.\n\n"
+            "| inference width [px] | backend | median [ms] | p90 [ms] | max [ms] |\n|---|---|---|---|---|\n" + "\n".join(rows) + "\n")
     print(body)
     replace_section("Detector latency", body)
     shutil.rmtree(work, ignore_errors=True)

@@ -5,7 +5,8 @@ finds there:
         [--box-conf 0.25]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
-sun, runs the detector (``YoloDetector`` at confidence ``conf``, below the matcher's use so
+sun, runs the detector (``YoloDetector`` at confidence ``conf`` and the configuration's
+inference width ``detector.yolo_imgsz``, below the matcher's use so
 that the calibration sees weak boxes too), names each box's true landmark from the instance
 buffer (``sim.rendered.with_true_ids``), fits P(true | class, confidence, range)
 (``detect.calibration``; a box is true when it names a landmark of its own class) and the
@@ -83,7 +84,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        det = YoloDetector(ds.camera, ds.stereo, weights, conf)
+        det = YoloDetector(ds.camera, ds.stereo, weights, conf, imgsz=cfg.detector.yolo_imgsz)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
         row_of = {int(i): k for k, i in enumerate(lm.id)}
@@ -150,7 +151,8 @@ def main() -> None:
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
-    calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes)
+    calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
+                    imgsz=Config().detector.yolo_imgsz)
     calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
@@ -163,7 +165,7 @@ def main() -> None:
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
             f"--box-conf {args.box_conf:g}` "
-            f"(weights `{args.weights.name}`). Held-out seeds, the paper's sun, {len(b['cls'])} boxes at confidence >= "
+            f"(weights `{args.weights.name}`, inference width {Config().detector.yolo_imgsz} px). Held-out seeds, the paper's sun, {len(b['cls'])} boxes at confidence >= "
             f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
             "Calibration (`NAME.calibration.json`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "

@@ -5,7 +5,7 @@ split (held-out seeds), ship the new ones when their mAP50 is higher, and append
 the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
-        [--imgsz 640] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
+        [--imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
         [--lr0 0.01]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import ROOT  # noqa: E402
 
-from mlla_graph.detect.yolo import WEIGHTS, offline_ultralytics  # noqa: E402
+from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, offline_ultralytics  # noqa: E402
 
 DOC = ROOT / "docs" / "detector.md"
 TABLE_HEAD = ("| round | date | from | device | train / val images | epochs | imgsz | minutes | val mAP50 | "
@@ -60,7 +60,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--data", type=Path, required=True, help="data.yaml of scripts/detector_data.py")
     ap.add_argument("--hours", type=float, default=None, help="wall-time bound of the training [h]")
     ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--imgsz", type=int, default=640)
+    ap.add_argument("--imgsz", type=int, default=IMGSZ, help="training and validation size [px] (default: "
+                    "detector.yolo_imgsz, the width the detector runs frames at)")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
     ap.add_argument("--threads", type=int, default=None, help="torch threads on a CPU (default: ultralytics' choice)")

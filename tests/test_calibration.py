@@ -49,8 +49,15 @@ def test_calibration_file_belongs_to_its_weights(tmp_path):
     back = load_calibration(w)
     np.testing.assert_array_equal(back.weights, calib.weights)
     assert back.n_boxes.tolist() == [10, 0, 5]
+    assert load_calibration(w, 640) is None  # the detector's boxes change with its inference width
+    calibration_path(w).write_text(replace(calib, imgsz=640).to_json(sha256_of(w)))
+    assert load_calibration(w) is None and load_calibration(w, 640).imgsz == 640
+    spec = json.loads(calib.to_json(sha256_of(w)))
+    del spec["imgsz"]  # a file from before the inference width: fitted at 640
+    calibration_path(w).write_text(json.dumps(spec))
+    assert load_calibration(w) is None and load_calibration(w, 640) is not None
     w.write_bytes(b"weights two")
-    assert load_calibration(w) is None
+    assert load_calibration(w, 640) is None
     calibration_path(w).write_text('{"source_sha256": "x", "classes": {}}')
     with pytest.raises(MllaError, match=r"model.calibration.json: not a detector calibration"):
         load_calibration(w)

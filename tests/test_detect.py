@@ -95,12 +95,29 @@ def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
+    """The frame is resized to ``detector.yolo_imgsz`` wide; a width that leaves a side off
+    YOLO's stride 32 is a one-line error naming the key, in the API and the CLI."""
+    from mlla_graph.detect.yolo import YoloDetector, inference_hw
+    from tests.test_cli import assert_one_line_error, mlla
+
+    assert inference_hw(640, 480, 768) == (576, 768) and inference_hw(640, 480, 640) == (480, 640)
+    for bad in (800, 960, 0):
+        with pytest.raises(MllaError, match=f"detector.yolo_imgsz: {bad} px wide"):
+            YoloDetector(paper.dataset.camera, paper.dataset.stereo, weights, imgsz=bad)
+    cfg = tmp_path / "yolo.yaml"
+    cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_imgsz: 960\n")
+    assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_imgsz: 960")
+    assert not (tmp_path / "run").exists()
+
+
 def test_shipped_weights_find_near_landmarks(paper):
     """The shipped weights on frames of seed 0 (never trained on) every 30 s: the share of
     the labels within 30 m (sim/labels.py: what the image shows) that a box of their class
     finds at IoU >= 0.5, at confidence 0.05. The issue's target is 0.8; round R1 (docs/
     detector.md) gave 0.24 (57 of 240), R2 0.25 (61 of 240), R4 0.30 (72 of 240), R5 0.37 (88
-    of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240)."""
+    of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
+    frame upscaled 1.2 times) 0.46 (110 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
@@ -123,8 +140,9 @@ def test_shipped_weights_find_near_landmarks(paper):
 def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     """scripts/export_detector.py on the untrained model: "auto" then runs ONNX Runtime
     without ultralytics' predictor, with the boxes and confidences of PyTorch through it (to
-    float32 rounding; the same boxes kept by the non-maximum suppression); a model exported
-    from other weights is not used; asking for ONNX Runtime without an export, or a broken
+    float32 rounding; the same boxes kept by the non-maximum suppression), both on the frame
+    resized to the default inference width and mapped back to its pixels; a model exported
+    from other weights or for another width is not used; asking for ONNX Runtime without an export, or a broken
     export, is a clear error."""
     import shutil
     import sys
@@ -153,6 +171,11 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     np.testing.assert_allclose([d.confidence for d in a], [d.confidence for d in b], atol=1e-4)
     (tmp_path / "model.onnx.json").write_text('{"source_sha256": "0123"}')
     assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    export(w, 640)  # an export for another inference width serves that width only
+    assert YoloDetector(ds.camera, ds.stereo, w, imgsz=640).backend == "onnxruntime"
+    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    with pytest.raises(MllaError, match="for 768 x 576 images"):
+        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime")
     export(w)
     (tmp_path / "model.onnx").write_bytes(b"not a model")
     with pytest.raises(MllaError, match="model.onnx: not an exported YOLO model"):

@@ -49,8 +49,10 @@ that carries landmarks as variables puts it into the landmark's prior with the m
 where it is shared by the sightings, and only the rest into each sighting's noise.
 
 A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
-SHA-256 of the weights it was fitted for; ``load_calibration`` returns None for other
-weights. A file without ``box_noise`` (fitted before it existed) has none: the boxes are
+SHA-256 of the weights it was fitted for and the inference width the detector ran at
+(``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
+file without one was fitted at 640, the only width before it); ``load_calibration``
+returns None for other weights or another width. A file without ``box_noise`` (fitted before it existed) has none: the boxes are
 then taken for exact.
 """
 
@@ -67,7 +69,7 @@ from scipy.special import expit, log_expit, logit
 from scipy.stats import chi2
 
 from mlla_graph import MllaError
-from mlla_graph.detect.yolo import sha256_of
+from mlla_graph.detect.yolo import IMGSZ, sha256_of
 from mlla_graph.types import LandmarkClass
 
 RANGE_SCALE_M = 10.0
@@ -77,6 +79,7 @@ SHARE_MAX = 0.9  # the largest share of a detection's variance its landmark's si
 _BOX_GATE = 0.999  # chi-square probability of the BoxNoise fit's inlier gates
 _BOX_FIT_ROUNDS = 10
 _EPS = 1e-6
+LEGACY_IMGSZ = 640  # the inference width of a calibration file that names none [px]
 _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 _SHARED_FIELDS = ("shared_range", "shared_lateral")
 
@@ -125,6 +128,7 @@ class DetectorCalibration:
     weights: np.ndarray  # (classes, 3): a, b, c per LandmarkClass value
     n_boxes: np.ndarray  # (classes,) boxes each class was fitted on
     boxes: BoxNoise | None = None  # None: the boxes are taken for exact
+    imgsz: int = IMGSZ  # the inference width the detector was calibrated at [px]
 
     def probability(self, cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         """P(true landmark) per box (module doc); a NaN range counts as RANGE_SCALE_M."""
@@ -133,7 +137,7 @@ class DetectorCalibration:
         return expit(np.einsum("ij,ij->i", X, self.weights[np.asarray(cls, int)]))
 
     def to_json(self, source_sha256: str) -> str:
-        spec: dict = {"source_sha256": source_sha256, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
+        spec: dict = {"source_sha256": source_sha256, "imgsz": self.imgsz, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
                       "classes": {c.label: {"abc": self.weights[int(c)].tolist(), "n_boxes": int(self.n_boxes[int(c)])}
                                   for c in LandmarkClass}}
         if self.boxes is not None:
@@ -154,6 +158,7 @@ class DetectorCalibration:
             w = np.array([r["abc"] for r in rows], dtype=float)
             n = np.array([r["n_boxes"] for r in rows], dtype=int)
             source = str(spec["source_sha256"])
+            imgsz = int(spec.get("imgsz", LEGACY_IMGSZ))
             boxes = None
             if "box_noise" in spec:
                 box_rows = [spec["box_noise"]["classes"][c.label] for c in LandmarkClass]
@@ -173,7 +178,7 @@ class DetectorCalibration:
             v = None if boxes is None else getattr(boxes, f)
             if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
                 raise MllaError(f"{path}: box_noise: '{f}' of each class must lie in [0, {SHARE_MAX:g}]")
-        return cls(w, n, boxes), source
+        return cls(w, n, boxes, imgsz), source
 
 
 def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> DetectorCalibration:
@@ -328,17 +333,18 @@ def run_calibration(ds, cfg) -> DetectorCalibration | None:
         return None
     from mlla_graph.detect.yolo import WEIGHTS
 
-    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS)
+    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS, det.yolo_imgsz)
 
 
 def calibration_path(weights: Path) -> Path:
     return Path(weights).with_suffix(".calibration.json")
 
 
-def load_calibration(weights: Path) -> DetectorCalibration | None:
-    """The calibration fitted for ``weights`` (module doc), or None."""
+def load_calibration(weights: Path, imgsz: int = IMGSZ) -> DetectorCalibration | None:
+    """The calibration fitted for ``weights`` run at the inference width ``imgsz`` (module
+    doc), or None."""
     path = calibration_path(weights)
     if not path.is_file():
         return None
     calib, source = DetectorCalibration.from_json(path.read_text(), path)
-    return calib if source == sha256_of(weights) else None
+    return calib if source == sha256_of(weights) and calib.imgsz == imgsz else None

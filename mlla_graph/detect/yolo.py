@@ -15,8 +15,12 @@ is not used), PyTorch otherwise; ``backend`` chooses one. PyTorch runs through u
 predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
 IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
-never imports ultralytics or torch. Both run at the image's own size (480 x 640: no
-letterbox padding).
+never imports ultralytics or torch. Both run on the frame resized by one factor to
+``imgsz`` pixels wide (``detector.yolo_imgsz``; both sides multiples of YOLO's stride 32,
+so there is no letterbox padding) and map the boxes back to the frame's pixels. Upscaling
+helps the small boxes: the R7 weights, trained at 640, reach held-out mAP50 0.222 at 640,
+0.261 at 768, 0.293 at 896 (docs/detector.md). An export is used only at the size it was
+exported for.
 
 Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
 its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
@@ -38,6 +42,7 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.sections.sim import DetectorConfig
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
@@ -45,6 +50,7 @@ if TYPE_CHECKING:
     import torch
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "yolo26n_lunar.pt"
+IMGSZ = DetectorConfig().yolo_imgsz  # the default inference width [px]
 
 
 def _host(x: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -56,17 +62,32 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def exported_model(weights: Path) -> Path | None:
-    """The ONNX model exported from ``weights`` (module doc), or None when there is none or
-    it was exported from other weights."""
+def exported_model(weights: Path, input_hw: tuple[int, int]) -> Path | None:
+    """The ONNX model exported from ``weights`` for ``input_hw`` (height, width) images
+    (module doc), or None when there is none, or it was exported from other weights or for
+    another size."""
     onnx, stamp = weights.with_suffix(".onnx"), weights.with_suffix(".onnx.json")
     if not onnx.is_file() or not stamp.is_file():
         return None
     try:
-        source = json.loads(stamp.read_text()).get("source_sha256")
-    except (json.JSONDecodeError, AttributeError):
+        meta = json.loads(stamp.read_text())
+        source, size = meta.get("source_sha256"), tuple(meta.get("imgsz", ()))
+    except (json.JSONDecodeError, AttributeError, TypeError):
         return None
-    return onnx if source == sha256_of(weights) else None
+    return onnx if source == sha256_of(weights) and size == tuple(input_hw) else None
+
+
+STRIDE = 32  # YOLO's largest stride: both sides of its input are multiples of it
+
+
+def inference_hw(width_px: int, height_px: int, imgsz: int) -> tuple[int, int]:
+    """(height, width) of the frame resized to ``imgsz`` pixels wide (module doc); a size
+    that is not a multiple of the stride on both sides is an error."""
+    height = imgsz * height_px / width_px
+    if imgsz <= 0 or imgsz % STRIDE or not float(height).is_integer() or int(height) % STRIDE:
+        raise MllaError(f"detector.yolo_imgsz: {imgsz} px wide makes a {width_px} x {height_px} frame "
+                        f"{imgsz} x {height:g}, both sides must be multiples of {STRIDE}")
+    return int(height), imgsz
 
 
 def offline_ultralytics(settings_dir: str | Path) -> None:
@@ -105,11 +126,11 @@ class OnnxBoxes:
             raise MllaError(f"{onnx}: output {out.shape} is not the one-to-many head (1, 4 + classes, boxes)")
 
     def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Boxes in the pixels of ``image``, run at the model's input size (``_resized``)."""
         import cv2
 
-        if image.shape != self.input_hw:
-            raise MllaError(f"the ONNX model takes {self.input_hw} images, got {image.shape} (re-export it)")
-        x = np.broadcast_to(image.astype(np.float32) / np.float32(255.0), (1, 3, *image.shape))
+        scale = self.input_hw[1] / image.shape[1]
+        x = np.broadcast_to(_resized(image, self.input_hw).astype(np.float32) / np.float32(255.0), (1, 3, *self.input_hw))
         pred = self.session.run(None, {self.input_name: np.ascontiguousarray(x)})[0][0].T  # (boxes, 4 + classes)
         scores = pred[:, 4:]
         cls = scores.argmax(axis=1)
@@ -121,15 +142,24 @@ class OnnxBoxes:
         kept = cv2.dnn.NMSBoxesBatched(xywh_corner, p.tolist(), cls.tolist(), conf, NMS_IOU)  # by score, descending
         best = np.asarray(kept, dtype=int).reshape(-1)[:MAX_BOXES]
         h, w = image.shape
-        box = np.hstack([corner[best], corner[best] + xywh[best, 2:]])
+        box = np.hstack([corner[best], corner[best] + xywh[best, 2:]]) / scale
         box = np.clip(box, 0.0, [w, h, w, h])
         return box, cls[best], p[best].astype(float)
 
 
-class UltralyticsBoxes:
-    """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``."""
+def _resized(image: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """``image`` at (height, width) ``hw``: OpenCV's bilinear resize, as ultralytics' letterbox
+    does it (the same pixels for both backends); the image itself at its own size."""
+    import cv2
 
-    def __init__(self, weights: Path, settings_dir: str | Path | None):
+    return image if image.shape == hw else cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
+
+
+class UltralyticsBoxes:
+    """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``,
+    at ``input_hw`` (height, width)."""
+
+    def __init__(self, weights: Path, settings_dir: str | Path | None, input_hw: tuple[int, int]):
         offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
         from ultralytics import YOLO
 
@@ -138,11 +168,12 @@ class UltralyticsBoxes:
         except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
             raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
         self.names = dict(self.model.names)
+        self.input_hw = input_hw
 
     def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ultralytics.engine.results import Results
 
-        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=image.shape, conf=conf,
+        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=self.input_hw, conf=conf,
                                      device="cpu", verbose=False)
         res = next(iter(results))  # one image, not streamed: a list of one Results
         boxes = res.boxes if isinstance(res, Results) else None
@@ -154,18 +185,23 @@ class UltralyticsBoxes:
 
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
-    names are the ``LandmarkClass`` labels), at ``conf`` and above; ``backend`` "auto" takes
-    the exported ONNX model when there is one for these weights (module doc)."""
+    names are the ``LandmarkClass`` labels), at ``conf`` and above, on the frame resized to
+    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported ONNX model when there is
+    one for these weights and this size (module doc)."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
-                 settings_dir: str | Path | None = None, backend: Literal["auto", "onnxruntime", "pytorch"] = "auto"):
+                 settings_dir: str | Path | None = None, backend: Literal["auto", "onnxruntime", "pytorch"] = "auto",
+                 imgsz: int = IMGSZ):
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
-        onnx = exported_model(weights) if backend != "pytorch" else None
+        hw = inference_hw(camera.width_px, camera.height_px, imgsz)
+        onnx = exported_model(weights, hw) if backend != "pytorch" else None
         if backend == "onnxruntime" and onnx is None:
-            raise MllaError(f"{weights}: no ONNX model exported from these weights (make it with scripts/export_detector.py)")
-        self.model: OnnxBoxes | UltralyticsBoxes = OnnxBoxes(onnx) if onnx else UltralyticsBoxes(weights, settings_dir)
+            raise MllaError(f"{weights}: no ONNX model exported from these weights for {hw[1]} x {hw[0]} images "
+                            "(make it with scripts/export_detector.py)")
+        self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx) if onnx else
+                                                   UltralyticsBoxes(weights, settings_dir, hw))
         self.backend = "onnxruntime" if onnx else "pytorch"
         labels = {c.label: c for c in LandmarkClass}
         names = self.model.names

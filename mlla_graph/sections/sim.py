@@ -218,6 +218,11 @@ class DetectorConfig(Section):
     )
     yolo_weights: str | None = Field(None, description="YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)")
     yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")
+    yolo_imgsz: int = Field(
+        768, gt=0,
+        description="YOLO sees each frame resized to this width, both sides multiples of 32 [px] (docs/detector.md: "
+        "upscaled, the small boxes are found more often; 768 keeps ONNX Runtime within 50 ms a frame)",
+    )
     truth_iou: float = Field(
         0.5, gt=0, le=1,
         description="a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it "

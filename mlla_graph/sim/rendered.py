@@ -79,7 +79,8 @@ def detect_rendered(
 ) -> list[Frame]:
     """One YOLO frame per semantic frame (its time), at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
     d = cfg.detector
-    detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence)
+    detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
+                            imgsz=d.yolo_imgsz)
     renderer, landmarks = Renderer(scene, camera, cfg.render, rng_render), scene.landmarks
     out = []
     for sem, R, p in zip(semantic, R_BtoG, p_BinG):
