@@ -2,11 +2,11 @@
 finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 64-67] [--every 20] [--weights PATH] [--conf 0.05]
-        [--box-conf 0.25]
+        [--box-conf 0.25] [--imgsz 768]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
-sun, runs the detector (``YoloDetector`` at confidence ``conf`` and the configuration's
-inference width ``detector.yolo_imgsz``, below the matcher's use so
+sun, runs the detector (``YoloDetector`` at confidence ``conf`` and the inference width
+``imgsz``, ``detector.yolo_imgsz``'s default unless told, which the calibration is stamped with; below the matcher's use so
 that the calibration sees weak boxes too), names each box's true landmark from the instance
 buffer (``sim.rendered.with_true_ids``), fits P(true | class, confidence, range)
 (``detect.calibration``; a box is true when it names a landmark of its own class) and the
@@ -38,7 +38,7 @@ from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
 from mlla_graph.detect.calibration import calibration_path, fit_box_noise, fit_calibration, fit_shared  # noqa: E402
-from mlla_graph.detect.yolo import WEIGHTS, YoloDetector, sha256_of  # noqa: E402
+from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
@@ -71,7 +71,8 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
             "var_rel": var_rel}
 
 
-def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float) -> dict[str, np.ndarray]:
+def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float,
+                   imgsz: int = IMGSZ) -> dict[str, np.ndarray]:
     """Per YOLO box on the frames: class, confidence, range, true (right landmark and class);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
     (a box of its class at IoU >= 0.5); per landmark with a true box at ``box_conf`` or
@@ -84,7 +85,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        det = YoloDetector(ds.camera, ds.stereo, weights, conf, imgsz=cfg.detector.yolo_imgsz)
+        det = YoloDetector(ds.camera, ds.stereo, weights, conf, imgsz=imgsz)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
         row_of = {int(i): k for k, i in enumerate(lm.id)}
@@ -145,14 +146,15 @@ def main() -> None:
     ap.add_argument("--conf", type=float, default=0.05)
     ap.add_argument("--box-conf", type=float, default=0.25,
                     help="smallest confidence of the true boxes the box noise is fitted on (configs/paper_yolo.yaml's)")
+    ap.add_argument("--imgsz", type=int, default=IMGSZ, help="the inference width [px] (detector.yolo_imgsz)")
     args = ap.parse_args()
-    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf)
+    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf, args.imgsz)
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
-                    imgsz=Config().detector.yolo_imgsz)
+                    imgsz=args.imgsz)
     calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
@@ -164,8 +166,9 @@ def main() -> None:
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
-            f"--box-conf {args.box_conf:g}` "
-            f"(weights `{args.weights.name}`, inference width {Config().detector.yolo_imgsz} px). Held-out seeds, the paper's sun, {len(b['cls'])} boxes at confidence >= "
+            f"--box-conf {args.box_conf:g} --imgsz {args.imgsz}` "
+            f"(weights `{args.weights.name}`, inference width {args.imgsz} px). Held-out seeds, the paper's sun, "
+            f"{len(b['cls'])} boxes at confidence >= "
             f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
             "Calibration (`NAME.calibration.json`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
