@@ -18,7 +18,8 @@ above, the matcher's operating point, its gates widened by the runs' map error. 
 ``PAIR_DT_S`` later (the estimators' match interval with YOLO, configs/paper_yolo.yaml):
 the true boxes of one landmark in both give the share of a detection's range and lateral
 error that its landmark's sightings have in common (``BoxNoise.shared_range``,
-``shared_lateral``: ``fit_shared``). Prints the recall of the labels (``sim.labels``)
+``shared_lateral``: ``fit_shared``). The boxes at ``box-conf`` and above that name a
+landmark of any class give the class confusion (``fit_class_confusion``). Prints the recall of the labels (``sim.labels``)
 within 30 m and the share of true boxes per confidence band, and replaces the section
 "## Held-out frames" of docs/detector.md.
 """
@@ -37,7 +38,13 @@ from benchlib import ROOT, replace_section  # noqa: E402
 from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
-from mlla_graph.detect.calibration import calibration_path, fit_box_noise, fit_calibration, fit_shared  # noqa: E402
+from mlla_graph.detect.calibration import (  # noqa: E402
+    calibration_path,
+    fit_box_noise,
+    fit_calibration,
+    fit_class_confusion,
+    fit_shared,
+)
 from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
@@ -73,13 +80,14 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
 
 def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float,
                    imgsz: int = IMGSZ) -> dict[str, np.ndarray]:
-    """Per YOLO box on the frames: class, confidence, range, true (right landmark and class);
+    """Per YOLO box on the frames: class, confidence, range, true (right landmark and class),
+    the class of the landmark it names (-1: none);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
     (a box of its class at IoU >= 0.5); per landmark with a true box at ``box_conf`` or
     more in a frame and in its second rendering PAIR_DT_S later: the pair's class and
     ``pair_*`` (2, n) errors of both boxes."""
     cfg = Config()
-    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "near", "found", "box_conf", *BOX_KEYS,
+    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "named", "near", "found", "box_conf", *BOX_KEYS,
                                            "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS), "map_var")}
     for seed in seeds:
         sim = simulate(cfg, seed)
@@ -115,6 +123,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
                 out["conf"].append(d.confidence)
                 out["range"].append(d.range_m)
                 out["true"].append(t)
+                out["named"].append(int(lm.cls[row_of[d.true_id]]) if d.true_id >= 0 else -1)
             if kept is not None:
                 for key in BOX_KEYS:
                     out[key].extend(errors[key].tolist())
@@ -153,8 +162,10 @@ def main() -> None:
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
+    named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
+    confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
-                    imgsz=args.imgsz)
+                    imgsz=args.imgsz, class_confusion=confusion)
     calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
@@ -185,7 +196,12 @@ def main() -> None:
                         for c, n, rb, rs, la, ss, npair, sr, sl in zip(
                             ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
                             boxes.size_sigma_rel, np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range,
-                            shared_lateral)) + "\n")
+                            shared_lateral)) + "\n"
+            + f"\nClass confusion at confidence >= {args.box_conf:g} (`class_confusion`, P(detected class | the class of "
+            f"the landmark a box names), {int(named.sum())} boxes that name one; rows: the landmark's class):\n\n"
+            "| landmark | as rimmed | as flat | as rock |\n|---|---|---|---|\n"
+            + "\n".join(f"| {c} | " + " | ".join(f"{p:.3f}" for p in row) + " |"
+                        for c, row in zip(("rimmed", "flat", "rock"), confusion)) + "\n")
     print(body)
     replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
 

@@ -237,3 +237,27 @@ def test_shared_box_noise_travels_in_the_calibration_file(tmp_path):
         calibration_path(w).write_text(text.replace('"shared_range": 0.7', f'"shared_range": {bad}', 1))
         with pytest.raises(MllaError, match=r"model.calibration.json: box_noise: 'shared_range' of each class must lie in \[0, 0.9\]"):
             load_calibration(w)
+
+
+def test_class_confusion_is_fitted_and_round_trips(tmp_path):
+    """P(detected class | landmark class) from boxes that name a landmark, add-one
+    smoothed (a class without boxes is uniform); stated in the JSON and read back; a row
+    that is no distribution is a one-line error."""
+    from mlla_graph.detect.calibration import fit_class_confusion
+
+    lm = np.array([0] * 8 + [1] * 4)
+    det = np.array([0] * 6 + [1] * 2 + [0] * 2 + [1] * 2)
+    P = fit_class_confusion(lm, det)
+    np.testing.assert_allclose(P, [[7 / 11, 3 / 11, 1 / 11], [3 / 7, 3 / 7, 1 / 7], [1 / 3, 1 / 3, 1 / 3]])
+    w = tmp_path / "model.pt"
+    w.write_bytes(b"weights")
+    calib = DetectorCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, int), class_confusion=P)
+    calibration_path(w).write_text(calib.to_json(sha256_of(w)))
+    np.testing.assert_allclose(load_calibration(w).class_confusion, P, rtol=1e-12)
+    calibration_path(w).write_text(replace(calib, class_confusion=None).to_json(sha256_of(w)))
+    assert load_calibration(w).class_confusion is None  # a file from before it: no confusion
+    spec = json.loads(calib.to_json(sha256_of(w)))
+    spec["class_confusion"]["rows"]["rock"]["rock"] = 0.9
+    calibration_path(w).write_text(json.dumps(spec))
+    with pytest.raises(MllaError, match="model.calibration.json: class_confusion: each row needs probabilities"):
+        load_calibration(w)

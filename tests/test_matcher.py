@@ -626,3 +626,42 @@ def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
     np.testing.assert_allclose(shared(0.6, 0.6), 0.6 * noisy.cov_meas_G_m2, atol=1e-12)
     v_B = cam.R_CtoB @ v_C
     np.testing.assert_allclose(shared(0.6, 0.0), 0.6 * (v_B @ noisy.cov_meas_G_m2 @ v_B) * np.outer(v_B, v_B), atol=1e-12)
+
+
+def test_a_confused_class_makes_a_match_ambiguous_never_a_match():
+    """Twin craters 0.3 m apart, one flat (id 5) and one rimmed (id 6), a box labelled flat
+    between them: without a class confusion the flat one is matched; with the calibration's
+    confusion (R7-like: rimmed craters' boxes say flat a quarter of the time, flat ones half
+    the time, q = 0.5) the rimmed twin is an alternative as likely and the match is
+    ambiguous; a rimmed twin 6 m away leaves the match; a confusion below CONFUSION_MIN is
+    none; the rimmed crater alone is never matched to a box labelled flat."""
+    from dataclasses import replace
+
+    from mlla_graph.detect.calibration import DetectorCalibration
+    from mlla_graph.mlla.matcher import CONFUSION_MIN
+
+    cfg = Config()
+    R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
+    twins = replace(_two_twin_map(), cls=np.array([LandmarkClass.CRATER_FLAT, LandmarkClass.CRATER_RIMMED], np.int8))
+    apart = replace(twins, position_m=np.array([[30.0, 0.0, 0.0], [30.0, 6.0, 0.0]]))
+    det = _detection_of(cfg, np.array([30.0, 0.15, 0.0]), R, p)
+    confusion = np.array([[0.75, 0.24, 0.01], [0.52, 0.47, 0.01], [0.005, 0.005, 0.99]])
+    base = DetectorCalibration(np.tile([0.0, 1.0, 0.0], (3, 1)), np.zeros(3, dtype=int))  # P = confidence
+    confused = replace(base, class_confusion=confusion)
+    weak = replace(base, class_confusion=np.array([[0.97, 0.02, 0.01], [0.02, 0.97, 0.01], [0.005, 0.005, 0.99]]))
+    assert 0.02 / 0.97 < CONFUSION_MIN
+
+    def outcome(landmarks, calibration):
+        m = Matcher(landmarks, cfg, calibration=calibration)
+        return m.match_frame(Frame(t_s=0.0, detections=(det,)), R, p, 1e-4 * np.eye(3)).outcomes[0]
+
+    plain = outcome(twins, base)
+    assert plain.matched and plain.landmark_id == 5
+    amb = outcome(twins, confused)
+    assert amb.reason is RejectReason.AMBIGUITY
+    # The flat twin's 4D likelihood over the rimmed one's weighted by q = 0.24 / 0.47 (the same distance).
+    assert amb.likelihood_ratio == pytest.approx(0.47 / 0.24, rel=0.05)
+    assert outcome(apart, confused).matched and outcome(apart, confused).landmark_id == 5
+    assert outcome(twins, weak).matched
+    rimmed_only = twins.subset(np.array([1]))
+    assert outcome(rimmed_only, confused).reason is RejectReason.NO_CANDIDATE

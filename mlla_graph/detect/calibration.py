@@ -48,6 +48,14 @@ detection's covariance apart (``LandmarkMeasurement.cov_shared_G_m2``); an estim
 that carries landmarks as variables puts it into the landmark's prior with the map error,
 where it is shared by the sightings, and only the rest into each sighting's noise.
 
+A detector also confuses classes: on R7's held-out frames half the true boxes of flat
+craters say rimmed, a quarter of the rimmed ones flat. ``class_confusion`` is P(detected
+class | the landmark's class), counted on the boxes that name a landmark (any class) at
+the matcher's operating confidence, add-one smoothed; the matcher weighs, in its
+ambiguity test, a candidate of another class by how likely the box's class is from it
+(``Matcher``: a box labelled flat beside a rimmed crater at least as near is ambiguous,
+not a fix of a flat one behind it).
+
 A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
 SHA-256 of the weights it was fitted for and the inference width the detector ran at
 (``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
@@ -129,6 +137,7 @@ class DetectorCalibration:
     n_boxes: np.ndarray  # (classes,) boxes each class was fitted on
     boxes: BoxNoise | None = None  # None: the boxes are taken for exact
     imgsz: int = IMGSZ  # the inference width the detector was calibrated at [px]
+    class_confusion: np.ndarray | None = None  # (classes, classes) P(detected | landmark class), rows the landmark's
 
     def probability(self, cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         """P(true landmark) per box (module doc); a NaN range counts as RANGE_SCALE_M."""
@@ -140,6 +149,9 @@ class DetectorCalibration:
         spec: dict = {"source_sha256": source_sha256, "imgsz": self.imgsz, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
                       "classes": {c.label: {"abc": self.weights[int(c)].tolist(), "n_boxes": int(self.n_boxes[int(c)])}
                                   for c in LandmarkClass}}
+        if self.class_confusion is not None:
+            spec["class_confusion"] = {"model": "P(detected class | landmark class)", "rows": {
+                c.label: {d.label: float(self.class_confusion[int(c), int(d)]) for d in LandmarkClass} for c in LandmarkClass}}
         if self.boxes is not None:
             b = self.boxes
             spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]; shared_*: the "
@@ -159,6 +171,10 @@ class DetectorCalibration:
             n = np.array([r["n_boxes"] for r in rows], dtype=int)
             source = str(spec["source_sha256"])
             imgsz = int(spec.get("imgsz", LEGACY_IMGSZ))
+            confusion = None
+            if "class_confusion" in spec:
+                conf_rows = spec["class_confusion"]["rows"]
+                confusion = np.array([[conf_rows[c.label][d.label] for d in LandmarkClass] for c in LandmarkClass], dtype=float)
             boxes = None
             if "box_noise" in spec:
                 box_rows = [spec["box_noise"]["classes"][c.label] for c in LandmarkClass]
@@ -178,7 +194,10 @@ class DetectorCalibration:
             v = None if boxes is None else getattr(boxes, f)
             if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
                 raise MllaError(f"{path}: box_noise: '{f}' of each class must lie in [0, {SHARE_MAX:g}]")
-        return cls(w, n, boxes, imgsz), source
+        if confusion is not None and not (np.all((confusion > 0) & (confusion <= 1))
+                                          and np.allclose(confusion.sum(axis=1), 1.0, atol=1e-6)):
+            raise MllaError(f"{path}: class_confusion: each row needs probabilities in (0, 1] that sum to 1")
+        return cls(w, n, boxes, imgsz, confusion), source
 
 
 def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> DetectorCalibration:
@@ -202,6 +221,17 @@ def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_t
 
         W[int(c)] = minimize(nll, prior, jac=True, method="BFGS").x
     return DetectorCalibration(W, N)
+
+
+def fit_class_confusion(landmark_cls: np.ndarray, detected_cls: np.ndarray) -> np.ndarray:
+    """``DetectorCalibration.class_confusion`` (module doc) from the class values of boxes
+    that name a landmark, ``landmark_cls`` (the landmark's) and ``detected_cls`` (the
+    box's), (n,) each: per landmark class the counts of the detected classes plus one, as
+    shares."""
+    k = len(LandmarkClass)
+    counts = np.ones((k, k))
+    np.add.at(counts, (np.asarray(landmark_cls, int), np.asarray(detected_cls, int)), 1.0)
+    return counts / counts.sum(axis=1, keepdims=True)
 
 
 def _sigma_fit(nll, n_params: int) -> np.ndarray:

@@ -41,7 +41,13 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    * joint assignment of the frame's detections (linear_sum_assignment over the 4D
      -log L, a dummy column per detection: as many detections as possible get an eligible
      candidate, none shares one) and the ambiguity test: the chosen 4D likelihood must
-     exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``;
+     exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``.
+     With a detector that confuses classes (its calibration's ``class_confusion``), the
+     other candidates include the landmarks of each class c its boxes of class k show at
+     least ``CONFUSION_MIN`` times as often as a landmark of class k does, their likelihood
+     weighted by ``q = P(k | c) / P(k | k)``: they can make a match ambiguous, never be
+     one (a box labelled flat with a rimmed crater nearer than the flat one it would match
+     names neither; R7: 52 % of the flat craters' boxes say rimmed);
 5. stage-1 false-match check (``consistency.frame_consistency``): reprojection and fix of
    each match against the prior fused with the frame's other fixes (leave-one-out);
 6. a second pass (``refine_pass``): when the accepted fixes shrink the horizontal
@@ -99,6 +105,7 @@ _REFINE_MIN_GAIN = 0.5
 
 
 _ROCK = int(LandmarkClass.ROCK)  # a plain int compares with int arrays far faster than the enum
+CONFUSION_MIN = 0.05  # q below which another class is no alternative of a box's (module doc, step 4)
 # Reason by the number of preselection stages a detection passed (each implies the one
 # before): class in the region, a candidate near, size, chi-square gates, unmapped test.
 _STAGE_REASON = np.array(
@@ -217,6 +224,7 @@ class Matcher:
         self._unmapped = UnmappedPrior(mm)
         self.calibration = calibration
         self._boxes = None if calibration is None else calibration.boxes
+        self._alternatives = _class_alternatives(None if calibration is None else calibration.class_confusion)
         # A false positive's density per class value: the detectable area, sizes up to the largest mapped one.
         area = math.radians(self.cfg.sector_fov_deg) * 0.5 * self.cfg.sector_range_m**2
         if self.cfg.detectable_area == "circle":
@@ -493,23 +501,27 @@ class Matcher:
         a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
         radius2 = self._alt_d2 * (0.5 * (a + d) + np.sqrt(0.25 * (a - d) ** 2 + b * b))
         px, py = p_pred[:, 0], p_pred[:, 1]
-        dets, rows = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)]
+        dets, rows, costs, owns = [np.zeros(0, np.intp)], [np.zeros(0, np.intp)], [np.zeros(0)], [np.zeros(0, bool)]
         for k, li in fo.live_by_cls.items():
-            if k in rc.by_cls:
-                i, j = rc.near(k, px[li], py[li], radius2[li])
-                dets.append(li[i])
-                rows.append(rc.by_cls[k][j])
+            for kl, cost in self._alternatives[k]:  # its own class first, then the confused ones
+                if kl in rc.by_cls:
+                    i, j = rc.near(kl, px[li], py[li], radius2[li])
+                    dets.append(li[i])
+                    rows.append(rc.by_cls[kl][j])
+                    costs.append(np.full(len(i), cost))
+                    owns.append(np.full(len(i), kl == k))
         det = np.concatenate(dets)
         order = det.argsort(kind="stable")  # pairs grouped by detection, ascending
-        det, row = det[order], np.concatenate(rows)[order]
-        n_near = np.bincount(det, minlength=n)
+        det, row, class_cost = det[order], np.concatenate(rows)[order], np.concatenate(costs)[order]
+        own = np.concatenate(owns)[order]  # of the box's class: the pairs that can be chosen
+        n_near = np.bincount(det[own], minlength=n)
         s_map = self.apparent_size(row, p_CinG)
         keep = np.abs(s_det[det] - s_map) <= c.size_gate_rel * s_map + c.size_gate_abs_m + fo.size_margin[det]
-        det, row, s_map = det[keep], row[keep], s_map[keep]
-        n_size = np.bincount(det, minlength=n)
-        has = n_size.nonzero()[0]
+        det, row, s_map, class_cost, own = det[keep], row[keep], s_map[keep], class_cost[keep], own[keep]
+        n_size = np.bincount(det[own], minlength=n)
+        has = np.bincount(det, minlength=n).nonzero()[0]
         start = det.searchsorted(has)
-        slot = np.arange(len(has)).repeat(n_size[has])  # each pair's detection among has
+        slot = np.arange(len(has)).repeat(np.bincount(det, minlength=n)[has])  # each pair's detection among has
         S4 = np.empty((len(has), 4, 4))
         S4[:, :3, :3] = S.take(has, axis=0)
         S4[:, :3, 3] = S4[:, 3, :3] = fo.size_cross.take(has, axis=0)
@@ -524,7 +536,8 @@ class Matcher:
         # The 4D distance is at least the 3D one: beyond _alt_d2 a pair can neither pass the
         # 4D gate nor be an alternative that makes a gated choice ambiguous; left at inf.
         d2_4 = np.where(d2 <= self._alt_d2, d2 + z[3] * z[3], np.inf)
-        gated = (d2 <= self._gate_d2) & (d2_4 <= self._gate_d2_4)
+        gated = own & (d2 <= self._gate_d2) & (d2_4 <= self._gate_d2_4)
+        d2_4 = d2_4 + class_cost  # -2 log q: another class's candidate as the ambiguity test weighs it
         n_inside = np.bincount(det[gated], minlength=n)
         if c.unmapped_test:
             g = gated.nonzero()[0]
@@ -541,11 +554,29 @@ class Matcher:
         # Pairs are grouped by detection (ascending): per-detection minima by reduceat.
         best_d2 = np.full(n, np.nan)
         if len(has):
-            best_d2[has] = np.minimum.reduceat(d2, start)
+            best_d2[has] = np.minimum.reduceat(np.where(own, d2, np.inf), start)
+            best_d2[np.isinf(best_d2)] = np.nan
         return Pairs(
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
             logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
         )
+
+
+def _class_alternatives(confusion: np.ndarray | None) -> list[list[tuple[int, float]]]:
+    """Per detected class value k, the landmark classes whose candidates its pairs hold
+    (module doc, step 4): (k, 0.0) first, then each class c with ``q = P(k | c) / P(k | k)
+    >= CONFUSION_MIN`` in ``confusion`` (P(detected | landmark class), rows the landmark's;
+    None: no confusion) with the cost ``-2 ln q`` added to its 4D distance."""
+    n = len(LandmarkClass)
+    out: list[list[tuple[int, float]]] = [[(k, 0.0)] for k in range(n)]
+    if confusion is None:
+        return out
+    for k in range(n):
+        for c in range(n):
+            q = confusion[c, k] / confusion[k, k]
+            if c != k and q >= CONFUSION_MIN:
+                out[k].append((c, -2.0 * math.log(q)))
+    return out
 
 
 def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
