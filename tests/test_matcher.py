@@ -638,7 +638,7 @@ def test_a_confused_class_makes_a_match_ambiguous_never_a_match():
     from dataclasses import replace
 
     from mlla_graph.detect.calibration import DetectorCalibration
-    from mlla_graph.mlla.matcher import CONFUSION_MIN
+    from mlla_graph.mlla.assignment import CONFUSION_MIN
 
     cfg = Config()
     R, p = np.eye(3), np.array([0.0, -1.25, 0.875])

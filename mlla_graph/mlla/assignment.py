@@ -3,20 +3,30 @@ beyond the paper): the joint assignment of the frame's detections (linear_sum_as
 over the 4D -log L with a dummy column per detection: as many detections as possible get
 an eligible candidate, none shares one) and the ambiguity test against the detection's
 best other size-gated candidate.
+
+A detector that confuses classes (its calibration's ``class_confusion``) adds
+alternatives: for a box of class k, the landmarks of each class c whose boxes say k at
+least ``CONFUSION_MIN`` times as often as class k's own do, their likelihood weighted by
+``q = P(k | c) / P(k | k)`` (``class_alternatives``). They can make a match ambiguous,
+never be one: a box labelled flat with a rimmed crater as near as the flat one it would
+match names neither (R7: 52 % of the flat craters' boxes say rimmed).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from mlla_graph.mlla.outcomes import CODE, NO_REASON, RejectReason
+from mlla_graph.types import LandmarkClass
 
 # Cost of leaving a detection unassigned in the joint assignment, far above any gated
 # -log L, so that an assignment only leaves a detection out when another needs its landmark.
 _UNASSIGNED_COST = 1e6
+CONFUSION_MIN = 0.05  # q below which another class is no alternative of a box's (module doc)
 
 
 @dataclass(frozen=True, eq=False)
@@ -98,3 +108,32 @@ def _run_starts(a: np.ndarray) -> np.ndarray:
     start[0] = True
     np.not_equal(a[1:], a[:-1], out=start[1:])
     return start
+
+
+def class_alternatives(confusion: np.ndarray | None) -> list[list[tuple[int, float]]]:
+    """Per detected class value k, the landmark classes whose candidates its pairs hold
+    (module doc): (k, 0.0) first, then each class c with ``q = P(k | c) / P(k | k)
+    >= CONFUSION_MIN`` in ``confusion`` (P(detected | landmark class), rows the landmark's;
+    None: no confusion) with the cost ``-2 ln q`` added to its 4D distance."""
+    n = len(LandmarkClass)
+    out: list[list[tuple[int, float]]] = [[(k, 0.0)] for k in range(n)]
+    if confusion is None:
+        return out
+    for k in range(n):
+        for c in range(n):
+            q = confusion[c, k] / confusion[k, k]
+            if c != k and q >= CONFUSION_MIN:
+                out[k].append((c, -2.0 * math.log(q)))
+    return out
+
+
+def whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
+    """The components of ``L^-1 r`` for lower-triangular factors L (m, k, k) and vectors r
+    (m, k), k (m,) arrays, by forward substitution: ``r^T (L L^T)^-1 r = |L^-1 r|^2``."""
+    z: list[np.ndarray] = []
+    for i in range(r.shape[1]):
+        acc = r[:, i]
+        for j, z_j in enumerate(z):
+            acc = acc - L[:, i, j] * z_j
+        z.append(acc / L[:, i, i])
+    return z

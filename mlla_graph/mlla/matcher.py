@@ -41,13 +41,9 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    * joint assignment of the frame's detections (linear_sum_assignment over the 4D
      -log L, a dummy column per detection: as many detections as possible get an eligible
      candidate, none shares one) and the ambiguity test: the chosen 4D likelihood must
-     exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``.
-     With a detector that confuses classes (its calibration's ``class_confusion``), the
-     other candidates include the landmarks of each class c its boxes of class k show at
-     least ``CONFUSION_MIN`` times as often as a landmark of class k does, their likelihood
-     weighted by ``q = P(k | c) / P(k | k)``: they can make a match ambiguous, never be
-     one (a box labelled flat with a rimmed crater nearer than the flat one it would match
-     names neither; R7: 52 % of the flat craters' boxes say rimmed);
+     exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``;
+     with a detector that confuses classes, the others include the landmarks of the
+     classes it takes for the box's, weighted (``assignment.class_alternatives``);
 5. stage-1 false-match check (``consistency.frame_consistency``): reprojection and fix of
    each match against the prior fused with the frame's other fixes (leave-one-out);
 6. a second pass (``refine_pass``): when the accepted fixes shrink the horizontal
@@ -79,7 +75,7 @@ from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
 from mlla_graph.detect.calibration import DetectorCalibration, run_calibration
 from mlla_graph.geometry import skew_batch
-from mlla_graph.mlla.assignment import Pairs, ambiguity, assign
+from mlla_graph.mlla.assignment import Pairs, ambiguity, assign, class_alternatives, whitened
 from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency, prior_information
 from mlla_graph.mlla.index import MapGrid, RegionCandidates
 from mlla_graph.mlla.measurement import (
@@ -105,7 +101,6 @@ _REFINE_MIN_GAIN = 0.5
 
 
 _ROCK = int(LandmarkClass.ROCK)  # a plain int compares with int arrays far faster than the enum
-CONFUSION_MIN = 0.05  # q below which another class is no alternative of a box's (module doc, step 4)
 # Reason by the number of preselection stages a detection passed (each implies the one
 # before): class in the region, a candidate near, size, chi-square gates, unmapped test.
 _STAGE_REASON = np.array(
@@ -224,7 +219,7 @@ class Matcher:
         self._unmapped = UnmappedPrior(mm)
         self.calibration = calibration
         self._boxes = None if calibration is None else calibration.boxes
-        self._alternatives = _class_alternatives(None if calibration is None else calibration.class_confusion)
+        self._alternatives = class_alternatives(None if calibration is None else calibration.class_confusion)
         # A false positive's density per class value: the detectable area, sizes up to the largest mapped one.
         area = math.radians(self.cfg.sector_fov_deg) * 0.5 * self.cfg.sector_range_m**2
         if self.cfg.detectable_area == "circle":
@@ -531,7 +526,7 @@ class Matcher:
         r4[:, :3] = self._pos.take(row, axis=0) - p_pred.take(det, axis=0)
         r4[:, 3] = s_map - s_det[det]
         L = L4.take(slot, axis=0)
-        z = _whitened(L, r4)
+        z = whitened(L, r4)
         d2 = z[0] * z[0] + z[1] * z[1] + z[2] * z[2]
         # The 4D distance is at least the 3D one: beyond _alt_d2 a pair can neither pass the
         # 4D gate nor be an alternative that makes a gated choice ambiguous; left at inf.
@@ -560,35 +555,6 @@ class Matcher:
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
             logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
         )
-
-
-def _class_alternatives(confusion: np.ndarray | None) -> list[list[tuple[int, float]]]:
-    """Per detected class value k, the landmark classes whose candidates its pairs hold
-    (module doc, step 4): (k, 0.0) first, then each class c with ``q = P(k | c) / P(k | k)
-    >= CONFUSION_MIN`` in ``confusion`` (P(detected | landmark class), rows the landmark's;
-    None: no confusion) with the cost ``-2 ln q`` added to its 4D distance."""
-    n = len(LandmarkClass)
-    out: list[list[tuple[int, float]]] = [[(k, 0.0)] for k in range(n)]
-    if confusion is None:
-        return out
-    for k in range(n):
-        for c in range(n):
-            q = confusion[c, k] / confusion[k, k]
-            if c != k and q >= CONFUSION_MIN:
-                out[k].append((c, -2.0 * math.log(q)))
-    return out
-
-
-def _whitened(L: np.ndarray, r: np.ndarray) -> list[np.ndarray]:
-    """The components of ``L^-1 r`` for lower-triangular factors L (m, k, k) and vectors r
-    (m, k), k (m,) arrays, by forward substitution: ``r^T (L L^T)^-1 r = |L^-1 r|^2``."""
-    z: list[np.ndarray] = []
-    for i in range(r.shape[1]):
-        acc = r[:, i]
-        for j, z_j in enumerate(z):
-            acc = acc - L[:, i, j] * z_j
-        z.append(acc / L[:, i, i])
-    return z
 
 
 @dataclass(frozen=True, eq=False)
