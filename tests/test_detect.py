@@ -96,18 +96,33 @@ def test_cli_simulate_without_weights_is_a_one_line_error(tmp_path):
 
 
 def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
-    """The frame is resized to ``detector.yolo_imgsz`` wide; a width that leaves a side off
-    YOLO's stride 32 is a one-line error naming the key, in the API and the CLI."""
-    from mlla_graph.detect.yolo import YoloDetector, inference_hw
+    """The frame is resized to ``detector.yolo_imgsz`` wide, the rows below filled up to
+    YOLO's stride 32 (a KITTI-sized 1241 x 376 frame at 768: 233 rows of image, 23 of grey),
+    its boxes mapped back into the frame; a width off the stride is a one-line error naming
+    the key, in the API and the CLI."""
+    from mlla_graph.camera import PinholeCamera
+    from mlla_graph.detect.yolo import PAD_GREY, YoloDetector, inference_hw, model_input
     from tests.test_cli import assert_one_line_error, mlla
 
     assert inference_hw(640, 480, 768) == (576, 768) and inference_hw(640, 480, 640) == (480, 640)
-    for bad in (800, 960, 0):
+    assert inference_hw(1241, 376, 768) == (256, 768)
+    image = np.random.default_rng(0).integers(0, 255, (376, 1241), dtype=np.uint8)
+    pixels, scale = model_input(image, (256, 768))
+    assert pixels.shape == (256, 768) and scale == 768 / 1241 and np.all(pixels[233:] == PAD_GREY)
+    own = image[:288, :384]
+    kept, one = model_input(own, (288, 384))
+    assert kept is own and one == 1.0  # at its own size: the frame itself
+    wide = PinholeCamera.from_config(config_from_dict({"camera": {"width_px": 1241, "height_px": 376}}, "test").camera)
+    det = YoloDetector(wide, paper.dataset.stereo, weights, conf=0.001, backend="pytorch")
+    frame = det.detect(0.0, image, np.full(image.shape, 20.0), np.random.default_rng(0))
+    assert len(frame.detections) > 10
+    assert all(0 <= d.bbox_px[0] < d.bbox_px[2] <= 1241 and 0 <= d.bbox_px[1] < d.bbox_px[3] <= 376 for d in frame.detections)
+    for bad in (790, 100, 0):
         with pytest.raises(MllaError, match=f"detector.yolo_imgsz: {bad} px wide"):
             YoloDetector(paper.dataset.camera, paper.dataset.stereo, weights, imgsz=bad)
     cfg = tmp_path / "yolo.yaml"
-    cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_imgsz: 960\n")
-    assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_imgsz: 960")
+    cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_imgsz: 790\n")
+    assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_imgsz: 790")
     assert not (tmp_path / "run").exists()
 
 

@@ -16,8 +16,9 @@ predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predi
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
 IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
 never imports ultralytics or torch. Both run on the frame resized by one factor to
-``imgsz`` pixels wide (``detector.yolo_imgsz``; both sides multiples of YOLO's stride 32,
-so there is no letterbox padding) and map the boxes back to the frame's pixels. Upscaling
+``imgsz`` pixels wide (``detector.yolo_imgsz``, a multiple of YOLO's stride 32; the rows
+below filled with ultralytics' grey up to a multiple of 32, none for the 640 x 480 frame
+at 768: ``model_input``) and map the boxes back to the frame's pixels. Upscaling
 helps the small boxes: the R7 weights, trained at 640, reach held-out mAP50 0.222 at 640,
 0.261 at 768, 0.293 at 896 (docs/detector.md). An export is used only at the size it was
 exported for.
@@ -81,13 +82,29 @@ STRIDE = 32  # YOLO's largest stride: both sides of its input are multiples of i
 
 
 def inference_hw(width_px: int, height_px: int, imgsz: int) -> tuple[int, int]:
-    """(height, width) of the frame resized to ``imgsz`` pixels wide (module doc); a size
-    that is not a multiple of the stride on both sides is an error."""
-    height = imgsz * height_px / width_px
-    if imgsz <= 0 or imgsz % STRIDE or not float(height).is_integer() or int(height) % STRIDE:
-        raise MllaError(f"detector.yolo_imgsz: {imgsz} px wide makes a {width_px} x {height_px} frame "
-                        f"{imgsz} x {height:g}, both sides must be multiples of {STRIDE}")
-    return int(height), imgsz
+    """(height, width) of the model's input for a frame resized to ``imgsz`` pixels wide
+    (module doc): its height rounded up to the stride; a width off the stride is an error."""
+    if imgsz <= 0 or imgsz % STRIDE:
+        raise MllaError(f"detector.yolo_imgsz: {imgsz} px wide, must be a positive multiple of {STRIDE}")
+    return -(-round(height_px * imgsz / width_px) // STRIDE) * STRIDE, imgsz
+
+
+PAD_GREY = 114  # ultralytics' letterbox fill
+
+
+def model_input(image: np.ndarray, input_hw: tuple[int, int]) -> tuple[np.ndarray, float]:
+    """A grey (H, W) frame as the model's (height, width) input ``input_hw``: resized by one
+    factor to its width (OpenCV's bilinear resize, as ultralytics' letterbox does it), the
+    rows below filled with ultralytics' grey up to its height; and the factor. Both
+    backends run on it, so they see the same pixels."""
+    import cv2
+
+    scale = input_hw[1] / image.shape[1]
+    size = (input_hw[1], round(image.shape[0] * scale))
+    x = image if size == (image.shape[1], image.shape[0]) else cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
+    if x.shape[0] < input_hw[0]:
+        x = np.vstack([x, np.full((input_hw[0] - x.shape[0], x.shape[1]), PAD_GREY, dtype=x.dtype)])
+    return x, scale
 
 
 def offline_ultralytics(settings_dir: str | Path) -> None:
@@ -126,11 +143,11 @@ class OnnxBoxes:
             raise MllaError(f"{onnx}: output {out.shape} is not the one-to-many head (1, 4 + classes, boxes)")
 
     def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Boxes in the pixels of ``image``, run at the model's input size (``_resized``)."""
+        """Boxes in the pixels of ``image``, run on its ``model_input``."""
         import cv2
 
-        scale = self.input_hw[1] / image.shape[1]
-        x = np.broadcast_to(_resized(image, self.input_hw).astype(np.float32) / np.float32(255.0), (1, 3, *self.input_hw))
+        pixels, scale = model_input(image, self.input_hw)
+        x = np.broadcast_to(pixels.astype(np.float32) / np.float32(255.0), (1, 3, *self.input_hw))
         pred = self.session.run(None, {self.input_name: np.ascontiguousarray(x)})[0][0].T  # (boxes, 4 + classes)
         scores = pred[:, 4:]
         cls = scores.argmax(axis=1)
@@ -145,14 +162,6 @@ class OnnxBoxes:
         box = np.hstack([corner[best], corner[best] + xywh[best, 2:]]) / scale
         box = np.clip(box, 0.0, [w, h, w, h])
         return box, cls[best], p[best].astype(float)
-
-
-def _resized(image: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
-    """``image`` at (height, width) ``hw``: OpenCV's bilinear resize, as ultralytics' letterbox
-    does it (the same pixels for both backends); the image itself at its own size."""
-    import cv2
-
-    return image if image.shape == hw else cv2.resize(image, (hw[1], hw[0]), interpolation=cv2.INTER_LINEAR)
 
 
 class UltralyticsBoxes:
@@ -173,14 +182,16 @@ class UltralyticsBoxes:
     def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ultralytics.engine.results import Results
 
-        results = self.model.predict(np.repeat(image[:, :, None], 3, axis=2), imgsz=self.input_hw, conf=conf,
+        pixels, scale = model_input(image, self.input_hw)  # at the input size: ultralytics' letterbox leaves it
+        results = self.model.predict(np.repeat(pixels[:, :, None], 3, axis=2), imgsz=self.input_hw, conf=conf,
                                      device="cpu", verbose=False)
         res = next(iter(results))  # one image, not streamed: a list of one Results
         boxes = res.boxes if isinstance(res, Results) else None
         if boxes is None:
             raise MllaError(f"the detector returned no boxes (a {type(res).__name__}): not a detection model")
-        return (_host(boxes.xyxy).astype(float).reshape(-1, 4), _host(boxes.cls).astype(int),
-                _host(boxes.conf).astype(float))
+        h, w = image.shape
+        box = np.clip(_host(boxes.xyxy).astype(float).reshape(-1, 4) / scale, 0.0, [w, h, w, h])
+        return box, _host(boxes.cls).astype(int), _host(boxes.conf).astype(float)
 
 
 class YoloDetector:

@@ -220,7 +220,7 @@ class DetectorConfig(Section):
     yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")
     yolo_imgsz: int = Field(
         768, gt=0,
-        description="YOLO sees each frame resized to this width, both sides multiples of 32 [px] (docs/detector.md: "
+        description="YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: "
         "upscaled, the small boxes are found more often; 768 keeps ONNX Runtime within 50 ms a frame)",
     )
     truth_iou: float = Field(
