@@ -93,7 +93,7 @@ detector:  # The detector: the semantic camera with error injection, or YOLO26n 
   source: semantic  # 'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark
   yolo_weights: null  # YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)
   yolo_confidence: 0.25  # smallest YOLO confidence kept [-] (ultralytics' default)
-  yolo_imgsz: 768  # YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: upscaled, the small boxes are found more often; 768 keeps ONNX Runtime within 50 ms a frame)
+  yolo_imgsz: 768  # YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)
   truth_iou: 0.5  # a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it overlaps best at this IoU or more (evaluation only) [-]
   omission_rate: 0.0  # probability a visible landmark is missed [-]
   commission_rate: 0.0  # false positives per frame, Poisson mean [-]

@@ -221,7 +221,7 @@ class DetectorConfig(Section):
     yolo_imgsz: int = Field(
         768, gt=0,
         description="YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: "
-        "upscaled, the small boxes are found more often; 768 keeps ONNX Runtime within 50 ms a frame)",
+        "upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)",
     )
     truth_iou: float = Field(
         0.5, gt=0, le=1,
