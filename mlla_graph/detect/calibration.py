@@ -60,8 +60,8 @@ A calibration is saved as JSON beside the weights (``NAME.calibration.json``) wi
 SHA-256 of the weights it was fitted for and the inference width the detector ran at
 (``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
 file without one was fitted at 640, the only width before it); ``load_calibration``
-returns None for other weights or another width. A file without ``box_noise`` (fitted before it existed) has none: the boxes are
-then taken for exact.
+returns None for other weights or another width. A file without ``box_noise`` (fitted
+before it existed) has none: the boxes are then taken for exact.
 """
 
 from __future__ import annotations

@@ -514,9 +514,10 @@ class Matcher:
         keep = np.abs(s_det[det] - s_map) <= c.size_gate_rel * s_map + c.size_gate_abs_m + fo.size_margin[det]
         det, row, s_map, class_cost, own = det[keep], row[keep], s_map[keep], class_cost[keep], own[keep]
         n_size = np.bincount(det[own], minlength=n)
-        has = np.bincount(det, minlength=n).nonzero()[0]
+        n_pairs = np.bincount(det, minlength=n)  # the confused classes' pairs too
+        has = n_pairs.nonzero()[0]
         start = det.searchsorted(has)
-        slot = np.arange(len(has)).repeat(np.bincount(det, minlength=n)[has])  # each pair's detection among has
+        slot = np.arange(len(has)).repeat(n_pairs[has])  # each pair's detection among has
         S4 = np.empty((len(has), 4, 4))
         S4[:, :3, :3] = S.take(has, axis=0)
         S4[:, :3, 3] = S4[:, 3, :3] = fo.size_cross.take(has, axis=0)
