@@ -5,11 +5,13 @@ split (held-out seeds), ship the new ones when their mAP50 is higher, and append
 the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
-        [--imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
+        [--imgsz 768] [--val-imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
         [--lr0 0.01]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
-schedule are fitted to it after the first epoch). On a CPU ultralytics sets torch to
+schedule are fitted to it after the first epoch). Both weights are validated at ``--val-imgsz``,
+the width the detector runs at, whatever width they were trained at (R7, trained at 640,
+gains more at 768 than R8 fine-tuned at 768: docs/detector.md). On a CPU ultralytics sets torch to
 min(8, cores - 1) threads; ``--threads`` sets it. The round's weights and its validation
 plots stay in ``--work``.
 """
@@ -62,6 +64,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--imgsz", type=int, default=IMGSZ, help="training and validation size [px] (default: "
                     "detector.yolo_imgsz, the width the detector runs frames at)")
+    ap.add_argument("--val-imgsz", type=int, default=IMGSZ, help="validation size of the new and the shipped weights "
+                    "[px] (default: detector.yolo_imgsz)")
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--device", default="cpu", help='"cpu" or a CUDA device index such as "0"')
     ap.add_argument("--threads", type=int, default=None, help="torch threads on a CPU (default: ultralytics' choice)")
@@ -96,8 +100,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     minutes = (time.perf_counter() - t0) / 60
     best = work / "train" / "weights" / "best.pt"
-    new = validate(best, args.data, args.imgsz, args.device, work, "val_new")
-    old = validate(WEIGHTS, args.data, args.imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
+    new = validate(best, args.data, args.val_imgsz, args.device, work, "val_new")
+    old = validate(WEIGHTS, args.data, args.val_imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
     epochs = len((work / "train" / "results.csv").read_text().strip().splitlines()) - 1  # a header, then one row an epoch
     ship = not args.no_ship and (old is None or new.box.map50 > old.box.map50)
     if ship:
@@ -106,8 +110,9 @@ def main(argv: list[str] | None = None) -> None:
     n_round = DOC.read_text().count("\n| R") + 1 if DOC.exists() else 1
     per_class = " / ".join(f"{v:.3f}" for v in new.box.ap50)
     shipped = ("yes" if ship else "no") + (f" (before: {old.box.map50:.3f})" if old else "")
+    sizes = f"{args.imgsz}" + (f" (val {args.val_imgsz})" if args.val_imgsz != args.imgsz else "")
     row = (f"| R{n_round} | {date.today()} | {args.start} | {args.device} | {n_img['train']} / {n_img['val']} | {epochs} | "
-           f"{args.imgsz} | {minutes:.0f} | {new.box.map50:.3f} | {new.box.map:.3f} | {per_class} | {shipped} |")
+           f"{sizes} | {minutes:.0f} | {new.box.map50:.3f} | {new.box.map:.3f} | {per_class} | {shipped} |")
     if not args.no_ship:
         append_round(row)
     print(row)

@@ -131,7 +131,7 @@ def test_write_detector_set(tmp_path):
 
 def test_a_tiny_training_round(tmp_path, capsys):
     """scripts/train_detector.py end to end on two training and two validation frames at
-    160 px for one epoch, without shipping: the round's row names its data and epochs, and
+    160 px for one epoch, validated at 192 px, without shipping: the round's row names its data and epochs, and
     the package's weights and docs are untouched."""
     from detector_data import write_detector_set
     from train_detector import DOC, main
@@ -140,11 +140,11 @@ def test_a_tiny_training_round(tmp_path, capsys):
 
     before = (sha256_of(WEIGHTS), DOC.read_text())
     write_detector_set(Config(), {"train": [1], "val": [0]}, 700, tmp_path / "data")
-    main(["--data", str(tmp_path / "data" / "data.yaml"), "--epochs", "1", "--imgsz", "160", "--batch", "2",
+    main(["--data", str(tmp_path / "data" / "data.yaml"), "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
           "--work", str(tmp_path / "work"), "--no-ship", "--threads", "1"])
     row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| R")][-1]
     cells = [c.strip() for c in row.strip("|").split("|")]
-    assert cells[2:7] == ["shipped", "cpu", "2 / 2", "1", "160"]
+    assert cells[2:7] == ["shipped", "cpu", "2 / 2", "1", "160 (val 192)"]
     assert 0.0 <= float(cells[8]) <= 1.0 and cells[-1].startswith("no")
     assert (tmp_path / "work" / "train" / "weights" / "best.pt").is_file()
     assert (tmp_path / "work" / "val_new" / "BoxPR_curve.png").is_file()
