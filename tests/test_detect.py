@@ -132,7 +132,8 @@ def test_shipped_weights_find_near_landmarks(paper):
     finds at IoU >= 0.5, at confidence 0.05. The issue's target is 0.8; round R1 (docs/
     detector.md) gave 0.24 (57 of 240), R2 0.25 (61 of 240), R4 0.30 (72 of 240), R5 0.37 (88
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
-    frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240)."""
+    frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
+    (R8 navigated worse)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
