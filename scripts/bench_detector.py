@@ -1,6 +1,6 @@
-"""Benchmark: the image detector's CPU latency per 640 x 480 frame, PyTorch and ONNX Runtime
-(the model exported by ``scripts/export_detector.py``; exported here into a temporary copy
-when the shipped one has none for the size), on rendered frames of the paper traverse, at
+"""Benchmark: the image detector's CPU latency per 640 x 480 frame, PyTorch and ONNX Runtime,
+float and 8-bit (the models exported by ``scripts/export_detector.py --int8``; exported here
+into a temporary copy when the shipped weights have none for the size), on rendered frames of the paper traverse, at
 each inference width of ``--imgsz`` (``detector.yolo_imgsz``: the frame resized to it).
 
     .venv/bin/python scripts/bench_detector.py [--frames 20] [--threads N] [--imgsz 640,768]
@@ -23,14 +23,12 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import machine_line, replace_section  # noqa: E402
-from export_detector import export  # noqa: E402
+from export_detector import export, int8_images, quantize, rendered_frames  # noqa: E402
 
 import numpy as np  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
 from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, exported_model, inference_hw, offline_ultralytics  # noqa: E402
-from mlla_graph.geometry import quat_to_matrix  # noqa: E402
-from mlla_graph.sim.render import Renderer  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
 
 
@@ -46,20 +44,18 @@ def main() -> None:
     import torch
 
     sim = simulate(Config(), 0)
-    ds, gt = sim.dataset, sim.dataset.groundtruth
-    renderer = Renderer(sim.scene, ds.camera, Config().render, np.random.default_rng(0))
-    picks = np.linspace(0, len(gt.t_s) - 1, args.frames + 2).astype(int)
-    frames = [renderer.render(quat_to_matrix(gt.q_BtoG[k]), gt.p_BinG_m[k], np.random.default_rng(int(k))) for k in picks]
+    cam, stereo = sim.dataset.camera, sim.dataset.stereo
+    frames = rendered_frames(sim, args.frames + 2)
     rows = []
-    for imgsz, backend in ((s, b) for s in args.imgsz for b in ("pytorch", "onnxruntime")):
-        weights = WEIGHTS
-        if exported_model(weights, inference_hw(ds.camera.width_px, ds.camera.height_px, imgsz)) is None:
+    for imgsz, backend in ((s, b) for s in args.imgsz for b in ("pytorch", "onnxruntime", "onnxruntime-int8")):
+        weights, hw = WEIGHTS, inference_hw(cam.width_px, cam.height_px, imgsz)
+        if exported_model(weights, hw) is None or exported_model(weights, hw, int8=True) is None:
             weights = work / str(imgsz) / WEIGHTS.name
             if not weights.exists():
                 weights.parent.mkdir()
                 shutil.copyfile(WEIGHTS, weights)
-                export(weights, imgsz)
-        det = YoloDetector(ds.camera, ds.stereo, weights, backend=backend, imgsz=imgsz)
+                quantize(export(weights, imgsz), int8_images())
+        det = YoloDetector(cam, stereo, weights, backend=backend, imgsz=imgsz)
         ms = []
         for i, f in enumerate(frames):
             t0 = time.perf_counter()

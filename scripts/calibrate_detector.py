@@ -45,7 +45,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     fit_class_confusion,
     fit_shared,
 )
-from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, sha256_of  # noqa: E402
+from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, chosen_model, inference_hw, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
@@ -158,6 +158,8 @@ def main() -> None:
     ap.add_argument("--imgsz", type=int, default=IMGSZ, help="the inference width [px] (detector.yolo_imgsz)")
     args = ap.parse_args()
     b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf, args.imgsz)
+    cam = Config().camera
+    backend = chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), "auto")[1]
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
@@ -178,7 +180,7 @@ def main() -> None:
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
             f"--box-conf {args.box_conf:g} --imgsz {args.imgsz}` "
-            f"(weights `{args.weights.name}`, inference width {args.imgsz} px). Held-out seeds, the paper's sun, "
+            f"(weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}). Held-out seeds, the paper's sun, "
             f"{len(b['cls'])} boxes at confidence >= "
             f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"

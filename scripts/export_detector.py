@@ -1,11 +1,15 @@
 """Export the shipped detector weights to ONNX for ONNX Runtime on the CPU:
 
-    .venv/bin/python scripts/export_detector.py [--weights PATH] [--imgsz 768]
+    .venv/bin/python scripts/export_detector.py [--weights PATH] [--imgsz 768] [--int8]
 
 writes ``NAME.onnx`` beside the weights (fixed input: one 3-channel image, the camera's
 frame resized to ``imgsz`` pixels wide, ``detector.yolo_imgsz``) and ``NAME.onnx.json``
 with the SHA-256 of the weights it came from and the input size, which
-``mlla_graph.detect.yolo`` checks before it uses the model.
+``mlla_graph.detect.yolo`` checks before it uses the model. ``--int8`` also writes its
+8-bit copy ``NAME.int8.onnx`` (and ``NAME.int8.onnx.json``): ONNX Runtime's static
+quantization (QDQ, weights per channel), its activation ranges calibrated on rendered
+frames of traverses the detector is never validated on (``INT8_SEEDS``), the box decoding
+of the head left in float.
 """
 
 from __future__ import annotations
@@ -16,8 +20,62 @@ import shutil
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 from mlla_graph.config import Config
-from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, inference_hw, offline_ultralytics, sha256_of
+from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, inference_hw, model_input, offline_ultralytics, sha256_of
+from mlla_graph.geometry import quat_to_matrix
+from mlla_graph.sim.render import RenderedFrame, Renderer
+from mlla_graph.sim.scenario import Simulation, simulate
+
+INT8_SEEDS = (1001, 1002, 1003)  # training seeds of scripts/detector_data.py, rendered under the paper's sun
+INT8_FRAMES = 30  # frames of each, spread over its traverse
+
+
+def rendered_frames(sim: Simulation, n: int) -> list[RenderedFrame]:
+    """``n`` frames of the simulated traverse, evenly spread, rendered at the true poses."""
+    ds, gt = sim.dataset, sim.dataset.groundtruth
+    renderer = Renderer(sim.scene, ds.camera, Config().render, np.random.default_rng(0))
+    picks = np.linspace(0, len(gt.t_s) - 1, n).astype(int)
+    return [renderer.render(quat_to_matrix(gt.q_BtoG[k]), gt.p_BinG_m[k], np.random.default_rng(int(k))) for k in picks]
+
+
+def int8_images() -> list[np.ndarray]:
+    """The frames ``quantize`` calibrates on: INT8_FRAMES of each of INT8_SEEDS."""
+    return [f.image for seed in INT8_SEEDS for f in rendered_frames(simulate(Config(), seed), INT8_FRAMES)]
+
+
+def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
+    """The 8-bit copy of the exported ``onnx`` (module doc), its activation ranges from the
+    grey ``images`` as the detector feeds them, and its stamp (the float model's)."""
+    import onnx as onnx_lib
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    model = onnx_lib.load(str(onnx))
+    name, hw = model.graph.input[0].name, tuple(d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim[2:])
+    head = next(n for n in model.graph.node if model.graph.output[0].name in n.output).name.rsplit("/", 1)[0] + "/"
+    keep_float = [n.name for n in model.graph.node if n.name.startswith(head) and n.op_type != "Conv"]  # box decoding
+
+    class Frames(CalibrationDataReader):
+        def __init__(self) -> None:
+            self.left = iter(images)
+
+        def get_next(self) -> dict[str, np.ndarray] | None:
+            image = next(self.left, None)
+            if image is None:
+                return None
+            x = model_input(image, hw)[0].astype(np.float32) / np.float32(255.0)
+            return {name: np.ascontiguousarray(np.broadcast_to(x, (1, 3, *hw)))}
+
+    work = Path(tempfile.mkdtemp(prefix="mlla_int8_"))
+    quant_pre_process(str(onnx), str(work / "pre.onnx"), skip_symbolic_shape=True)
+    out = onnx.with_suffix(".int8.onnx")
+    quantize_static(str(work / "pre.onnx"), str(out), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=keep_float)
+    shutil.copyfile(onnx.with_suffix(".onnx.json"), out.with_suffix(".onnx.json"))
+    shutil.rmtree(work, ignore_errors=True)
+    return out
 
 
 def export(weights: Path, imgsz: int = IMGSZ) -> Path:
@@ -42,8 +100,12 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--imgsz", type=int, default=IMGSZ, help="the inference width [px] (detector.yolo_imgsz)")
+    ap.add_argument("--int8", action="store_true", help="also the 8-bit copy (module doc)")
     args = ap.parse_args(argv)
-    print(export(args.weights, args.imgsz))
+    onnx = export(args.weights, args.imgsz)
+    print(onnx)
+    if args.int8:
+        print(quantize(onnx, int8_images()))
 
 
 if __name__ == "__main__":

@@ -196,3 +196,66 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     (tmp_path / "model.onnx").write_bytes(b"not a model")
     with pytest.raises(MllaError, match="model.onnx: not an exported YOLO model"):
         YoloDetector(ds.camera, ds.stereo, w)
+
+
+def test_int8_export_is_preferred_and_checked(paper, weights, tmp_path):
+    """scripts/export_detector.py's 8-bit copy (quantized on two rendered frames here):
+    "auto" takes it before the float model, stamped as that one (other weights: not used);
+    asking for it without one, or for an unknown backend, is a one-line error naming the
+    key (API and CLI)."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    from mlla_graph.detect.yolo import YoloDetector
+    from tests.test_cli import assert_one_line_error, mlla
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    from export_detector import export, quantize, rendered_frames
+
+    ds, w = paper.dataset, tmp_path / "model.pt"
+    shutil.copyfile(weights, w)
+    export(w)
+    with pytest.raises(MllaError, match="no 8-bit ONNX model exported from these weights for 768 x 576 images"):
+        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime-int8")
+    frames = rendered_frames(paper, 2)
+    assert quantize(tmp_path / "model.onnx", [f.image for f in frames]) == tmp_path / "model.int8.onnx"
+    assert (tmp_path / "model.int8.onnx").stat().st_size < 0.5 * (tmp_path / "model.onnx").stat().st_size
+    dets = {b: YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime")}
+    assert dets["auto"].backend == "onnxruntime-int8" and dets["onnxruntime"].backend == "onnxruntime"
+    boxes = {b: d.detect(0.0, frames[1].image, frames[1].depth_m, np.random.default_rng(0)) for b, d in dets.items()}
+    assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime"].detections) > 10
+    (tmp_path / "model.int8.onnx.json").write_text('{"source_sha256": "0123", "imgsz": [576, 768]}')
+    assert YoloDetector(ds.camera, ds.stereo, w).backend == "onnxruntime"
+    with pytest.raises(MllaError, match="detector.yolo_backend: 'tensorrt' is not one of auto, onnxruntime-int8"):
+        YoloDetector(ds.camera, ds.stereo, w, backend="tensorrt")  # type: ignore[arg-type]
+    cfg = tmp_path / "yolo.yaml"
+    cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_backend: tensorrt\n")
+    assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_backend")
+    assert not (tmp_path / "run").exists()
+
+
+def test_shipped_int8_model_gives_the_float_models_boxes(paper):
+    """The shipped 8-bit model against the shipped float one on frames of seed 0 (never
+    trained on) every 30 s, at the runs' confidence 0.25: the share of the float model's
+    boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
+    (on the 84 validation frames: 0.92 at 0.25, 0.89 at 0.05; recall and precision the same
+    to 0.002, docs/detector.md)."""
+    from mlla_graph.detect.yolo import YoloDetector
+    from mlla_graph.sim.rendered import box_iou
+
+    ds = paper.dataset
+    dets = [YoloDetector(ds.camera, ds.stereo, backend=b) for b in ("onnxruntime", "onnxruntime-int8")]
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    best = ([], [])
+    for k in range(0, len(ds.frames), 150):
+        j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
+        img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
+        a, b = (d.detect(0.0, img.image, img.depth_m, np.random.default_rng(0)).detections for d in dets)
+        if a and b:
+            same = np.array([[x.cls == y.cls for y in b] for x in a])
+            iou = box_iou([x.bbox_px for x in a], [y.bbox_px for y in b]) * same
+            best[0].extend(iou.max(axis=1))
+            best[1].extend(iou.max(axis=0))
+    print(f"\nfloat boxes kept {np.mean(np.array(best[0]) >= 0.7):.3f}, 8-bit boxes kept {np.mean(np.array(best[1]) >= 0.7):.3f}")
+    assert len(best[0]) >= 100 and min(np.mean(np.array(side) >= 0.7) for side in best) >= 0.85

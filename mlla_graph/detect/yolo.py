@@ -8,10 +8,13 @@ through the disparity noise of ``StereoModel.measure_depth`` and scaled to the r
 the bearing, as the semantic camera does) and the size ``w r / f``; a box touching the
 image border is partial. ``true_id`` is -1: an image detector does not know the landmark.
 
-Inference backend: ONNX Runtime when the weights have an exported model beside them
-(``NAME.onnx`` from ``scripts/export_detector.py``, with ``NAME.onnx.json`` holding the
-SHA-256 of the checkpoint it was exported from, so a model left behind by retrained weights
-is not used), PyTorch otherwise; ``backend`` chooses one. PyTorch runs through ultralytics'
+Inference backend (``detector.yolo_backend``): ONNX Runtime when the weights have an
+exported model beside them (``NAME.onnx`` from ``scripts/export_detector.py``, with
+``NAME.onnx.json`` holding the SHA-256 of the checkpoint it was exported from, so a model
+left behind by retrained weights is not used), PyTorch otherwise; "auto" prefers the 8-bit
+copy (``NAME.int8.onnx``, ``export_detector.py --int8``: weights and activations quantized
+to 8 bits, statically calibrated on rendered frames, which the CPU runs faster;
+docs/detector.md has its latency and its boxes against the float model's). PyTorch runs through ultralytics'
 predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
 IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
@@ -37,13 +40,13 @@ import json
 import os
 import shutil
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, get_args
 
 import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
-from mlla_graph.sections.sim import DetectorConfig
+from mlla_graph.sections.sim import DetectorConfig, YoloBackend
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
@@ -63,11 +66,12 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def exported_model(weights: Path, input_hw: tuple[int, int]) -> Path | None:
+def exported_model(weights: Path, input_hw: tuple[int, int], int8: bool = False) -> Path | None:
     """The ONNX model exported from ``weights`` for ``input_hw`` (height, width) images
-    (module doc), or None when there is none, or it was exported from other weights or for
-    another size."""
-    onnx, stamp = weights.with_suffix(".onnx"), weights.with_suffix(".onnx.json")
+    (``NAME.onnx``; ``int8``: its 8-bit quantized copy ``NAME.int8.onnx``; module doc), or
+    None when there is none, or it was exported from other weights or for another size."""
+    onnx = weights.with_suffix(".int8.onnx" if int8 else ".onnx")
+    stamp = onnx.with_suffix(".onnx.json")
     if not onnx.is_file() or not stamp.is_file():
         return None
     try:
@@ -119,6 +123,8 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
         shutil.copyfile(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf", font)
     os.environ["YOLO_OFFLINE"] = "1"
 
+
+BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)
 
 NMS_IOU = 0.7  # ultralytics' predictor default
 MAX_BOXES = 300  # ultralytics' max_det
@@ -194,26 +200,41 @@ class UltralyticsBoxes:
         return box, _host(boxes.cls).astype(int), _host(boxes.conf).astype(float)
 
 
+def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend) -> tuple[Path | None, YoloBackend]:
+    """The exported model ``backend`` runs for ``weights`` at ``input_hw`` (None: PyTorch on
+    the checkpoint) and the backend's name ("auto": the first of BACKENDS exported; module
+    doc); an unknown backend, or one not exported, is an error."""
+    if backend not in BACKENDS:
+        raise MllaError(f"detector.yolo_backend: {backend!r} is not one of {', '.join(BACKENDS)}")
+    for kind in ("onnxruntime-int8", "onnxruntime"):
+        if backend in ("auto", kind):
+            onnx = exported_model(weights, input_hw, int8=kind == "onnxruntime-int8")
+            if onnx is not None:
+                return onnx, kind
+            if backend == kind:
+                int8 = kind == "onnxruntime-int8"
+                raise MllaError(f"{weights}: no {'8-bit ' if int8 else ''}ONNX model exported from these weights for "
+                                f"{input_hw[1]} x {input_hw[0]} images (make it with scripts/export_detector.py"
+                                f"{' --int8' if int8 else ''})")
+    return None, "pytorch"
+
+
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
     names are the ``LandmarkClass`` labels), at ``conf`` and above, on the frame resized to
-    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported ONNX model when there is
-    one for these weights and this size (module doc)."""
+    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported 8-bit ONNX model, else the
+    float one, when there is one for these weights and this size, else PyTorch (module doc)."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
-                 settings_dir: str | Path | None = None, backend: Literal["auto", "onnxruntime", "pytorch"] = "auto",
+                 settings_dir: str | Path | None = None, backend: YoloBackend = "auto",
                  imgsz: int = IMGSZ):
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
         hw = inference_hw(camera.width_px, camera.height_px, imgsz)
-        onnx = exported_model(weights, hw) if backend != "pytorch" else None
-        if backend == "onnxruntime" and onnx is None:
-            raise MllaError(f"{weights}: no ONNX model exported from these weights for {hw[1]} x {hw[0]} images "
-                            "(make it with scripts/export_detector.py)")
+        onnx, self.backend = chosen_model(weights, hw, backend)
         self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx) if onnx else
                                                    UltralyticsBoxes(weights, settings_dir, hw))
-        self.backend = "onnxruntime" if onnx else "pytorch"
         labels = {c.label: c for c in LandmarkClass}
         names = self.model.names
         if sorted(names.values()) != sorted(labels):

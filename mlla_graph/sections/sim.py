@@ -209,6 +209,9 @@ class RenderConfig(Section):
         return self
 
 
+YoloBackend = Literal["auto", "onnxruntime-int8", "onnxruntime", "pytorch"]  # detect/yolo.py
+
+
 class DetectorConfig(Section):
     """The detector: the semantic camera with error injection, or YOLO26n on rendered images."""
     source: Literal["semantic", "yolo"] = Field(
@@ -222,6 +225,11 @@ class DetectorConfig(Section):
         768, gt=0,
         description="YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: "
         "upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)",
+    )
+    yolo_backend: YoloBackend = Field(
+        "auto",
+        description="YOLO inference: 'auto' (the 8-bit ONNX model exported beside the weights, else the float one, else "
+        "PyTorch), or one of them, an error when it is not exported (detect/yolo.py; latency: BENCHMARKS.md)",
     )
     truth_iou: float = Field(
         0.5, gt=0, le=1,
