@@ -71,6 +71,7 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
     work = Path(tempfile.mkdtemp(prefix="mlla_int8_"))
     quant_pre_process(str(onnx), str(work / "pre.onnx"), skip_symbolic_shape=True)
     out = onnx.with_suffix(".int8.onnx")
+    out.with_suffix(".onnx.json").unlink(missing_ok=True)  # no stamp beside a model being written
     quantize_static(str(work / "pre.onnx"), str(out), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
                     activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=keep_float)
     shutil.copyfile(onnx.with_suffix(".onnx.json"), out.with_suffix(".onnx.json"))
@@ -90,6 +91,7 @@ def export(weights: Path, imgsz: int = IMGSZ) -> Path:
     shutil.copyfile(weights, work / weights.name)  # ultralytics writes the export beside its input
     made = Path(YOLO(str(work / weights.name)).export(format="onnx", imgsz=hw, dynamic=False, simplify=True, device="cpu"))
     out = weights.with_suffix(".onnx")
+    weights.with_suffix(".onnx.json").unlink(missing_ok=True)  # no stamp beside a model being written
     shutil.copyfile(made, out)
     weights.with_suffix(".onnx.json").write_text(json.dumps({"source_sha256": sha256_of(weights), "imgsz": list(hw)}) + "\n")
     shutil.rmtree(work, ignore_errors=True)
