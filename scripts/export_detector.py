@@ -8,8 +8,9 @@ with the SHA-256 of the weights it came from and the input size, which
 ``mlla_graph.detect.yolo`` checks before it uses the model. ``--int8`` also writes its
 8-bit copy ``NAME.int8.onnx`` (and ``NAME.int8.onnx.json``): ONNX Runtime's static
 quantization (QDQ, weights per channel), its activation ranges calibrated on rendered
-frames of traverses the detector is never validated on (``INT8_SEEDS``), the box decoding
-of the head left in float.
+frames of traverses the detector is never validated on (``INT8_SEEDS``), the detection head
+left in float (with its convolutions in 8 bits too, 72 % of the boxes kept their float
+box at IoU >= 0.9 against 84 %, and the model ran slower: docs/detector.md).
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
     model = onnx_lib.load(str(onnx))
     name, hw = model.graph.input[0].name, tuple(d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim[2:])
     head = next(n for n in model.graph.node if model.graph.output[0].name in n.output).name.rsplit("/", 1)[0] + "/"
-    keep_float = [n.name for n in model.graph.node if n.name.startswith(head) and n.op_type != "Conv"]  # box decoding
+    keep_float = [n.name for n in model.graph.node if n.name.startswith(head)]  # the detection head (module doc)
 
     class Frames(CalibrationDataReader):
         def __init__(self) -> None:

@@ -199,10 +199,10 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
 
 
 def test_int8_export_is_preferred_and_checked(paper, weights, tmp_path):
-    """scripts/export_detector.py's 8-bit copy (quantized on two rendered frames here):
-    "auto" takes it before the float model, stamped as that one (other weights: not used);
-    asking for it without one, or for an unknown backend, is a one-line error naming the
-    key (API and CLI)."""
+    """scripts/export_detector.py's 8-bit copy (quantized on two rendered frames here), run
+    when asked for, stamped as the float model (other weights: not used); "auto" takes the
+    float model first, the 8-bit one without it; asking for it without one, or for an
+    unknown backend, is a one-line error naming the key (API and CLI)."""
     import shutil
     import sys
     from pathlib import Path
@@ -221,12 +221,14 @@ def test_int8_export_is_preferred_and_checked(paper, weights, tmp_path):
     frames = rendered_frames(paper, 2)
     assert quantize(tmp_path / "model.onnx", [f.image for f in frames]) == tmp_path / "model.int8.onnx"
     assert (tmp_path / "model.int8.onnx").stat().st_size < 0.5 * (tmp_path / "model.onnx").stat().st_size
-    dets = {b: YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime")}
-    assert dets["auto"].backend == "onnxruntime-int8" and dets["onnxruntime"].backend == "onnxruntime"
+    dets = {b: YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime-int8")}
+    assert dets["auto"].backend == "onnxruntime" and dets["onnxruntime-int8"].backend == "onnxruntime-int8"
     boxes = {b: d.detect(0.0, frames[1].image, frames[1].depth_m, np.random.default_rng(0)) for b, d in dets.items()}
-    assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime"].detections) > 10
+    assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime-int8"].detections) > 10
+    (tmp_path / "model.onnx.json").unlink()
+    assert YoloDetector(ds.camera, ds.stereo, w).backend == "onnxruntime-int8"
     (tmp_path / "model.int8.onnx.json").write_text('{"source_sha256": "0123", "imgsz": [576, 768]}')
-    assert YoloDetector(ds.camera, ds.stereo, w).backend == "onnxruntime"
+    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
     with pytest.raises(MllaError, match="detector.yolo_backend: 'tensorrt' is not one of auto, onnxruntime-int8"):
         YoloDetector(ds.camera, ds.stereo, w, backend="tensorrt")  # type: ignore[arg-type]
     cfg = tmp_path / "yolo.yaml"
@@ -239,8 +241,8 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     """The shipped 8-bit model against the shipped float one on frames of seed 0 (never
     trained on) every 30 s, at the runs' confidence 0.25: the share of the float model's
     boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
-    (on the 84 validation frames: 0.92 at 0.25, 0.89 at 0.05; recall and precision the same
-    to 0.002, docs/detector.md)."""
+    (on the 84 validation frames: 0.91 at 0.25 and at 0.05; recall and precision the same
+    to 0.002, docs/detector.md; on these frames 0.93 / 0.95)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.rendered import box_iou
 

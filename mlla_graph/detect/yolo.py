@@ -11,10 +11,11 @@ image border is partial. ``true_id`` is -1: an image detector does not know the 
 Inference backend (``detector.yolo_backend``): ONNX Runtime when the weights have an
 exported model beside them (``NAME.onnx`` from ``scripts/export_detector.py``, with
 ``NAME.onnx.json`` holding the SHA-256 of the checkpoint it was exported from, so a model
-left behind by retrained weights is not used), PyTorch otherwise; "auto" prefers the 8-bit
-copy (``NAME.int8.onnx``, ``export_detector.py --int8``: weights and activations quantized
-to 8 bits, statically calibrated on rendered frames, which the CPU runs faster;
-docs/detector.md has its latency and its boxes against the float model's). PyTorch runs through ultralytics'
+left behind by retrained weights is not used), PyTorch otherwise; "onnxruntime-int8" runs the
+8-bit copy (``NAME.int8.onnx``, ``export_detector.py --int8``: weights and activations
+quantized to 8 bits, statically calibrated on rendered frames), which the CPU runs faster
+but whose boxes move (docs/detector.md: its latency, its boxes against the float model's,
+and the YOLO campaign with it); "auto" takes it only when there is no float model. PyTorch runs through ultralytics'
 predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
 IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
@@ -124,7 +125,7 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
     os.environ["YOLO_OFFLINE"] = "1"
 
 
-BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)
+BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)  # "auto": the float ONNX model, else the 8-bit one, else PyTorch
 
 NMS_IOU = 0.7  # ultralytics' predictor default
 MAX_BOXES = 300  # ultralytics' max_det
@@ -206,7 +207,7 @@ def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend)
     doc); an unknown backend, or one not exported, is an error."""
     if backend not in BACKENDS:
         raise MllaError(f"detector.yolo_backend: {backend!r} is not one of {', '.join(BACKENDS)}")
-    for kind in ("onnxruntime-int8", "onnxruntime"):
+    for kind in ("onnxruntime", "onnxruntime-int8"):
         if backend in ("auto", kind):
             onnx = exported_model(weights, input_hw, int8=kind == "onnxruntime-int8")
             if onnx is not None:
@@ -222,8 +223,8 @@ def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend)
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
     names are the ``LandmarkClass`` labels), at ``conf`` and above, on the frame resized to
-    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported 8-bit ONNX model, else the
-    float one, when there is one for these weights and this size, else PyTorch (module doc)."""
+    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported float ONNX model, else the
+    8-bit one, when there is one for these weights and this size, else PyTorch (module doc)."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
                  settings_dir: str | Path | None = None, backend: YoloBackend = "auto",

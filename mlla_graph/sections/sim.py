@@ -228,7 +228,7 @@ class DetectorConfig(Section):
     )
     yolo_backend: YoloBackend = Field(
         "auto",
-        description="YOLO inference: 'auto' (the 8-bit ONNX model exported beside the weights, else the float one, else "
+        description="YOLO inference: 'auto' (the float ONNX model exported beside the weights, else its 8-bit copy, else "
         "PyTorch), or one of them, an error when it is not exported (detect/yolo.py; latency: BENCHMARKS.md)",
     )
     truth_iou: float = Field(
