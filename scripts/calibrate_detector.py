@@ -45,7 +45,8 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     fit_class_confusion,
     fit_shared,
 )
-from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, YoloDetector, chosen_model, inference_hw, sha256_of  # noqa: E402
+from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, YoloDetector, chosen_model, inference_hw, sha256_of  # noqa: E402
+from mlla_graph.sections.sim import YoloBackend  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
@@ -79,7 +80,7 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
 
 
 def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float,
-                   imgsz: int = IMGSZ) -> dict[str, np.ndarray]:
+                   imgsz: int = IMGSZ, backend: YoloBackend = "auto") -> dict[str, np.ndarray]:
     """Per YOLO box on the frames: class, confidence, range, true (right landmark and class),
     the class of the landmark it names (-1: none);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
@@ -93,7 +94,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        det = YoloDetector(ds.camera, ds.stereo, weights, conf, imgsz=imgsz)
+        det = YoloDetector(ds.camera, ds.stereo, weights, conf, backend=backend, imgsz=imgsz)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
         row_of = {int(i): k for k, i in enumerate(lm.id)}
@@ -156,10 +157,12 @@ def main() -> None:
     ap.add_argument("--box-conf", type=float, default=0.25,
                     help="smallest confidence of the true boxes the box noise is fitted on (configs/paper_yolo.yaml's)")
     ap.add_argument("--imgsz", type=int, default=IMGSZ, help="the inference width [px] (detector.yolo_imgsz)")
+    ap.add_argument("--backend", choices=BACKENDS, default="auto", help="the detector's backend (detector.yolo_backend) the "
+                    "runs will use: the boxes differ between them")
     args = ap.parse_args()
-    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf, args.imgsz)
+    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf, args.imgsz, args.backend)
     cam = Config().camera
-    backend = chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), "auto")[1]
+    backend = chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
@@ -179,7 +182,8 @@ def main() -> None:
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
-            f"--box-conf {args.box_conf:g} --imgsz {args.imgsz}` "
+            f"--box-conf {args.box_conf:g} --imgsz {args.imgsz}"
+            + (f" --backend {args.backend}" if args.backend != "auto" else "") + "` "
             f"(weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}). Held-out seeds, the paper's sun, "
             f"{len(b['cls'])} boxes at confidence >= "
             f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
@@ -205,7 +209,8 @@ def main() -> None:
             + "\n".join(f"| {c} | " + " | ".join(f"{p:.3f}" for p in row) + " |"
                         for c, row in zip(("rimmed", "flat", "rock"), confusion)) + "\n")
     print(body)
-    replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
+    if args.weights.resolve() == WEIGHTS:  # docs/detector.md describes the shipped weights
+        replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
 
 
 if __name__ == "__main__":
