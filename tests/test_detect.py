@@ -126,6 +126,16 @@ def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
     assert not (tmp_path / "run").exists()
 
 
+def _seed0_frames(paper):
+    """Seed 0's frames every 30 s (never trained on), rendered at the true poses: (frame, image)."""
+    ds = paper.dataset
+    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
+    for k in range(0, len(ds.frames), 150):
+        j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
+        img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
+        yield ds.frames[k], img
+
+
 def test_shipped_weights_find_near_landmarks(paper):
     """The shipped weights on frames of seed 0 (never trained on) every 30 s: the share of
     the labels within 30 m (sim/labels.py: what the image shows) that a box of their class
@@ -140,14 +150,11 @@ def test_shipped_weights_find_near_landmarks(paper):
 
     ds, lm = paper.dataset, paper.scene.landmarks
     det = YoloDetector(ds.camera, ds.stereo, conf=0.05)
-    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
     near, found = 0, 0
-    for k in range(0, len(ds.frames), 150):
-        j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
-        img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
+    for k, (frame, img) in enumerate(_seed0_frames(paper)):
         labels = image_labels(img, lm, Config().render.sun_elevation_deg)
         close = label_ranges(labels, lm, img.p_CinG_m) < 30.0
-        hits = labels_found(labels, det.detect(ds.frames[k].t_s, img.image, img.depth_m, np.random.default_rng(k)))
+        hits = labels_found(labels, det.detect(frame.t_s, img.image, img.depth_m, np.random.default_rng(150 * k)))
         near, found = near + int(close.sum()), found + int(hits[close].sum())
     print(f"\n{found} of {near} labels within 30 m found ({found / near:.3f})")
     assert near >= 200 and found / near >= 0.2
@@ -198,7 +205,7 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
         YoloDetector(ds.camera, ds.stereo, w)
 
 
-def test_int8_export_is_preferred_and_checked(paper, weights, tmp_path):
+def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
     """scripts/export_detector.py's 8-bit copy (quantized on two rendered frames here), run
     when asked for, stamped as the float model (other weights: not used); "auto" takes the
     float model first, the 8-bit one without it; asking for it without one, or for an
@@ -248,11 +255,8 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
 
     ds = paper.dataset
     dets = [YoloDetector(ds.camera, ds.stereo, backend=b) for b in ("onnxruntime", "onnxruntime-int8")]
-    renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
     best = ([], [])
-    for k in range(0, len(ds.frames), 150):
-        j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
-        img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
+    for _, img in _seed0_frames(paper):
         a, b = (d.detect(0.0, img.image, img.depth_m, np.random.default_rng(0)).detections for d in dets)
         if a and b:
             same = np.array([[x.cls == y.cls for y in b] for x in a])

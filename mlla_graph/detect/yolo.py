@@ -11,12 +11,12 @@ image border is partial. ``true_id`` is -1: an image detector does not know the 
 Inference backend (``detector.yolo_backend``): ONNX Runtime when the weights have an
 exported model beside them (``NAME.onnx`` from ``scripts/export_detector.py``, with
 ``NAME.onnx.json`` holding the SHA-256 of the checkpoint it was exported from, so a model
-left behind by retrained weights is not used), PyTorch otherwise; "onnxruntime-int8" runs the
-8-bit copy (``NAME.int8.onnx``, ``export_detector.py --int8``: weights and activations
+left behind by retrained weights is not used), PyTorch otherwise; "onnxruntime-int8" runs
+the 8-bit copy (``NAME.int8.onnx``, ``export_detector.py --int8``: weights and activations
 quantized to 8 bits, statically calibrated on rendered frames), which the CPU runs faster
 but whose boxes move (docs/detector.md: its latency, its boxes against the float model's,
-and the YOLO campaign with it); "auto" takes it only when there is no float model. PyTorch runs through ultralytics'
-predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
+and the YOLO campaign with it); "auto" takes it only when there is no float model.
+PyTorch runs through ultralytics' predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
 IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
 never imports ultralytics or torch. Both run on the frame resized by one factor to
@@ -207,13 +207,13 @@ def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend)
     doc); an unknown backend, or one not exported, is an error."""
     if backend not in BACKENDS:
         raise MllaError(f"detector.yolo_backend: {backend!r} is not one of {', '.join(BACKENDS)}")
-    for kind in ("onnxruntime", "onnxruntime-int8"):
+    exports: tuple[tuple[YoloBackend, bool], ...] = (("onnxruntime", False), ("onnxruntime-int8", True))  # auto's order
+    for kind, int8 in exports:
         if backend in ("auto", kind):
-            onnx = exported_model(weights, input_hw, int8=kind == "onnxruntime-int8")
+            onnx = exported_model(weights, input_hw, int8=int8)
             if onnx is not None:
                 return onnx, kind
             if backend == kind:
-                int8 = kind == "onnxruntime-int8"
                 raise MllaError(f"{weights}: no {'8-bit ' if int8 else ''}ONNX model exported from these weights for "
                                 f"{input_hw[1]} x {input_hw[0]} images (make it with scripts/export_detector.py"
                                 f"{' --int8' if int8 else ''})")
