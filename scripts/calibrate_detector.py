@@ -1,7 +1,7 @@
 """Fit the detector's confidence calibration on held-out rendered frames and report what it
 finds there:
 
-    .venv/bin/python scripts/calibrate_detector.py [--seeds 64-67] [--every 20] [--weights PATH] [--conf 0.05]
+    .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
@@ -150,7 +150,9 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", type=seed_range, default=seed_range("64-67"))
+    ap.add_argument("--seeds", type=seed_range, default=seed_range("56-67"),
+                    help="held-out seeds (never trained on; the YOLO campaign runs 70-74): the data set's validation "
+                         "seeds 64-67 and 56-63 (four seeds' fits of one model differ by up to 2x in a class's sigma)")
     ap.add_argument("--every", type=int, default=20)
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--conf", type=float, default=0.05)
