@@ -151,7 +151,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=seed_range, default=seed_range("56-67"),
-                    help="held-out seeds (never trained on; the YOLO campaign runs 70-74): the data set's validation "
+                    help="held-out seeds (never trained on; the YOLO campaign runs 70-79): the data set's validation "
                          "seeds 64-67 and 56-63 (four seeds' fits of one model differ by up to 2x in a class's sigma)")
     ap.add_argument("--every", type=int, default=20)
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
