@@ -12,6 +12,7 @@ from mlla_graph import MllaError
 from mlla_graph.config import Config, config_from_dict
 from mlla_graph.geometry import quat_to_matrix
 from mlla_graph.sim.render import Renderer
+from mlla_graph.sim.rendered import box_iou
 from mlla_graph.sim.scenario import simulate
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import LandmarkClass
@@ -65,6 +66,18 @@ def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
         assert d.range_m == pytest.approx(depth / cam.bearing_C(c[None])[0, 2], rel=1e-5)  # no disparity noise
         assert d.size_m == pytest.approx((u1 - u0) * d.range_m / cam.focal_px)
         assert d.partial == bool(cam.touches_border(np.array([d.bbox_px]))[0])
+    def overlaps(frame):
+        """IoU of each pair of boxes of one class in ``frame`` (each pair once), of the boxes
+        inside the image (clipping a box to it after the suppression changes its IoU)."""
+        cols = frame.columns
+        inside = ~cols.partial
+        iou = box_iou(cols.bbox_px[inside], cols.bbox_px[inside]) * np.equal.outer(cols.cls[inside], cols.cls[inside])
+        return iou[np.triu(np.ones(iou.shape, dtype=bool), 1)]
+
+    assert overlaps(frame).max() <= 0.5  # detector.yolo_nms_iou
+    loose = YoloDetector(ds.camera, exact, weights, conf=0.001, nms_iou=0.7).detect(12.5, img.image, img.depth_m,
+                                                                                  np.random.default_rng(0))
+    assert 0.5 < overlaps(loose).max() <= 0.7 and len(loose.detections) > len(frame.detections)
     with pytest.raises(ValueError, match="image and depth"):
         det.detect(0.0, img.image[:10], img.depth_m, np.random.default_rng(0))
 
@@ -143,7 +156,8 @@ def test_shipped_weights_find_near_landmarks(paper):
     detector.md) gave 0.24 (57 of 240), R2 0.25 (61 of 240), R4 0.30 (72 of 240), R5 0.37 (88
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
     frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
-    (R8 navigated worse)."""
+    (R8 navigated worse); R7 with the suppression at IoU 0.5 (detector.yolo_nms_iou) 0.43
+    (104 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
@@ -249,7 +263,8 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     trained on) every 30 s, at the runs' confidence 0.25: the share of the float model's
     boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
     (on the 84 validation frames: 0.91 at 0.25 and at 0.05; recall and precision the same
-    to 0.002, docs/detector.md; on these frames 0.93 / 0.95)."""
+    to 0.002, docs/detector.md; on these frames 0.93 / 0.95, with the suppression at IoU 0.5
+    0.93 / 0.93)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.rendered import box_iou
 
@@ -264,4 +279,4 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
             best[0].extend(iou.max(axis=1))
             best[1].extend(iou.max(axis=0))
     print(f"\nfloat boxes kept {np.mean(np.array(best[0]) >= 0.7):.3f}, 8-bit boxes kept {np.mean(np.array(best[1]) >= 0.7):.3f}")
-    assert len(best[0]) >= 100 and min(np.mean(np.array(side) >= 0.7) for side in best) >= 0.85
+    assert len(best[0]) >= 80 and min(np.mean(np.array(side) >= 0.7) for side in best) >= 0.85

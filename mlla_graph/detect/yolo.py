@@ -3,10 +3,24 @@ ultralytics.
 
 ``YoloDetector.detect`` turns a rendered (or real) image and its stereo depth into a
 ``Frame``: each box keeps its class and confidence, gets the stereo range of its centre
-(the depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``, measured
-through the disparity noise of ``StereoModel.measure_depth`` and scaled to the range along
-the bearing, as the semantic camera does) and the size ``w r / f``; a box touching the
-image border is partial. ``true_id`` is -1: an image detector does not know the landmark.
+(the depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``, read from the
+frame's depth map measured through the disparity noise of ``StereoModel.measure_depth``,
+and scaled to the range along the bearing, as the semantic camera does) and the size
+``w r / f``; a box touching the image border is partial. The whole depth map is measured,
+one draw a pixel, so the noise a box reads does not depend on which other boxes the
+detector finds: two detectors (or two settings of one) on a seed see the same stereo
+noise, and a difference between their runs is their boxes'. ``true_id`` is -1: an image detector does not know the landmark.
+
+One box per landmark and class. The boxes' non-maximum suppression is per class, as
+ultralytics' is, at IoU ``detector.yolo_nms_iou`` (0.5, the IoU at which a box names a
+landmark in the evaluation, ``detector.truth_iou``; ultralytics' default 0.7 left two boxes
+of one class on one landmark, overlapping at IoU 0.5-0.7, about 290 times a run on R7's
+boxes of the YOLO campaign's seeds 70-74). The second box is no second landmark: the joint
+assignment (``mlla.assignment``, no landmark used twice in a frame) can only give it a
+neighbour, a false fix. Boxes of two classes on one crater (rimmed and flat: the model
+confuses them) both stay: the matcher gates candidates by class, and the box of the
+crater's own class is the one that can match it (suppressing across the crater classes
+cost fixes of the right crater and gave no better RMSE: docs/detector.md).
 
 Inference backend (``detector.yolo_backend``): ONNX Runtime when the weights have an
 exported model beside them (``NAME.onnx`` from ``scripts/export_detector.py``, with
@@ -18,7 +32,7 @@ but whose boxes move (docs/detector.md: its latency, its boxes against the float
 and the YOLO campaign with it); "auto" takes it only when there is no float model.
 PyTorch runs through ultralytics' predictor; ONNX Runtime runs the exported graph itself (``OnnxBoxes``: the predictor's
 scaling, its decoding of the one-to-many head and its class-aware non-maximum suppression,
-IoU 0.7 and at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
+at most 300 boxes, by OpenCV), which saves the predictor's ~25 ms a frame and
 never imports ultralytics or torch. Both run on the frame resized by one factor to
 ``imgsz`` pixels wide (``detector.yolo_imgsz``, a multiple of YOLO's stride 32; the rows
 below filled with ultralytics' grey up to a multiple of 32, none for the 640 x 480 frame
@@ -127,16 +141,17 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
 
 BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)  # "auto": the float ONNX model, else the 8-bit one, else PyTorch
 
-NMS_IOU = 0.7  # ultralytics' predictor default
+NMS_IOU = DetectorConfig().yolo_nms_iou  # ultralytics' predictor: 0.7 (module doc)
 MAX_BOXES = 300  # ultralytics' max_det
-
 
 class OnnxBoxes:
     """The exported model under ONNX Runtime (module doc): ``boxes`` gives a grey image's
     boxes (xyxy [px]), model class indices and confidences above ``conf``."""
 
-    def __init__(self, onnx: Path):
+    def __init__(self, onnx: Path, nms_iou: float = NMS_IOU):
         import onnxruntime
+
+        self.nms_iou = nms_iou
 
         try:
             self.session = onnxruntime.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
@@ -163,7 +178,7 @@ class OnnxBoxes:
         xywh, cls, p = pred[keep, :4].astype(float), cls[keep], p[keep]
         corner = xywh[:, :2] - 0.5 * xywh[:, 2:]
         xywh_corner = np.hstack([corner, xywh[:, 2:]]).tolist()
-        kept = cv2.dnn.NMSBoxesBatched(xywh_corner, p.tolist(), cls.tolist(), conf, NMS_IOU)  # by score, descending
+        kept = cv2.dnn.NMSBoxesBatched(xywh_corner, p.tolist(), cls.tolist(), conf, self.nms_iou)  # by score, descending
         best = np.asarray(kept, dtype=int).reshape(-1)[:MAX_BOXES]
         h, w = image.shape
         box = np.hstack([corner[best], corner[best] + xywh[best, 2:]]) / scale
@@ -175,7 +190,7 @@ class UltralyticsBoxes:
     """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``,
     at ``input_hw`` (height, width)."""
 
-    def __init__(self, weights: Path, settings_dir: str | Path | None, input_hw: tuple[int, int]):
+    def __init__(self, weights: Path, settings_dir: str | Path | None, input_hw: tuple[int, int], nms_iou: float = NMS_IOU):
         offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
         from ultralytics import YOLO
 
@@ -184,14 +199,14 @@ class UltralyticsBoxes:
         except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
             raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
         self.names = dict(self.model.names)
-        self.input_hw = input_hw
+        self.input_hw, self.nms_iou = input_hw, nms_iou
 
     def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ultralytics.engine.results import Results
 
         pixels, scale = model_input(image, self.input_hw)  # at the input size: ultralytics' letterbox leaves it
         results = self.model.predict(np.repeat(pixels[:, :, None], 3, axis=2), imgsz=self.input_hw, conf=conf,
-                                     device="cpu", verbose=False)
+                                     iou=self.nms_iou, device="cpu", verbose=False)
         res = next(iter(results))  # one image, not streamed: a list of one Results
         boxes = res.boxes if isinstance(res, Results) else None
         if boxes is None:
@@ -223,19 +238,21 @@ def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend)
 class YoloDetector:
     """Boxes, classes and confidences from ``weights`` (an ultralytics checkpoint whose class
     names are the ``LandmarkClass`` labels), at ``conf`` and above, on the frame resized to
-    ``imgsz`` pixels wide; ``backend`` "auto" takes the exported float ONNX model, else the
-    8-bit one, when there is one for these weights and this size, else PyTorch (module doc)."""
+    ``imgsz`` pixels wide, a box of a class dropped where a likelier one of it overlaps it
+    at IoU ``nms_iou`` (module doc); ``backend`` "auto" takes the exported float ONNX model,
+    else the 8-bit one, when there is one for these weights and this size, else PyTorch
+    (module doc)."""
 
     def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
                  settings_dir: str | Path | None = None, backend: YoloBackend = "auto",
-                 imgsz: int = IMGSZ):
+                 imgsz: int = IMGSZ, nms_iou: float = NMS_IOU):
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
         hw = inference_hw(camera.width_px, camera.height_px, imgsz)
         onnx, self.backend = chosen_model(weights, hw, backend)
-        self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx) if onnx else
-                                                   UltralyticsBoxes(weights, settings_dir, hw))
+        self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx, nms_iou) if onnx else
+                                                   UltralyticsBoxes(weights, settings_dir, hw, nms_iou))
         labels = {c.label: c for c in LandmarkClass}
         names = self.model.names
         if sorted(names.values()) != sorted(labels):
@@ -253,11 +270,10 @@ class YoloDetector:
         centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
         iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
         iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)
-        depth = depth_m[iv, iu].astype(float)
+        with np.errstate(divide="ignore", invalid="ignore"):  # the sky (NaN) and non-positive depths stay NaN
+            depth_map = np.where(depth_m > 0, depth_m, np.nan)
+            measured = self.stereo.measure_depth(depth_map, rng)[iv, iu]  # module doc: one draw a pixel
         v = cam.bearing_C(centre) if len(box) else np.zeros((0, 3))
-        ok = np.isfinite(depth) & (depth > 0)
-        measured = np.full(len(box), np.nan)
-        measured[ok] = self.stereo.measure_depth(depth[ok], rng)
         rng_m = measured / v[:, 2] if len(box) else measured
         partial = cam.touches_border(box) if len(box) else np.zeros(0, dtype=bool)
         dets = [

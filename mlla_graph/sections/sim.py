@@ -231,6 +231,11 @@ class DetectorConfig(Section):
         description="YOLO inference: 'auto' (the float ONNX model exported beside the weights, else its 8-bit copy, else "
         "PyTorch), or one of them, an error when it is not exported (detect/yolo.py; latency: BENCHMARKS.md)",
     )
+    yolo_nms_iou: float = Field(
+        0.5, gt=0, le=1,
+        description="YOLO's non-maximum suppression, per class: a box overlapping a more confident one of its class at "
+        "more than this IoU is dropped (detect/yolo.py; ultralytics' default 0.7 leaves two boxes on one landmark) [-]",
+    )
     truth_iou: float = Field(
         0.5, gt=0, le=1,
         description="a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it "
