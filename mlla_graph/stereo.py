@@ -56,6 +56,13 @@ class StereoModel:
         with np.errstate(divide="ignore", invalid="ignore"):
             return np.where(d_meas > 0, self.bf / d_meas, np.nan)
 
+    def measure_depth_map(self, depth_m: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """A simulated stereo depth map: ``measure_depth`` at every pixel of a true depth map
+        (one draw a pixel, so the noise a pixel reads does not depend on which pixels are
+        read); the sky (NaN) and non-positive depths stay NaN."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return self.measure_depth(np.where(np.asarray(depth_m) > 0, depth_m, np.nan), rng)
+
     def correct_depth(self, depth_raw_m: np.ndarray) -> np.ndarray:
         """Bias-corrected depth Z_hat (eq. 2)."""
         z = np.asarray(depth_raw_m, dtype=float)

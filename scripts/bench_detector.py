@@ -59,7 +59,7 @@ def main() -> None:
         ms = []
         for i, f in enumerate(frames):
             t0 = time.perf_counter()
-            det.detect(0.0, f.image, f.depth_m, np.random.default_rng(i))
+            det.detect(0.0, f.image, f.depth_m)
             ms.append(1e3 * (time.perf_counter() - t0))
             # The first call sets the predictor up, and ultralytics' select_device sets torch
             # to min(8, cores - 1) threads on a CPU: set them after it.

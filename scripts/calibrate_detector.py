@@ -108,7 +108,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
             R_BtoG = quat_to_matrix(gt.q_BtoG[j])
             img = renderer.render(R_BtoG, gt.p_BinG_m[j], rng)
             shown = image_labels(img, lm, cfg.render.sun_elevation_deg, ANY_PIXELS)
-            frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, img.depth_m, rng), shown.id, shown.box_px,
+            frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, ds.stereo.measure_depth_map(img.depth_m, rng)), shown.id, shown.box_px,
                                   cfg.detector.truth_iou)
             true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
             if not any(true):

@@ -54,7 +54,7 @@ def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
     det = YoloDetector(ds.camera, exact, weights, conf=0.001)
     renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
     img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100], np.random.default_rng(2))
-    frame = det.detect(12.5, img.image, img.depth_m, np.random.default_rng(0))
+    frame = det.detect(12.5, img.image, img.depth_m)
     assert frame.t_s == 12.5 and len(frame.detections) > 10
     cam = ds.camera
     for d in frame.detections:
@@ -75,11 +75,10 @@ def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
         return iou[np.triu(np.ones(iou.shape, dtype=bool), 1)]
 
     assert overlaps(frame).max() <= 0.5  # detector.yolo_nms_iou
-    loose = YoloDetector(ds.camera, exact, weights, conf=0.001, nms_iou=0.7).detect(12.5, img.image, img.depth_m,
-                                                                                  np.random.default_rng(0))
+    loose = YoloDetector(ds.camera, exact, weights, conf=0.001, nms_iou=0.7).detect(12.5, img.image, img.depth_m)
     assert 0.5 < overlaps(loose).max() <= 0.7 and len(loose.detections) > len(frame.detections)
     with pytest.raises(ValueError, match="image and depth"):
-        det.detect(0.0, img.image[:10], img.depth_m, np.random.default_rng(0))
+        det.detect(0.0, img.image[:10], img.depth_m)
 
 
 def test_simulate_with_the_yolo_source(weights):
@@ -127,7 +126,7 @@ def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
     assert kept is own and one == 1.0  # at its own size: the frame itself
     wide = PinholeCamera.from_config(config_from_dict({"camera": {"width_px": 1241, "height_px": 376}}, "test").camera)
     det = YoloDetector(wide, paper.dataset.stereo, weights, conf=0.001, backend="pytorch")
-    frame = det.detect(0.0, image, np.full(image.shape, 20.0), np.random.default_rng(0))
+    frame = det.detect(0.0, image, np.full(image.shape, 20.0))
     assert len(frame.detections) > 10
     assert all(0 <= d.bbox_px[0] < d.bbox_px[2] <= 1241 and 0 <= d.bbox_px[1] < d.bbox_px[3] <= 376 for d in frame.detections)
     for bad in (790, 100, 0):
@@ -168,7 +167,7 @@ def test_shipped_weights_find_near_landmarks(paper):
     for k, (frame, img) in enumerate(_seed0_frames(paper)):
         labels = image_labels(img, lm, Config().render.sun_elevation_deg)
         close = label_ranges(labels, lm, img.p_CinG_m) < 30.0
-        hits = labels_found(labels, det.detect(frame.t_s, img.image, img.depth_m, np.random.default_rng(150 * k)))
+        hits = labels_found(labels, det.detect(frame.t_s, img.image, img.depth_m))
         near, found = near + int(close.sum()), found + int(hits[close].sum())
     print(f"\n{found} of {near} labels within 30 m found ({found / near:.3f})")
     assert near >= 200 and found / near >= 0.2
@@ -201,7 +200,7 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     for backend in ("auto", "pytorch"):
         det = YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=backend)
         assert det.backend == ("onnxruntime" if backend == "auto" else "pytorch")
-        frames[backend] = det.detect(1.0, img.image, img.depth_m, np.random.default_rng(0))
+        frames[backend] = det.detect(1.0, img.image, img.depth_m)
     a, b = frames["auto"].detections, frames["pytorch"].detections
     assert len(a) == len(b) > 10
     np.testing.assert_allclose([d.bbox_px for d in a], [d.bbox_px for d in b], atol=0.05)
@@ -244,7 +243,7 @@ def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
     assert (tmp_path / "model.int8.onnx").stat().st_size < 0.5 * (tmp_path / "model.onnx").stat().st_size
     dets = {b: YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime-int8")}
     assert dets["auto"].backend == "onnxruntime" and dets["onnxruntime-int8"].backend == "onnxruntime-int8"
-    boxes = {b: d.detect(0.0, frames[1].image, frames[1].depth_m, np.random.default_rng(0)) for b, d in dets.items()}
+    boxes = {b: d.detect(0.0, frames[1].image, frames[1].depth_m) for b, d in dets.items()}
     assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime-int8"].detections) > 10
     (tmp_path / "model.onnx.json").unlink()
     assert YoloDetector(ds.camera, ds.stereo, w).backend == "onnxruntime-int8"
@@ -272,7 +271,7 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     dets = [YoloDetector(ds.camera, ds.stereo, backend=b) for b in ("onnxruntime", "onnxruntime-int8")]
     best = ([], [])
     for _, img in _seed0_frames(paper):
-        a, b = (d.detect(0.0, img.image, img.depth_m, np.random.default_rng(0)).detections for d in dets)
+        a, b = (d.detect(0.0, img.image, img.depth_m).detections for d in dets)
         if a and b:
             same = np.array([[x.cls == y.cls for y in b] for x in a])
             iou = box_iou([x.bbox_px for x in a], [y.bbox_px for y in b]) * same

@@ -108,6 +108,22 @@ def test_unusable_ranges_are_invalid():
     assert len(_observations([], cam, st)) == 0
 
 
+def test_stereo_depth_map_is_one_draw_a_pixel():
+    """``StereoModel.measure_depth_map``: the sky (NaN) and non-positive depths stay NaN, and
+    each pixel reads the draw ``measure_depth`` gives the whole map at once, so a pixel's
+    noise does not depend on which pixels a detector reads; the disparity error has the
+    model's sigma."""
+    stereo = StereoModel.from_config(Config())
+    depth = np.full((200, 300), 20.0)
+    depth[0, :3] = (np.nan, 0.0, -1.0)
+    measured = stereo.measure_depth_map(depth, np.random.default_rng(5))
+    assert np.isnan(measured[0, :3]).all() and np.isfinite(measured[1:]).all()
+    same = stereo.measure_depth(np.where(depth > 0, depth, np.nan), np.random.default_rng(5))
+    np.testing.assert_array_equal(measured, same)
+    d_err = stereo.bf / measured[1:] - stereo.bf / 20.0
+    assert np.std(d_err) == pytest.approx(stereo.disparity_sigma_px, rel=0.02)
+
+
 def test_fix_recovers_the_rover_position_exactly():
     """No stereo bias (tiny disparity noise), exact box centre and range: eq. 6 is exact."""
     cfg = Config(stereo={"disparity_sigma_px": 1e-9})

@@ -3,13 +3,13 @@ ultralytics.
 
 ``YoloDetector.detect`` turns a rendered (or real) image and its stereo depth into a
 ``Frame``: each box keeps its class and confidence, gets the stereo range of its centre
-(the depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``, read from the
-frame's depth map measured through the disparity noise of ``StereoModel.measure_depth``,
-and scaled to the range along the bearing, as the semantic camera does) and the size
-``w r / f``; a box touching the image border is partial. The whole depth map is measured,
+(the stereo depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``,
+scaled to the range along the bearing, as the semantic camera does) and the size
+``w r / f``; a box touching the image border is partial. The depth map is the stereo's
+(measured; a simulation measures the whole rendered map, ``StereoModel.measure_depth_map``,
 one draw a pixel, so the noise a box reads does not depend on which other boxes the
-detector finds: two detectors (or two settings of one) on a seed see the same stereo
-noise, and a difference between their runs is their boxes'. ``true_id`` is -1: an image detector does not know the landmark.
+detector finds: two detectors, or two settings of one, on a seed see the same stereo
+noise, and a difference between their runs is their boxes'). ``true_id`` is -1: an image detector does not know the landmark.
 
 One box per landmark and class. The boxes' non-maximum suppression is per class, as
 ultralytics' is, at IoU ``detector.yolo_nms_iou`` (0.5, the IoU at which a box names a
@@ -260,8 +260,8 @@ class YoloDetector:
         self._cls = np.array([int(labels[names[k]]) for k in sorted(names)])  # model class index -> LandmarkClass
         self.camera, self.stereo, self.conf = camera, stereo, conf
 
-    def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray, rng: np.random.Generator) -> Frame:
-        """Detections of one grey (H, W) uint8 image with its depth map [m] (NaN: none)."""
+    def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray) -> Frame:
+        """Detections of one grey (H, W) uint8 image with its stereo depth map [m] (NaN: none)."""
         cam = self.camera
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
@@ -270,9 +270,8 @@ class YoloDetector:
         centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
         iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
         iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)
-        with np.errstate(divide="ignore", invalid="ignore"):  # the sky (NaN) and non-positive depths stay NaN
-            depth_map = np.where(depth_m > 0, depth_m, np.nan)
-            measured = self.stereo.measure_depth(depth_map, rng)[iv, iu]  # module doc: one draw a pixel
+        measured = np.asarray(depth_m, dtype=float)[iv, iu]
+        measured[~(measured > 0)] = np.nan
         v = cam.bearing_C(centre) if len(box) else np.zeros((0, 3))
         rng_m = measured / v[:, 2] if len(box) else measured
         partial = cam.touches_border(box) if len(box) else np.zeros(0, dtype=bool)

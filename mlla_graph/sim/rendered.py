@@ -86,5 +86,6 @@ def detect_rendered(
     for sem, R, p in zip(semantic, R_BtoG, p_BinG):
         img = renderer.render(R, p, rng_render)
         shown = image_labels(img, landmarks, cfg.render.sun_elevation_deg, ANY_PIXELS)
-        out.append(with_true_ids(detector.detect(sem.t_s, img.image, img.depth_m, rng_stereo), shown.id, shown.box_px, d.truth_iou))
+        frame = detector.detect(sem.t_s, img.image, stereo.measure_depth_map(img.depth_m, rng_stereo))
+        out.append(with_true_ids(frame, shown.id, shown.box_px, d.truth_iou))
     return out
