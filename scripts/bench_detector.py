@@ -44,7 +44,7 @@ def main() -> None:
     import torch
 
     sim = simulate(Config(), 0)
-    cam, stereo = sim.dataset.camera, sim.dataset.stereo
+    cam = sim.dataset.camera
     frames = rendered_frames(sim, args.frames + 2)
     rows = []
     for imgsz, backend in ((s, b) for s in args.imgsz for b in ("pytorch", "onnxruntime", "onnxruntime-int8")):
@@ -55,7 +55,7 @@ def main() -> None:
                 weights.parent.mkdir()
                 shutil.copyfile(WEIGHTS, weights)
                 quantize(export(weights, imgsz), int8_images())
-        det = YoloDetector(cam, stereo, weights, backend=backend, imgsz=imgsz)
+        det = YoloDetector(cam, weights, backend=backend, imgsz=imgsz)
         ms = []
         for i, f in enumerate(frames):
             t0 = time.perf_counter()

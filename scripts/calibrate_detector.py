@@ -94,7 +94,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        det = YoloDetector(ds.camera, ds.stereo, weights, conf, backend=backend, imgsz=imgsz,
+        det = YoloDetector(ds.camera, weights, conf, backend=backend, imgsz=imgsz,
                            nms_iou=cfg.detector.yolo_nms_iou)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis

@@ -14,7 +14,6 @@ from mlla_graph.geometry import quat_to_matrix
 from mlla_graph.sim.render import Renderer
 from mlla_graph.sim.rendered import box_iou
 from mlla_graph.sim.scenario import simulate
-from mlla_graph.stereo import StereoModel
 from mlla_graph.types import LandmarkClass
 
 
@@ -36,22 +35,21 @@ def weights(tmp_path_factory):
 def test_weights_are_checked(paper, tmp_path):
     from mlla_graph.detect.yolo import YoloDetector
 
-    cam, stereo = paper.dataset.camera, paper.dataset.stereo
+    cam = paper.dataset.camera
     with pytest.raises(MllaError, match="no detector weights"):
-        YoloDetector(cam, stereo, tmp_path / "none.pt")
+        YoloDetector(cam, tmp_path / "none.pt")
     (tmp_path / "garbage.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(MllaError, match="garbage.pt: not a YOLO checkpoint"):
-        YoloDetector(cam, stereo, tmp_path / "garbage.pt")
+        YoloDetector(cam, tmp_path / "garbage.pt")
     with pytest.raises(MllaError, match="classes"):
-        YoloDetector(cam, stereo, _untrained(tmp_path / "coco.pt", ["person", "car", "dog"]))
+        YoloDetector(cam, _untrained(tmp_path / "coco.pt", ["person", "car", "dog"]))
 
 
 def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
     from mlla_graph.detect.yolo import YoloDetector
 
     ds = paper.dataset
-    exact = StereoModel(**{**ds.stereo.__dict__, "disparity_sigma_px": 0.0})
-    det = YoloDetector(ds.camera, exact, weights, conf=0.001)
+    det = YoloDetector(ds.camera, weights, conf=0.001)
     renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
     img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100], np.random.default_rng(2))
     frame = det.detect(12.5, img.image, img.depth_m)
@@ -75,7 +73,7 @@ def test_boxes_become_detections_with_stereo_range_and_size(paper, weights):
         return iou[np.triu(np.ones(iou.shape, dtype=bool), 1)]
 
     assert overlaps(frame).max() <= 0.5  # detector.yolo_nms_iou
-    loose = YoloDetector(ds.camera, exact, weights, conf=0.001, nms_iou=0.7).detect(12.5, img.image, img.depth_m)
+    loose = YoloDetector(ds.camera, weights, conf=0.001, nms_iou=0.7).detect(12.5, img.image, img.depth_m)
     assert 0.5 < overlaps(loose).max() <= 0.7 and len(loose.detections) > len(frame.detections)
     with pytest.raises(ValueError, match="image and depth"):
         det.detect(0.0, img.image[:10], img.depth_m)
@@ -125,13 +123,13 @@ def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
     kept, one = model_input(own, (288, 384))
     assert kept is own and one == 1.0  # at its own size: the frame itself
     wide = PinholeCamera.from_config(config_from_dict({"camera": {"width_px": 1241, "height_px": 376}}, "test").camera)
-    det = YoloDetector(wide, paper.dataset.stereo, weights, conf=0.001, backend="pytorch")
+    det = YoloDetector(wide, weights, conf=0.001, backend="pytorch")
     frame = det.detect(0.0, image, np.full(image.shape, 20.0))
     assert len(frame.detections) > 10
     assert all(0 <= d.bbox_px[0] < d.bbox_px[2] <= 1241 and 0 <= d.bbox_px[1] < d.bbox_px[3] <= 376 for d in frame.detections)
     for bad in (790, 100, 0):
         with pytest.raises(MllaError, match=f"detector.yolo_imgsz: {bad} px wide"):
-            YoloDetector(paper.dataset.camera, paper.dataset.stereo, weights, imgsz=bad)
+            YoloDetector(paper.dataset.camera, weights, imgsz=bad)
     cfg = tmp_path / "yolo.yaml"
     cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_imgsz: 790\n")
     assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_imgsz: 790")
@@ -162,7 +160,7 @@ def test_shipped_weights_find_near_landmarks(paper):
     from mlla_graph.sim.rendered import label_ranges, labels_found
 
     ds, lm = paper.dataset, paper.scene.landmarks
-    det = YoloDetector(ds.camera, ds.stereo, conf=0.05)
+    det = YoloDetector(ds.camera, conf=0.05)
     near, found = 0, 0
     for k, (frame, img) in enumerate(_seed0_frames(paper)):
         labels = image_labels(img, lm, Config().render.sun_elevation_deg)
@@ -192,13 +190,13 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     ds, w = paper.dataset, tmp_path / "model.pt"
     shutil.copyfile(weights, w)
     with pytest.raises(MllaError, match="no ONNX model exported"):
-        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime")
+        YoloDetector(ds.camera, w, backend="onnxruntime")
     assert export(w) == tmp_path / "model.onnx"
     renderer = Renderer(paper.scene, ds.camera, Config().render, np.random.default_rng(1))
     img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[100]), ds.groundtruth.p_BinG_m[100], np.random.default_rng(2))
     frames = {}
     for backend in ("auto", "pytorch"):
-        det = YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=backend)
+        det = YoloDetector(ds.camera, w, conf=0.001, backend=backend)
         assert det.backend == ("onnxruntime" if backend == "auto" else "pytorch")
         frames[backend] = det.detect(1.0, img.image, img.depth_m)
     a, b = frames["auto"].detections, frames["pytorch"].detections
@@ -206,16 +204,16 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     np.testing.assert_allclose([d.bbox_px for d in a], [d.bbox_px for d in b], atol=0.05)
     np.testing.assert_allclose([d.confidence for d in a], [d.confidence for d in b], atol=1e-4)
     (tmp_path / "model.onnx.json").write_text('{"source_sha256": "0123"}')
-    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    assert YoloDetector(ds.camera, w).backend == "pytorch"
     export(w, 640)  # an export for another inference width serves that width only
-    assert YoloDetector(ds.camera, ds.stereo, w, imgsz=640).backend == "onnxruntime"
-    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    assert YoloDetector(ds.camera, w, imgsz=640).backend == "onnxruntime"
+    assert YoloDetector(ds.camera, w).backend == "pytorch"
     with pytest.raises(MllaError, match="for 768 x 576 images"):
-        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime")
+        YoloDetector(ds.camera, w, backend="onnxruntime")
     export(w)
     (tmp_path / "model.onnx").write_bytes(b"not a model")
     with pytest.raises(MllaError, match="model.onnx: not an exported YOLO model"):
-        YoloDetector(ds.camera, ds.stereo, w)
+        YoloDetector(ds.camera, w)
 
 
 def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
@@ -237,20 +235,20 @@ def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
     shutil.copyfile(weights, w)
     export(w)
     with pytest.raises(MllaError, match="no 8-bit ONNX model exported from these weights for 768 x 576 images"):
-        YoloDetector(ds.camera, ds.stereo, w, backend="onnxruntime-int8")
+        YoloDetector(ds.camera, w, backend="onnxruntime-int8")
     frames = rendered_frames(paper, 2)
     assert quantize(tmp_path / "model.onnx", [f.image for f in frames]) == tmp_path / "model.int8.onnx"
     assert (tmp_path / "model.int8.onnx").stat().st_size < 0.5 * (tmp_path / "model.onnx").stat().st_size
-    dets = {b: YoloDetector(ds.camera, ds.stereo, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime-int8")}
+    dets = {b: YoloDetector(ds.camera, w, conf=0.001, backend=b) for b in ("auto", "onnxruntime-int8")}
     assert dets["auto"].backend == "onnxruntime" and dets["onnxruntime-int8"].backend == "onnxruntime-int8"
     boxes = {b: d.detect(0.0, frames[1].image, frames[1].depth_m) for b, d in dets.items()}
     assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime-int8"].detections) > 10
     (tmp_path / "model.onnx.json").unlink()
-    assert YoloDetector(ds.camera, ds.stereo, w).backend == "onnxruntime-int8"
+    assert YoloDetector(ds.camera, w).backend == "onnxruntime-int8"
     (tmp_path / "model.int8.onnx.json").write_text('{"source_sha256": "0123", "imgsz": [576, 768]}')
-    assert YoloDetector(ds.camera, ds.stereo, w).backend == "pytorch"
+    assert YoloDetector(ds.camera, w).backend == "pytorch"
     with pytest.raises(MllaError, match="detector.yolo_backend: 'tensorrt' is not one of auto, onnxruntime-int8"):
-        YoloDetector(ds.camera, ds.stereo, w, backend="tensorrt")  # type: ignore[arg-type]
+        YoloDetector(ds.camera, w, backend="tensorrt")  # type: ignore[arg-type]
     cfg = tmp_path / "yolo.yaml"
     cfg.write_text(f"detector:\n  source: yolo\n  yolo_weights: {weights}\n  yolo_backend: tensorrt\n")
     assert_one_line_error(mlla("simulate", "--config", str(cfg), "--out", str(tmp_path / "run")), "detector.yolo_backend")
@@ -268,7 +266,7 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     from mlla_graph.sim.rendered import box_iou
 
     ds = paper.dataset
-    dets = [YoloDetector(ds.camera, ds.stereo, backend=b) for b in ("onnxruntime", "onnxruntime-int8")]
+    dets = [YoloDetector(ds.camera, backend=b) for b in ("onnxruntime", "onnxruntime-int8")]
     best = ([], [])
     for _, img in _seed0_frames(paper):
         a, b = (d.detect(0.0, img.image, img.depth_m).detections for d in dets)

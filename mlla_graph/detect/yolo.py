@@ -9,7 +9,8 @@ scaled to the range along the bearing, as the semantic camera does) and the size
 (measured; a simulation measures the whole rendered map, ``StereoModel.measure_depth_map``,
 one draw a pixel, so the noise a box reads does not depend on which other boxes the
 detector finds: two detectors, or two settings of one, on a seed see the same stereo
-noise, and a difference between their runs is their boxes'). ``true_id`` is -1: an image detector does not know the landmark.
+noise, and a difference between their runs is their boxes'). ``true_id`` is -1: an image
+detector does not know the landmark.
 
 One box per landmark and class. The boxes' non-maximum suppression is per class, as
 ultralytics' is, at IoU ``detector.yolo_nms_iou`` (0.5, the IoU at which a box names a
@@ -62,7 +63,6 @@ import numpy as np
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.sections.sim import DetectorConfig, YoloBackend
-from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass
 
 if TYPE_CHECKING:
@@ -141,8 +141,9 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
 
 BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)  # "auto": the float ONNX model, else the 8-bit one, else PyTorch
 
-NMS_IOU = DetectorConfig().yolo_nms_iou  # ultralytics' predictor: 0.7 (module doc)
+NMS_IOU = DetectorConfig().yolo_nms_iou  # the suppression's default IoU (module doc; ultralytics' is 0.7)
 MAX_BOXES = 300  # ultralytics' max_det
+
 
 class OnnxBoxes:
     """The exported model under ONNX Runtime (module doc): ``boxes`` gives a grey image's
@@ -152,7 +153,6 @@ class OnnxBoxes:
         import onnxruntime
 
         self.nms_iou = nms_iou
-
         try:
             self.session = onnxruntime.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
             meta = self.session.get_modelmeta().custom_metadata_map
@@ -243,7 +243,7 @@ class YoloDetector:
     else the 8-bit one, when there is one for these weights and this size, else PyTorch
     (module doc)."""
 
-    def __init__(self, camera: PinholeCamera, stereo: StereoModel, weights: str | Path = WEIGHTS, conf: float = 0.25,
+    def __init__(self, camera: PinholeCamera, weights: str | Path = WEIGHTS, conf: float = 0.25,
                  settings_dir: str | Path | None = None, backend: YoloBackend = "auto",
                  imgsz: int = IMGSZ, nms_iou: float = NMS_IOU):
         weights = Path(weights)
@@ -258,7 +258,7 @@ class YoloDetector:
         if sorted(names.values()) != sorted(labels):
             raise MllaError(f"{weights}: the model's classes {sorted(names.values())} are not {sorted(labels)}")
         self._cls = np.array([int(labels[names[k]]) for k in sorted(names)])  # model class index -> LandmarkClass
-        self.camera, self.stereo, self.conf = camera, stereo, conf
+        self.camera, self.conf = camera, conf
 
     def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray) -> Frame:
         """Detections of one grey (H, W) uint8 image with its stereo depth map [m] (NaN: none)."""

@@ -79,7 +79,7 @@ def detect_rendered(
 ) -> list[Frame]:
     """One YOLO frame per semantic frame (its time), at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
     d = cfg.detector
-    detector = YoloDetector(camera, stereo, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
+    detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
                             backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou)
     renderer, landmarks = Renderer(scene, camera, cfg.render, rng_render), scene.landmarks
     out = []
