@@ -112,6 +112,8 @@ def test_box_iou_and_true_ids():
     yolo = Frame(t_s=1.0, detections=(det((1.0, 0.0, 10.0, 10.0), -1), det((0.0, 0.0, 10.0, 8.5), -1),
                                       det((100.0, 100.0, 110.0, 110.0), -1)))
     named = with_true_ids(yolo, truth_id, truth_box, 0.5)
-    # The best overlap takes landmark 7; the second box overlaps only 7 (taken).
-    assert [d.true_id for d in named.detections] == [7, -1, -1]
+    # Both boxes on landmark 7 name it (IoU 0.9 and 0.85), whichever else the frame holds; the far one none.
+    assert [d.true_id for d in named.detections] == [7, 7, -1]
+    assert [d.true_id for d in with_true_ids(Frame(1.0, yolo.detections[1:]), truth_id, truth_box, 0.5).detections] == [7, -1]
+    assert [d.true_id for d in with_true_ids(yolo, truth_id, truth_box, 0.86).detections] == [7, -1, -1]
     assert named.detections[0].bbox_px == yolo.detections[0].bbox_px

@@ -1,8 +1,10 @@
 """Detections from rendered images: each frame rendered (``sim.render``) at its true pose
 and run through the YOLO detector (``detect.yolo``); for evaluation, each YOLO box takes the
 true id of the landmark whose visible pixels' box (``sim.labels``, any landmark with pixels
-in the image) it overlaps best, at ``truth_iou`` or more (one landmark names at most one
-YOLO box; -1 otherwise)."""
+in the image) it overlaps best, at ``truth_iou`` or more (-1 otherwise). Two boxes on one
+landmark both name it: the matcher uses a landmark at most once a frame
+(``mlla.assignment``), so a fix is false when its landmark is not the one its box shows,
+whatever the frame's other boxes (those below the matcher's confidence among them) are."""
 
 from __future__ import annotations
 
@@ -58,18 +60,12 @@ def label_ranges(labels: Labels, landmarks: Landmarks, p_CinG_m: np.ndarray) -> 
 
 def with_true_ids(detected: Frame, truth_id: np.ndarray, truth_box_px: np.ndarray, min_iou: float) -> Frame:
     """``detected`` with true ids from the boxes ``truth_box_px`` (n, 4) of the landmarks
-    ``truth_id`` (n,) (module doc), best overlaps first."""
+    ``truth_id`` (n,) (module doc)."""
     if not detected.detections or not len(truth_id):
         return detected
     iou = box_iou([d.bbox_px for d in detected.detections], truth_box_px)
-    ids = np.full(len(detected.detections), -1)
-    taken = np.zeros(len(truth_id), dtype=bool)
-    for flat in np.argsort(-iou, axis=None, kind="stable"):
-        i, j = divmod(int(flat), len(truth_id))
-        if iou[i, j] < min_iou:
-            break
-        if ids[i] < 0 and not taken[j]:
-            ids[i], taken[j] = truth_id[j], True
+    best = iou.argmax(axis=1)
+    ids = np.where(iou[np.arange(len(best)), best] >= min_iou, np.asarray(truth_id)[best], -1)
     return replace(detected, detections=tuple(d._replace(true_id=int(t)) for d, t in zip(detected.detections, ids)))
 
 
