@@ -2,13 +2,14 @@
 finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
-        [--box-conf 0.25] [--imgsz 768]
+        [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
-sun, runs the detector (``YoloDetector`` at confidence ``conf`` and the inference width
+sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
 ``imgsz``, ``detector.yolo_imgsz``'s default unless told, which the calibration is stamped with; below the matcher's use so
-that the calibration sees weak boxes too), names each box's true landmark from the instance
-buffer (``sim.rendered.with_true_ids``), fits P(true | class, confidence, range)
+that the calibration sees weak boxes too; ``--source labels``: every label of the frame as
+a box, the bound of a detector of these labels, ``detector.source: labels``), names each box's true landmark from the instance
+buffer (``sim.rendered.frame_detector``), fits P(true | class, confidence, range)
 (``detect.calibration``; a box is true when it names a landmark of its own class) and the
 noise of the true boxes beyond the stated measurement model (``BoxNoise``: against the
 landmark's true position in the camera at the true pose, the range error along the box's
@@ -20,8 +21,10 @@ the true boxes of one landmark in both give the share of a detection's range and
 error that its landmark's sightings have in common (``BoxNoise.shared_range``,
 ``shared_lateral``: ``fit_shared``). The boxes at ``box-conf`` and above that name a
 landmark of any class give the class confusion (``fit_class_confusion``). Prints the recall of the labels (``sim.labels``)
-within 30 m and the share of true boxes per confidence band, and replaces the section
-"## Held-out frames" of docs/detector.md.
+within 30 m and the share of true boxes per confidence band, and, when it writes the shipped
+file (beside the shipped weights, or ``LABELS_CALIBRATION`` for the labels), replaces the
+section "## Held-out frames" (for the labels "## Held-out frames: every label as a box") of
+docs/detector.md. ``--out`` writes the calibration elsewhere.
 """
 
 from __future__ import annotations
@@ -39,21 +42,23 @@ from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
 from mlla_graph.detect.calibration import (  # noqa: E402
+    LABELS_CALIBRATION,
+    LABELS_SOURCE,
     calibration_path,
     fit_box_noise,
     fit_calibration,
     fit_class_confusion,
     fit_shared,
 )
-from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, YoloDetector, chosen_model, inference_hw, sha256_of  # noqa: E402
-from mlla_graph.sections.sim import YoloBackend  # noqa: E402
+from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, inference_hw, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
 from mlla_graph.random_streams import spawn_streams  # noqa: E402
+from mlla_graph.sections.sim import DetectorConfig  # noqa: E402
 from mlla_graph.sim.labels import image_labels  # noqa: E402
 from mlla_graph.sim.render import Renderer  # noqa: E402
-from mlla_graph.sim.rendered import ANY_PIXELS, label_ranges, labels_found, with_true_ids  # noqa: E402
+from mlla_graph.sim.rendered import frame_detector, label_ranges, labels_found  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.types import Frame  # noqa: E402
 
@@ -79,9 +84,9 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
             "var_rel": var_rel}
 
 
-def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box_conf: float,
-                   imgsz: int = IMGSZ, backend: YoloBackend = "auto") -> dict[str, np.ndarray]:
-    """Per YOLO box on the frames: class, confidence, range, true (right landmark and class),
+def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_conf: float) -> dict[str, np.ndarray]:
+    """Per box of ``detector`` (its source, weights, confidence, width and backend) on the
+    frames: class, confidence, range, true (right landmark and class),
     the class of the landmark it names (-1: none);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
     (a box of its class at IoU >= 0.5); per landmark with a true box at ``box_conf`` or
@@ -94,8 +99,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
         sim = simulate(cfg, seed)
         ds, rng = sim.dataset, spawn_streams(seed)["render"]
         renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        det = YoloDetector(ds.camera, weights, conf, backend=backend, imgsz=imgsz,
-                           nms_iou=cfg.detector.yolo_nms_iou)
+        detect = frame_detector(detector, ds.camera, lm, cfg.render.sun_elevation_deg)
         truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
         out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
         row_of = {int(i): k for k, i in enumerate(lm.id)}
@@ -107,9 +111,7 @@ def held_out_boxes(seeds: list[int], every: int, weights: Path, conf: float, box
             j = int(np.argmin(np.abs(gt.t_s - ds.frames[k].t_s)))
             R_BtoG = quat_to_matrix(gt.q_BtoG[j])
             img = renderer.render(R_BtoG, gt.p_BinG_m[j], rng)
-            shown = image_labels(img, lm, cfg.render.sun_elevation_deg, ANY_PIXELS)
-            frame = with_true_ids(det.detect(ds.frames[k].t_s, img.image, ds.stereo.measure_depth_map(img.depth_m, rng)), shown.id, shown.box_px,
-                                  cfg.detector.truth_iou)
+            frame = detect(ds.frames[k].t_s, img, ds.stereo.measure_depth_map(img.depth_m, rng))
             true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
             if not any(true):
                 return img, frame, true, None, None
@@ -162,10 +164,20 @@ def main() -> None:
     ap.add_argument("--imgsz", type=int, default=IMGSZ, help="the inference width [px] (detector.yolo_imgsz)")
     ap.add_argument("--backend", choices=BACKENDS, default="auto", help="the detector's backend (detector.yolo_backend) the "
                     "runs will use: the boxes differ between them")
+    ap.add_argument("--source", choices=("yolo", "labels"), default="yolo",
+                    help="the detector (detector.source): YOLO, or every label as a box (the weights, --conf, --imgsz "
+                         "and --backend are then unused)")
+    ap.add_argument("--out", type=Path, help="the calibration file (default: beside the weights; for the labels "
+                                             "mlla_graph/detect/weights/labels.calibration.json)")
     args = ap.parse_args()
-    b = held_out_boxes(args.seeds, args.every, args.weights, args.conf, args.box_conf, args.imgsz, args.backend)
+    labels = args.source == "labels"
+    detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,
+                              yolo_imgsz=args.imgsz, yolo_backend=args.backend)
+    shipped = LABELS_CALIBRATION if labels else calibration_path(WEIGHTS)
+    out = args.out or (LABELS_CALIBRATION if labels else calibration_path(args.weights))
+    b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
     cam = Config().camera
-    backend = chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
+    backend = "" if labels else chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
@@ -174,7 +186,7 @@ def main() -> None:
     confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
                     imgsz=args.imgsz, class_confusion=confusion)
-    calibration_path(args.weights).write_text(calib.to_json(sha256_of(args.weights)))
+    out.write_text(calib.to_json(LABELS_SOURCE if labels else sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
     bands = [0.05, 0.1, 0.25, 0.5, 0.75, 1.0]
@@ -184,12 +196,14 @@ def main() -> None:
         p = calib.probability(b["cls"][m], b["conf"][m], b["range"][m]).mean() if m.any() else float("nan")
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
-    body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every} --conf {args.conf:g} "
-            f"--box-conf {args.box_conf:g} --imgsz {args.imgsz}"
-            + (f" --backend {args.backend}" if args.backend != "auto" else "") + "` "
-            f"(weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}). Held-out seeds, the paper's sun, "
-            f"{len(b['cls'])} boxes at confidence >= "
-            f"{args.conf:g}. Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
+    what = ("every label of the frame as a box at its label's box, confidence 0.99 (`detector.source: labels`)" if labels
+            else f"weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}")
+    options = (" --source labels" if labels else f" --conf {args.conf:g}") + f" --box-conf {args.box_conf:g}" + (
+        "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else ""))
+    body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every}{options}` "
+            f"({what}). Held-out seeds, the paper's sun, {len(b['cls'])} boxes"
+            + ("" if labels else f" at confidence >= {args.conf:g}")
+            + f". Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
             "Calibration (`NAME.calibration.json`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
             + "; ".join(f"{c}: a {w[0]:.2f}, b {w[1]:.2f}, c {w[2]:.2f} ({n} boxes)"
@@ -212,8 +226,8 @@ def main() -> None:
             + "\n".join(f"| {c} | " + " | ".join(f"{p:.3f}" for p in row) + " |"
                         for c, row in zip(("rimmed", "flat", "rock"), confusion)) + "\n")
     print(body)
-    if args.weights.resolve() == WEIGHTS:  # docs/detector.md describes the shipped weights
-        replace_section("Held-out frames", body, ROOT / "docs" / "detector.md")
+    if out.resolve() == shipped:  # docs/detector.md describes the shipped calibrations
+        replace_section("Held-out frames" + (": every label as a box" if labels else ""), body, ROOT / "docs" / "detector.md")
 
 
 if __name__ == "__main__":

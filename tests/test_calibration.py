@@ -261,3 +261,27 @@ def test_class_confusion_is_fitted_and_round_trips(tmp_path):
     calibration_path(w).write_text(json.dumps(spec))
     with pytest.raises(MllaError, match="model.calibration.json: class_confusion: each row needs probabilities"):
         load_calibration(w)
+
+
+def test_the_labels_have_a_calibration_of_their_own(tmp_path):
+    """``detector.source: labels`` takes ``LABELS_CALIBRATION`` under 'auto', stamped
+    ``LABELS_SOURCE``: a file stamped for weights is not theirs; the shipped one holds box
+    noise for every class, and the labels' true share near 1."""
+    from types import SimpleNamespace
+
+    from mlla_graph.config import config_from_dict
+    from mlla_graph.detect.calibration import LABELS_CALIBRATION, LABELS_SOURCE, load_labels_calibration, run_calibration
+
+    path = tmp_path / "labels.calibration.json"
+    assert load_labels_calibration(path) is None
+    calib = DetectorCalibration(np.array([[3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [4.0, 0.0, 0.0]]), np.array([10, 4, 5]))
+    path.write_text(calib.to_json("0" * 64))
+    assert load_labels_calibration(path) is None
+    path.write_text(calib.to_json(LABELS_SOURCE))
+    np.testing.assert_array_equal(load_labels_calibration(path).weights, calib.weights)
+    labels = SimpleNamespace(config=config_from_dict({"detector": {"source": "labels"}}, "test"))
+    shipped = run_calibration(labels, config_from_dict({}, "test"))
+    assert shipped is not None and LABELS_CALIBRATION.is_file() and shipped.boxes is not None
+    assert np.all(shipped.n_boxes > 1000) and np.all(shipped.boxes.n_boxes > 100)
+    p = shipped.probability(np.array([0, 1, 2]), np.full(3, 0.99), np.array([10.0, 10.0, 10.0]))
+    assert np.all(p > 0.8)

@@ -1,7 +1,7 @@
 """The YOLO detector's plumbing (detect/yolo.py, sim/rendered.py): weights checks, boxes
 turned into Detections with stereo range and size, and the render + detect pipeline inside
-``simulate``. An untrained 3-class YOLO26n (saved here) stands in for trained weights: it
-proposes boxes at a tiny confidence, which is all the plumbing needs."""
+``simulate``, with YOLO and with the rendered labels as boxes (``detector.source: labels``).
+An untrained 3-class YOLO26n (saved here) stands in for trained weights: it proposes boxes at a tiny confidence, which is all the plumbing needs."""
 
 from __future__ import annotations
 
@@ -154,7 +154,7 @@ def test_shipped_weights_find_near_landmarks(paper):
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
     frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
     (R8 navigated worse); R7 with the suppression at IoU 0.5 (detector.yolo_nms_iou) 0.43
-    (104 of 240)."""
+    (104 of 240); R12 (shipped since) 0.46 (111 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
@@ -261,7 +261,7 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
     (on the 84 validation frames: 0.91 at 0.25 and at 0.05; recall and precision the same
     to 0.002, docs/detector.md; on these frames 0.93 / 0.95, with the suppression at IoU 0.5
-    0.93 / 0.93)."""
+    0.93 / 0.93; R12's 0.97 / 0.92)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.rendered import box_iou
 
@@ -277,3 +277,50 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
             best[1].extend(iou.max(axis=0))
     print(f"\nfloat boxes kept {np.mean(np.array(best[0]) >= 0.7):.3f}, 8-bit boxes kept {np.mean(np.array(best[1]) >= 0.7):.3f}")
     assert len(best[0]) >= 80 and min(np.mean(np.array(side) >= 0.7) for side in best) >= 0.85
+
+
+def test_the_labels_as_boxes(paper):
+    """``detector.source: labels`` on seed 0's frames every 30 s (exact depth): every label
+    with a stereo depth at its box centre is a box of its class at the label's box, named by
+    its landmark, at confidence 0.99; its range, read at the box centre, lies beyond a
+    crater's centre (the far inner wall: +0.39 sizes, median) and before a rock's (its
+    front: -0.41 sizes), as YOLO's boxes do (docs/detector.md: +0.28 / -0.45 sizes)."""
+    from mlla_graph.sections.sim import DetectorConfig
+    from mlla_graph.sim.labels import image_labels
+    from mlla_graph.sim.rendered import LABEL_CONFIDENCE, frame_detector, label_ranges
+
+    ds, lm, sun = paper.dataset, paper.scene.landmarks, Config().render.sun_elevation_deg
+    detect = frame_detector(DetectorConfig(source="labels"), ds.camera, lm, sun)
+    n_labels, err, cls = 0, [], []
+    for frame, img in _seed0_frames(paper):
+        labels = image_labels(img, lm, sun)
+        boxes = detect(frame.t_s, img, img.depth_m).detections
+        at = {int(i): k for k, i in enumerate(labels.id)}
+        r = label_ranges(labels, lm, img.p_CinG_m)
+        for d in boxes:
+            k = at[d.true_id]
+            assert int(d.cls) == labels.cls[k] and d.bbox_px == tuple(labels.box_px[k]) and d.confidence == LABEL_CONFIDENCE
+            err.append((d.range_m - r[k]) / d.size_m)
+            cls.append(int(d.cls))
+        n_labels += len(labels)
+    err, cls = np.array(err), np.array(cls)
+    print(f"\n{len(err)} boxes of {n_labels} labels")
+    assert n_labels >= 300 and len(err) >= 0.95 * n_labels
+    assert 0.2 < np.median(err[cls != LandmarkClass.ROCK]) < 0.6 and -0.6 < np.median(err[cls == LandmarkClass.ROCK]) < -0.2
+
+
+def test_simulate_with_the_labels_source():
+    """A 12 m traverse with the labels as boxes: the semantic frames' times, every box named
+    by a landmark of the scene, the run's calibration the labels' own."""
+    from mlla_graph.detect.calibration import run_calibration
+
+    cfg = config_from_dict({"trajectory": {"length_m": 12.0}, "camera": {"frame_rate_hz": 1.0},
+                            "detector": {"source": "labels"}}, "test")
+    sim = simulate(cfg, 3)
+    ds = sim.dataset
+    semantic = simulate(config_from_dict({"trajectory": {"length_m": 12.0}, "camera": {"frame_rate_hz": 1.0}}, "test"), 3).dataset
+    assert [f.t_s for f in ds.frames] == [f.t_s for f in semantic.frames]
+    ids = {d.true_id for f in ds.frames for d in f.detections}
+    assert len(ids) >= 10 and ids <= set(sim.scene.landmarks.id.tolist())
+    calib = run_calibration(ds, cfg)
+    assert calib is not None and calib.boxes is not None

@@ -61,7 +61,10 @@ SHA-256 of the weights it was fitted for and the inference width the detector ra
 (``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
 file without one was fitted at 640, the only width before it); ``load_calibration``
 returns None for other weights or another width. A file without ``box_noise`` (fitted
-before it existed) has none: the boxes are then taken for exact.
+before it existed) has none: the boxes are then taken for exact. The rendered labels as
+boxes (``detector.source: labels``, the bound of a detector of these labels) have a
+calibration of their own, fitted the same way (``scripts/calibrate_detector.py --source
+labels``), stamped ``LABELS_SOURCE`` instead of a checksum: ``LABELS_CALIBRATION``.
 """
 
 from __future__ import annotations
@@ -90,6 +93,8 @@ _EPS = 1e-6
 LEGACY_IMGSZ = 640  # the inference width of a calibration file that names none [px]
 _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 _SHARED_FIELDS = ("shared_range", "shared_lateral")
+LABELS_CALIBRATION = Path(__file__).resolve().parent / "weights" / "labels.calibration.json"
+LABELS_SOURCE = "labels"  # the source stamp of the labels' calibration (no weights to checksum)
 
 
 def _features(conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
@@ -349,7 +354,8 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
 def run_calibration(ds, cfg) -> DetectorCalibration | None:
     """The calibration ``cfg.mlla.detector_calibration`` names for a run (a ``Dataset``):
     "auto": the one beside the YOLO weights when the run's detections are YOLO's (its
-    config's ``detector.source``), a path: that file (for any weights), None: none."""
+    config's ``detector.source``), ``LABELS_CALIBRATION`` when they are the rendered labels,
+    a path: that file (for any weights), None: none."""
     choice = cfg.mlla.detector_calibration
     if choice is None:
         return None
@@ -359,11 +365,22 @@ def run_calibration(ds, cfg) -> DetectorCalibration | None:
             raise MllaError(f"mlla.detector_calibration: {path}: no such file")
         return DetectorCalibration.from_json(path.read_text(), path)[0]
     det = getattr(getattr(ds, "config", None), "detector", None)
+    if det is not None and det.source == "labels":
+        return load_labels_calibration()
     if det is None or det.source != "yolo":
         return None
     from mlla_graph.detect.yolo import WEIGHTS
 
     return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS, det.yolo_imgsz)
+
+
+def load_labels_calibration(path: Path = LABELS_CALIBRATION) -> DetectorCalibration | None:
+    """The calibration fitted for the rendered labels as boxes (``detector.source: labels``,
+    stamped ``LABELS_SOURCE``), or None."""
+    if not path.is_file():
+        return None
+    calib, source = DetectorCalibration.from_json(path.read_text(), path)
+    return calib if source == LABELS_SOURCE else None
 
 
 def calibration_path(weights: Path) -> Path:

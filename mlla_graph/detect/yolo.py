@@ -2,10 +2,7 @@
 ultralytics.
 
 ``YoloDetector.detect`` turns a rendered (or real) image and its stereo depth into a
-``Frame``: each box keeps its class and confidence, gets the stereo range of its centre
-(the stereo depth at the bisector of its edge rays, ``PinholeCamera.box_centre_px``,
-scaled to the range along the bearing, as the semantic camera does) and the size
-``w r / f``; a box touching the image border is partial. The depth map is the stereo's
+``Frame`` (``detect.stereo_boxes``: each box ranged on the depth at its centre). The depth map is the stereo's
 (measured; a simulation measures the whole rendered map, ``StereoModel.measure_depth_map``,
 one draw a pixel, so the noise a box reads does not depend on which other boxes the
 detector finds: two detectors, or two settings of one, on a seed see the same stereo
@@ -62,8 +59,9 @@ import numpy as np
 
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.detect.stereo_boxes import stereo_frame
 from mlla_graph.sections.sim import DetectorConfig, YoloBackend
-from mlla_graph.types import Detection, Frame, LandmarkClass
+from mlla_graph.types import Frame, LandmarkClass
 
 if TYPE_CHECKING:
     import torch
@@ -266,19 +264,4 @@ class YoloDetector:
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
         box, model_cls, conf = self.model.boxes(image, self.conf)
-        cls = self._cls[model_cls]
-        centre = cam.box_centre_px(box) if len(box) else np.zeros((0, 2))
-        iu = np.clip(centre[:, 0].astype(int), 0, cam.width_px - 1)
-        iv = np.clip(centre[:, 1].astype(int), 0, cam.height_px - 1)
-        measured = np.asarray(depth_m, dtype=float)[iv, iu]
-        measured[~(measured > 0)] = np.nan
-        v = cam.bearing_C(centre) if len(box) else np.zeros((0, 3))
-        rng_m = measured / v[:, 2] if len(box) else measured
-        partial = cam.touches_border(box) if len(box) else np.zeros(0, dtype=bool)
-        dets = [
-            Detection(cls=LandmarkClass(int(c)), bbox_px=tuple(b), confidence=float(p), range_m=float(r),
-                      size_m=float((b[2] - b[0]) * r / cam.focal_px), partial=bool(pa), true_id=-1)
-            for c, b, p, r, pa in zip(cls, box.tolist(), conf, rng_m, partial)
-            if np.isfinite(r)
-        ]
-        return Frame(t_s=float(t_s), detections=tuple(dets))
+        return stereo_frame(cam, t_s, box, self._cls[model_cls], conf, depth_m)

@@ -214,10 +214,12 @@ YoloBackend = Literal["auto", "onnxruntime-int8", "onnxruntime", "pytorch"]  # d
 
 class DetectorConfig(Section):
     """The detector: the semantic camera with error injection, or YOLO26n on rendered images."""
-    source: Literal["semantic", "yolo"] = Field(
+    source: Literal["semantic", "yolo", "labels"] = Field(
         "semantic",
         description="'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames "
-        "rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark",
+        "rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark; "
+        "'labels': every label of those frames (what the image shows, the YOLO training labels' rule) as a box, the bound "
+        "of a detector trained on them (sim/rendered.py, docs/detector.md)",
     )
     yolo_weights: str | None = Field(None, description="YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)")
     yolo_confidence: float = Field(0.25, gt=0, lt=1, description="smallest YOLO confidence kept [-] (ultralytics' default)")

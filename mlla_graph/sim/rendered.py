@@ -1,13 +1,23 @@
-"""Detections from rendered images: each frame rendered (``sim.render``) at its true pose
-and run through the YOLO detector (``detect.yolo``); for evaluation, each YOLO box takes the
-true id of the landmark whose visible pixels' box (``sim.labels``, any landmark with pixels
-in the image) it overlaps best, at ``truth_iou`` or more (-1 otherwise). Two boxes on one
-landmark both name it: the matcher uses a landmark at most once a frame
-(``mlla.assignment``), so a fix is false when its landmark is not the one its box shows,
-whatever the frame's other boxes (those below the matcher's confidence among them) are."""
+"""Detections from rendered images: each frame rendered (``sim.render``) at its true pose,
+its depth measured by the stereo, and its boxes found by the detector ``detector.source``
+names (``frame_detector``):
+
+* ``yolo``: the YOLO detector (``detect.yolo``); for evaluation, each box takes the true id
+  of the landmark whose visible pixels' box (``sim.labels``, any landmark with pixels in the
+  image) it overlaps best, at ``truth_iou`` or more (-1 otherwise). Two boxes on one
+  landmark both name it: the matcher uses a landmark at most once a frame
+  (``mlla.assignment``), so a fix is false when its landmark is not the one its box shows,
+  whatever the frame's other boxes (those below the matcher's confidence among them) are.
+* ``labels``: every label of the frame (``sim.labels``: what the image shows, the YOLO
+  training labels' rule) as a box of its landmark's class with the label's box, at
+  confidence ``LABEL_CONFIDENCE``, named by its own landmark: a detector that finds each
+  label exactly, the bound of one trained on these labels (docs/detector.md). Its boxes
+  are ranged on the stereo depth as YOLO's are (``detect.stereo_boxes``); its calibration is
+  fitted as YOLO's (``scripts/calibrate_detector.py --source labels``)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 
@@ -16,14 +26,17 @@ from numpy.typing import ArrayLike
 
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
-from mlla_graph.detect.yolo import WEIGHTS, YoloDetector
+from mlla_graph.detect.stereo_boxes import stereo_frame
+from mlla_graph.sections.sim import DetectorConfig
 from mlla_graph.sim.labels import LabelRule, Labels, image_labels
-from mlla_graph.sim.render import Renderer
+from mlla_graph.sim.render import RenderedFrame, Renderer
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Frame, Landmarks
 from mlla_graph.world.scene import Scene
 
 ANY_PIXELS = LabelRule(min_pixels=1, min_signature_px=0)  # truth: every landmark the image has pixels of
+LABEL_CONFIDENCE = 0.99  # the confidence of a label's box (source "labels"; the calibration's logit needs it below 1)
+FrameDetector = Callable[[float, RenderedFrame, np.ndarray], Frame]  # (t_s, rendered frame, measured depth) -> boxes
 
 
 def box_area(b: np.ndarray) -> np.ndarray:
@@ -69,19 +82,40 @@ def with_true_ids(detected: Frame, truth_id: np.ndarray, truth_box_px: np.ndarra
     return replace(detected, detections=tuple(d._replace(true_id=int(t)) for d, t in zip(detected.detections, ids)))
 
 
+def frame_detector(d: DetectorConfig, camera: PinholeCamera, landmarks: Landmarks, sun_elevation_deg: float) -> FrameDetector:
+    """The detector ``d.source`` names ("yolo" or "labels", module doc) on the rendered frames
+    of the scene of ``landmarks`` under the sun at ``sun_elevation_deg``, its boxes named by
+    their true landmarks."""
+    if d.source == "labels":
+        def labelled(t_s: float, img: RenderedFrame, depth_m: np.ndarray) -> Frame:
+            shown = image_labels(img, landmarks, sun_elevation_deg)
+            return stereo_frame(camera, t_s, shown.box_px, shown.cls, np.full(len(shown), LABEL_CONFIDENCE), depth_m, shown.id)
+
+        return labelled
+    if d.source != "yolo":
+        raise ValueError(f"detector.source {d.source!r} renders no images")
+    from mlla_graph.detect.yolo import WEIGHTS, YoloDetector  # torch or ONNX Runtime only for this source
+
+    detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
+                            backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou)
+
+    def yolo(t_s: float, img: RenderedFrame, depth_m: np.ndarray) -> Frame:
+        shown = image_labels(img, landmarks, sun_elevation_deg, ANY_PIXELS)
+        return with_true_ids(detector.detect(t_s, img.image, depth_m), shown.id, shown.box_px, d.truth_iou)
+
+    return yolo
+
+
 def detect_rendered(
     scene: Scene, semantic: list[Frame], R_BtoG: np.ndarray, p_BinG: np.ndarray, camera: PinholeCamera,
     stereo: StereoModel, cfg: Config, rng_render: np.random.Generator, rng_stereo: np.random.Generator,
 ) -> list[Frame]:
-    """One YOLO frame per semantic frame (its time), at the body poses (R_BtoG (N, 3, 3), p_BinG (N, 3))."""
-    d = cfg.detector
-    detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
-                            backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou)
-    renderer, landmarks = Renderer(scene, camera, cfg.render, rng_render), scene.landmarks
+    """One frame of boxes per semantic frame (its time), at the body poses (R_BtoG (N, 3, 3),
+    p_BinG (N, 3)), from the detector ``cfg.detector.source`` names (module doc)."""
+    detect = frame_detector(cfg.detector, camera, scene.landmarks, cfg.render.sun_elevation_deg)
+    renderer = Renderer(scene, camera, cfg.render, rng_render)
     out = []
     for sem, R, p in zip(semantic, R_BtoG, p_BinG):
         img = renderer.render(R, p, rng_render)
-        shown = image_labels(img, landmarks, cfg.render.sun_elevation_deg, ANY_PIXELS)
-        frame = detector.detect(sem.t_s, img.image, stereo.measure_depth_map(img.depth_m, rng_stereo))
-        out.append(with_true_ids(frame, shown.id, shown.box_px, d.truth_iou))
+        out.append(detect(sem.t_s, img, stereo.measure_depth_map(img.depth_m, rng_stereo)))
     return out

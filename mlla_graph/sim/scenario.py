@@ -68,8 +68,8 @@ def _camera_streams(
     R_BtoG = motion.rotation(t_frames).as_matrix()
     p_BinG = motion.position(t_frames)
     frames = simulate_frames(scene, t_frames, R_BtoG, p_BinG, camera, stereo, cfg.detector, rngs["stereo"], rngs["detector"])
-    if cfg.detector.source == "yolo":
-        from mlla_graph.sim.rendered import detect_rendered  # torch and ultralytics only for this source
+    if cfg.detector.source != "semantic":
+        from mlla_graph.sim.rendered import detect_rendered  # the renderer (and YOLO's runtime) only for these sources
 
         frames = detect_rendered(scene, frames, R_BtoG, p_BinG, camera, stereo, cfg, rngs["render"], rngs["stereo"])
     vo = simulate_vo(motion, keyframe_times(motion.t_start, motion.t_end, cfg.vo), cfg.vo, rngs["vo"])
