@@ -1,7 +1,8 @@
 """The YOLO detector's plumbing (detect/yolo.py, sim/rendered.py): weights checks, boxes
 turned into Detections with stereo range and size, and the render + detect pipeline inside
 ``simulate``, with YOLO and with the rendered labels as boxes (``detector.source: labels``).
-An untrained 3-class YOLO26n (saved here) stands in for trained weights: it proposes boxes at a tiny confidence, which is all the plumbing needs."""
+An untrained 3-class YOLO26n (saved here) stands in for trained weights: it proposes boxes
+at a tiny confidence, which is all the plumbing needs."""
 
 from __future__ import annotations
 
