@@ -90,7 +90,7 @@ stereo:  # Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py).
   max_range_m: 150.0  # farthest usable stereo range [m] (paper §3.1.1)
   bearing_cone_deg: 1.0  # full angle of the bearing uncertainty cone, 3-sigma [deg] (paper eq. 8)
 detector:  # The detector: the semantic camera with error injection, or YOLO26n on rendered images.
-  source: semantic  # 'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark
+  source: semantic  # 'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark; 'labels': every label of those frames (what the image shows, the YOLO training labels' rule) as a box, the bound of a detector trained on them (sim/rendered.py, docs/detector.md)
   yolo_weights: null  # YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)
   yolo_confidence: 0.25  # smallest YOLO confidence kept [-] (ultralytics' default)
   yolo_imgsz: 768  # YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)
