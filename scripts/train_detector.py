@@ -19,6 +19,7 @@ plots stay in ``--work``.
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import sys
 import tempfile
@@ -35,6 +36,7 @@ from benchlib import ROOT  # noqa: E402
 from mlla_graph.detect.yolo import IMGSZ, WEIGHTS, offline_ultralytics  # noqa: E402
 
 DOC = ROOT / "docs" / "detector.md"
+ROUND_ROW = re.compile(r"^\| R\d+ \| \d{4}-\d{2}-\d{2} \|", re.M)  # a row of the rounds table (other tables name rounds too)
 TABLE_HEAD = ("| round | date | from | device | train / val images | epochs | imgsz | minutes | val mAP50 | "
               "mAP50-95 | AP50 rimmed / flat / rock | shipped |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
 
@@ -107,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     if ship:
         WEIGHTS.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(best, WEIGHTS)
-    n_round = DOC.read_text().count("\n| R") + 1 if DOC.exists() else 1
+    n_round = len(ROUND_ROW.findall(DOC.read_text())) + 1 if DOC.exists() else 1
     per_class = " / ".join(f"{v:.3f}" for v in new.box.ap50)
     shipped = ("yes" if ship else "no") + (f" (before: {old.box.map50:.3f})" if old else "")
     sizes = f"{args.imgsz}" + (f" (val {args.val_imgsz})" if args.val_imgsz != args.imgsz else "")

@@ -132,9 +132,10 @@ def test_write_detector_set(tmp_path):
 def test_a_tiny_training_round(tmp_path, capsys):
     """scripts/train_detector.py end to end on two training and two validation frames at
     160 px for one epoch, validated at 192 px, without shipping: the round's row names its data and epochs, and
-    the package's weights and docs are untouched."""
+    the package's weights and docs are untouched; the row is numbered after the rounds table's last (other tables of
+    docs/detector.md name rounds too)."""
     from detector_data import write_detector_set
-    from train_detector import DOC, main
+    from train_detector import DOC, ROUND_ROW, main
 
     from mlla_graph.detect.yolo import WEIGHTS, sha256_of
 
@@ -144,6 +145,8 @@ def test_a_tiny_training_round(tmp_path, capsys):
           "--work", str(tmp_path / "work"), "--no-ship", "--threads", "1"])
     row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| R")][-1]
     cells = [c.strip() for c in row.strip("|").split("|")]
+    rounds = len(ROUND_ROW.findall(before[1]))
+    assert cells[0] == f"R{rounds + 1}" and before[1].count("\n| R") > rounds
     assert cells[2:7] == ["shipped", "cpu", "2 / 2", "1", "160 (val 192)"]
     assert 0.0 <= float(cells[8]) <= 1.0 and cells[-1].startswith("no")
     assert (tmp_path / "work" / "train" / "weights" / "best.pt").is_file()
