@@ -58,7 +58,7 @@ from mlla_graph.random_streams import spawn_streams  # noqa: E402
 from mlla_graph.sections.sim import DetectorConfig  # noqa: E402
 from mlla_graph.sim.labels import image_labels  # noqa: E402
 from mlla_graph.sim.render import Renderer  # noqa: E402
-from mlla_graph.sim.rendered import frame_detector, label_ranges, labels_found  # noqa: E402
+from mlla_graph.sim.rendered import LABEL_CONFIDENCE, frame_detector, label_ranges, labels_found  # noqa: E402
 from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.types import Frame  # noqa: E402
 
@@ -175,6 +175,10 @@ def main() -> None:
                               yolo_imgsz=args.imgsz, yolo_backend=args.backend)
     shipped = LABELS_CALIBRATION if labels else calibration_path(WEIGHTS)
     out = args.out or (LABELS_CALIBRATION if labels else calibration_path(args.weights))
+    if not labels and out.resolve() == shipped and args.weights.resolve() != WEIGHTS:
+        ap.error(f"--out {out}: the shipped weights' calibration, not {args.weights}'s")
+    if not out.parent.is_dir():
+        ap.error(f"--out {out}: no such folder")
     b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
     cam = Config().camera
     backend = "" if labels else chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
@@ -196,7 +200,7 @@ def main() -> None:
         p = calib.probability(b["cls"][m], b["conf"][m], b["range"][m]).mean() if m.any() else float("nan")
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
-    what = ("every label of the frame as a box at its label's box, confidence 0.99 (`detector.source: labels`)" if labels
+    what = (f"every label of the frame as a box at its label's box, confidence {LABEL_CONFIDENCE:g} (`detector.source: labels`)" if labels
             else f"weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}")
     options = (" --source labels" if labels else f" --conf {args.conf:g}") + f" --box-conf {args.box_conf:g}" + (
         "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else ""))
@@ -205,7 +209,7 @@ def main() -> None:
             + ("" if labels else f" at confidence >= {args.conf:g}")
             + f". Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
             f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
-            "Calibration (`NAME.calibration.json`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
+            f"Calibration (`{out.name}`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
             + "; ".join(f"{c}: a {w[0]:.2f}, b {w[1]:.2f}, c {w[2]:.2f} ({n} boxes)"
                         for c, w, n in zip(("rimmed", "flat", "rock"), calib.weights, calib.n_boxes))
             + ".\n\n| confidence | boxes | true share | mean calibrated P |\n|---|---|---|---|\n" + "\n".join(rows) + "\n"

@@ -265,7 +265,7 @@ def test_class_confusion_is_fitted_and_round_trips(tmp_path):
 
 def test_the_labels_have_a_calibration_of_their_own(tmp_path):
     """``detector.source: labels`` takes ``LABELS_CALIBRATION`` under 'auto', stamped
-    ``LABELS_SOURCE``: a file stamped for weights is not theirs; the shipped one holds box
+    ``LABELS_SOURCE``: a file stamped for weights is an error naming it; the shipped one holds box
     noise for every class, and the labels' true share near 1."""
     from types import SimpleNamespace
 
@@ -276,7 +276,8 @@ def test_the_labels_have_a_calibration_of_their_own(tmp_path):
     assert load_labels_calibration(path) is None
     calib = DetectorCalibration(np.array([[3.0, 0.0, 0.0], [3.0, 0.0, 0.0], [4.0, 0.0, 0.0]]), np.array([10, 4, 5]))
     path.write_text(calib.to_json("0" * 64))
-    assert load_labels_calibration(path) is None
+    with pytest.raises(MllaError, match=r"labels.calibration.json: a calibration of weights 000000000000\.\.\., not of the labels"):
+        load_labels_calibration(path)
     path.write_text(calib.to_json(LABELS_SOURCE))
     np.testing.assert_array_equal(load_labels_calibration(path).weights, calib.weights)
     labels = SimpleNamespace(config=config_from_dict({"detector": {"source": "labels"}}, "test"))

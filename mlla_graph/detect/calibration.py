@@ -376,11 +376,14 @@ def run_calibration(ds, cfg) -> DetectorCalibration | None:
 
 def load_labels_calibration(path: Path = LABELS_CALIBRATION) -> DetectorCalibration | None:
     """The calibration fitted for the rendered labels as boxes (``detector.source: labels``,
-    stamped ``LABELS_SOURCE``), or None."""
+    stamped ``LABELS_SOURCE``), None without one; a file stamped for weights is an error."""
     if not path.is_file():
         return None
     calib, source = DetectorCalibration.from_json(path.read_text(), path)
-    return calib if source == LABELS_SOURCE else None
+    if source != LABELS_SOURCE:
+        raise MllaError(f"{path}: a calibration of weights {source[:12]}..., not of the labels (scripts/calibrate_detector.py "
+                        "--source labels)")
+    return calib
 
 
 def calibration_path(weights: Path) -> Path:

@@ -85,8 +85,9 @@ class MllaConfig(Section):
         description="the detector's calibration (detect/calibration.py): P(true landmark | class, confidence, range) in "
         "the unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio, and its boxes' "
         "noise (range bias, range, lateral and size sigmas in units of the box size) added to each detection's "
-        "measurement model: 'auto' (the calibration beside the YOLO weights when the run's detections are YOLO's), a "
-        "calibration JSON file, or null (none: the boxes are exact, as the semantic camera's)",
+        "measurement model: 'auto' (the calibration beside the YOLO weights when the run's detections are YOLO's, the "
+        "labels' own, detect/weights/labels.calibration.json, when they are the rendered labels), a calibration JSON file, "
+        "or null (none: the boxes are exact, as the semantic camera's)",
     )
     reprojection_gate_px: float = Field(
         20.0, gt=0,

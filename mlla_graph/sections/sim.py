@@ -213,11 +213,13 @@ YoloBackend = Literal["auto", "onnxruntime-int8", "onnxruntime", "pytorch"]  # d
 
 
 class DetectorConfig(Section):
-    """The detector: the semantic camera with error injection, or YOLO26n on rendered images."""
+    """The detector: the semantic camera with error injection, YOLO26n on rendered images, or the rendered images'
+    labels as boxes."""
     source: Literal["semantic", "yolo", "labels"] = Field(
         "semantic",
         description="'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames "
-        "rendered under the low sun (render section), the semantic camera kept only to name each box's true landmark; "
+        "rendered under the low sun (render section) at the semantic camera's frame times, each box named by the landmark "
+        "the renderer's instance buffer shows under it (evaluation only); "
         "'labels': every label of those frames (what the image shows, the YOLO training labels' rule) as a box, the bound "
         "of a detector trained on them (sim/rendered.py, docs/detector.md)",
     )

@@ -94,7 +94,7 @@ def frame_detector(d: DetectorConfig, camera: PinholeCamera, landmarks: Landmark
         return labelled
     if d.source != "yolo":
         raise ValueError(f"detector.source {d.source!r} renders no images")
-    from mlla_graph.detect.yolo import WEIGHTS, YoloDetector  # torch or ONNX Runtime only for this source
+    from mlla_graph.detect.yolo import WEIGHTS, YoloDetector  # its runtime starts only when the detector is built
 
     detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
                             backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou)
