@@ -325,3 +325,27 @@ def test_simulate_with_the_labels_source():
     assert len(ids) >= 10 and ids <= set(sim.scene.landmarks.id.tolist())
     calib = run_calibration(ds, cfg)
     assert calib is not None and calib.boxes is not None
+
+
+def test_stereo_frame_ranges_boxes_and_drops_those_without_depth():
+    """detect/stereo_boxes.py on a flat depth map of 20 m: a box's range is the depth along its
+    centre's bearing, its size w r / f; a box at the border is partial; boxes whose centre
+    has no depth (NaN, or 0) are dropped with their ids; no boxes, no detections."""
+    from mlla_graph.data.dataset import calibration_from_config
+    from mlla_graph.detect.stereo_boxes import stereo_frame
+
+    cam = calibration_from_config(Config())[0]
+    depth = np.full((cam.height_px, cam.width_px), 20.0)
+    depth[100, 100] = np.nan
+    depth[200, 200] = 0.0
+    box = np.array([[500.0, 330.0, 540.0, 350.0], [95.0, 95.0, 105.0, 105.0], [195.0, 195.0, 205.0, 205.0],
+                    [0.0, 400.0, 30.0, 420.0]])
+    frame = stereo_frame(cam, 3.0, box, [0, 1, 2, 2], [0.9, 0.8, 0.7, 0.6], depth, [11, 12, 13, 14])
+    assert frame.t_s == 3.0 and [d.true_id for d in frame.detections] == [11, 14]
+    near, edge = frame.detections
+    c = cam.box_centre_px(box[:1])
+    assert near.range_m == pytest.approx(20.0 / cam.bearing_C(c)[0, 2]) and near.range_m > 20.0
+    assert near.size_m == pytest.approx(40.0 * near.range_m / cam.focal_px)
+    assert (near.partial, edge.partial) == (False, True) and edge.cls == LandmarkClass.ROCK and edge.confidence == 0.6
+    assert [d.true_id for d in stereo_frame(cam, 0.0, box[:1], [0], [0.5], depth).detections] == [-1]
+    assert stereo_frame(cam, 0.0, np.zeros((0, 4)), [], [], depth).detections == ()
