@@ -28,7 +28,7 @@ def stereo_frame(camera: PinholeCamera, t_s: float, box_px: ArrayLike, cls: Arra
     centre = camera.box_centre_px(box)
     iu = np.clip(centre[:, 0].astype(int), 0, camera.width_px - 1)
     iv = np.clip(centre[:, 1].astype(int), 0, camera.height_px - 1)
-    measured = np.asarray(depth_m, dtype=float)[iv, iu]
+    measured = np.asarray(depth_m)[iv, iu].astype(float)  # the boxes' pixels only, not a copy of the map
     measured[~(measured > 0)] = np.nan
     rng_m = measured / camera.bearing_C(centre)[:, 2]
     partial = camera.touches_border(box)
