@@ -2,7 +2,7 @@
 finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
-        [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH]
+        [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -13,7 +13,8 @@ buffer (``sim.rendered.frame_detector``), fits P(true | class, confidence, range
 (``detect.calibration``; a box is true when it names a landmark of its own class) and the
 noise of the true boxes beyond the stated measurement model (``BoxNoise``: against the
 landmark's true position in the camera at the true pose, the range error along the box's
-bearing, the distance across it, and the size against the landmark's apparent size), and
+bearing, the errors across it horizontally and vertically (``measurement.across_axes``), and
+the size against the landmark's apparent size), and
 writes both beside the weights; the box noise from the true boxes at ``box-conf`` and
 above, the matcher's operating point, its gates widened by the runs' map error. Each sampled frame is rendered a second time
 ``PAIR_DT_S`` later (the estimators' match interval with YOLO, configs/paper_yolo.yaml):
@@ -24,12 +25,17 @@ landmark of any class give the class confusion (``fit_class_confusion``). Prints
 within 30 m and the share of true boxes per confidence band, and, when it writes the shipped
 file (beside the shipped weights, or ``LABELS_CALIBRATION`` for the labels), replaces the
 section "## Held-out frames" (for the labels "## Held-out frames: every label as a box") of
-docs/detector.md. ``--out`` writes the calibration elsewhere.
+docs/detector.md. ``--out`` writes the calibration elsewhere. ``--boxes FILE.npz`` keeps the
+held-out boxes and their errors (20-odd minutes of rendering and detection): written when
+the file is absent, read instead of rendering when it holds the boxes of the same seeds,
+frames, detector and box confidence (a change of the fit alone needs no new boxes).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -53,7 +59,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
 from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, inference_hw, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
-from mlla_graph.mlla.measurement import stereo_observations  # noqa: E402
+from mlla_graph.mlla.measurement import across_axes, stereo_observations  # noqa: E402
 from mlla_graph.random_streams import spawn_streams  # noqa: E402
 from mlla_graph.sections.sim import DetectorConfig  # noqa: E402
 from mlla_graph.sim.labels import image_labels  # noqa: E402
@@ -65,8 +71,8 @@ from mlla_graph.types import Frame  # noqa: E402
 NEAR_M = 30.0
 PAIR_DT_S = 1.0  # the second rendering of a sampled frame, this much later [s]
 
-BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_err", "sigma_lat", "size_err", "var_rel")
-PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_G", "sigma_lat")
+BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_h", "lateral_v", "sigma_lat", "size_err", "var_rel")
+PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_hv", "sigma_lat")
 
 
 def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_CinG: np.ndarray) -> dict[str, np.ndarray]:
@@ -77,11 +83,12 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
     p_true_C = (matcher.landmarks_map.position_m[rows] - p_CinG) @ R_CtoG
     along = np.einsum("ij,ij->i", p_true_C, obs.bearing_C)
     lateral_C = along[:, None] * obs.bearing_C - p_true_C  # the box's point less the landmark's, across the ray
+    lateral_hv = np.column_stack([np.einsum("ij,ij->i", lateral_C, a) for a in across_axes(obs.bearing_C)])
     s_det, var_rel = matcher.detected_sizes(cols, obs)
     return {"box_cls": cols.cls, "size": cols.size_m * obs.range_m / cols.range_m, "range_err": obs.range_m - along,
-            "sigma_r": obs.sigma_range_m, "lateral_err": np.linalg.norm(lateral_C, axis=1), "lateral_G": lateral_C @ R_CtoG.T,
-            "sigma_lat": obs.sigma_lateral_m, "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0,
-            "var_rel": var_rel}
+            "sigma_r": obs.sigma_range_m, "lateral_h": lateral_hv[:, 0], "lateral_v": lateral_hv[:, 1],
+            "lateral_hv": lateral_hv, "sigma_lat": obs.sigma_lateral_m,
+            "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0, "var_rel": var_rel}
 
 
 def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_conf: float) -> dict[str, np.ndarray]:
@@ -146,8 +153,22 @@ def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_c
             out["found"].extend(labels_found(labels, frame))
     b = {k: np.array(v) for k, v in out.items()}
     for key in PAIR_KEYS:  # (n, 2, ...) as (2, n, ...): the earlier boxes, the later
-        shape = (len(b["pair_cls"]), 2) + ((3,) if key == "lateral_G" else ())
+        shape = (len(b["pair_cls"]), 2) + ((2,) if key == "lateral_hv" else ())
         b[f"pair_{key}"] = np.moveaxis(b[f"pair_{key}"].reshape(shape), 1, 0)
+    return b
+
+
+def _kept_boxes(path: Path, stamp: str, ap: argparse.ArgumentParser) -> dict[str, np.ndarray]:
+    """The held-out boxes kept in ``path`` (``--boxes``) when they are the boxes of this
+    command (``stamp``); an error otherwise."""
+    try:
+        with np.load(path) as f:
+            b = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as err:
+        ap.error(f"--boxes {path}: not a file of held-out boxes ({err})")
+    if "stamp" not in b or str(b.pop("stamp")) != stamp:
+        ap.error(f"--boxes {path}: the boxes of another command (seeds, frames, detector or box confidence); "
+                 "remove it to render them again")
     return b
 
 
@@ -169,6 +190,8 @@ def main() -> None:
                          "and --backend are then unused)")
     ap.add_argument("--out", type=Path, help="the calibration file (default: beside the weights; for the labels "
                                              "mlla_graph/detect/weights/labels.calibration.json)")
+    ap.add_argument("--boxes", type=Path, help="the held-out boxes (.npz): written when absent, read when they are "
+                                               "this command's (module doc)")
     args = ap.parse_args()
     labels = args.source == "labels"
     detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,
@@ -179,7 +202,16 @@ def main() -> None:
         ap.error(f"--out {out}: the shipped weights' calibration, not {args.weights}'s")
     if not out.parent.is_dir():
         ap.error(f"--out {out}: no such folder")
-    b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
+    stamp = json.dumps({"seeds": args.seeds, "every": args.every, "box_conf": args.box_conf, "source": args.source,
+                        **({} if labels else {"weights": sha256_of(args.weights), "conf": args.conf, "imgsz": args.imgsz,
+                                              "backend": args.backend})}, sort_keys=True)
+    b = _kept_boxes(args.boxes, stamp, ap) if args.boxes is not None and args.boxes.is_file() else None
+    if b is None:
+        b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
+        if args.boxes is not None:
+            tmp = args.boxes.with_name(f".{args.boxes.name}.partial.npz")  # complete or absent
+            np.savez_compressed(tmp, stamp=np.array(stamp), **b)
+            os.replace(tmp, args.boxes)
     cam = Config().camera
     backend = "" if labels else chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
     used = b["box_conf"] >= args.box_conf
@@ -218,12 +250,14 @@ def main() -> None:
             f"whose gates the map error ({np.sqrt(np.max(b['map_var'])):.2f} m per axis) widens; "
             f"shared: the correlation of the whitened range and lateral errors of a landmark's true boxes {PAIR_DT_S:g} s "
             "apart, on the pairs of them):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
-            "per axis | size sigma (relative) | pairs | shared range / lateral |\n|---|---|---|---|---|---|---|---|\n"
-            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} s | {ss:.3f} | {npair} | {sr:.2f} / {sl:.2f} |"
-                        for c, n, rb, rs, la, ss, npair, sr, sl in zip(
+            "horizontal / vertical | size sigma (relative) | pairs | shared range / lateral |\n"
+            "|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} / {lv:.3f} s | {ss:.3f} | {npair} | "
+                        f"{sr:.2f} / {sl:.2f} |"
+                        for c, n, rb, rs, la, lv, ss, npair, sr, sl in zip(
                             ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
-                            boxes.size_sigma_rel, np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range,
-                            shared_lateral)) + "\n"
+                            boxes.across(np.arange(3))[1], boxes.size_sigma_rel,
+                            np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range, shared_lateral)) + "\n"
             + f"\nClass confusion at confidence >= {args.box_conf:g} (`class_confusion`, P(detected class | the class of "
             f"the landmark a box names), {int(named.sum())} boxes that name one; rows: the landmark's class):\n\n"
             "| landmark | as rimmed | as flat | as rock |\n|---|---|---|---|\n"

@@ -89,20 +89,24 @@ def test_the_run_names_its_calibration(tmp_path):
         run_calibration(semantic, missing)
 
 
-def _box_sample(rng, n, cls, bias, k_r, k_lat, k_size):
-    """True boxes whose errors follow BoxNoise (bias, k_r, k_lat, k_size per class value) on
-    top of stated sigmas, 3 % of them gross outliers (a nested crater's box)."""
+def _box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size):
+    """True boxes whose errors follow BoxNoise (bias, k_r, k_h (across the ray horizontally),
+    k_v (vertically), k_size per class value) on top of stated sigmas, 3 % of them gross
+    outliers (a nested crater's box)."""
     s = rng.uniform(0.5, 6.0, n)
     sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.5, n), rng.uniform(0.01, 0.1, n), rng.uniform(0.005, 0.02, n)
     range_err = bias[cls] * s + rng.normal(size=n) * np.hypot(sigma_r, k_r[cls] * s)
-    lateral = np.linalg.norm(rng.normal(size=(n, 2)), axis=1) * np.hypot(sigma_lat, k_lat[cls] * s)
+    lateral_h, lateral_v = (rng.normal(size=n) * np.hypot(sigma_lat, k[cls] * s) for k in (k_h, k_v))
     size_err = rng.normal(size=n) * np.sqrt(var_rel + k_size[cls] ** 2)
     gross = rng.uniform(size=n) < 0.03
     range_err[gross] += rng.choice([-1.0, 1.0], gross.sum()) * 3.0 * s[gross]
-    return s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel
+    return s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel
 
 
 def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
+    """Per class the range bias and sigma, the sigmas across the ray horizontally and
+    vertically (a crater's box slides along its rim: 0.2 s across, 0.03 s up and down; a
+    rock's the same both ways) and the size sigma."""
     from mlla_graph.detect.calibration import MIN_BOXES, fit_box_noise
 
     rng = np.random.default_rng(12)
@@ -110,16 +114,18 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
     cls = rng.choice([0, 2], n, p=[0.6, 0.4])
     cls[:5] = 1  # too few flat craters
     bias, k_r = np.array([0.27, 0.0, -0.4]), np.array([0.08, 0.0, 0.1])
-    k_lat, k_size = np.array([0.08, 0.0, 0.05]), np.array([0.15, 0.0, 0.2])
-    boxes = fit_box_noise(cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))
+    k_h, k_v, k_size = np.array([0.2, 0.0, 0.05]), np.array([0.03, 0.0, 0.05]), np.array([0.15, 0.0, 0.2])
+    boxes = fit_box_noise(cls, *_box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size))
     for c in (0, 2):
-        np.testing.assert_allclose([boxes.range_bias[c], boxes.range_sigma[c], boxes.lateral[c], boxes.size_sigma_rel[c]],
-                                   [bias[c], k_r[c], k_lat[c], k_size[c]], rtol=0.12, atol=0.01)
+        np.testing.assert_allclose([boxes.range_bias[c], boxes.range_sigma[c], boxes.lateral[c], boxes.lateral_vertical[c],
+                                    boxes.size_sigma_rel[c]], [bias[c], k_r[c], k_h[c], k_v[c], k_size[c]], rtol=0.12,
+                                   atol=0.01)
+    np.testing.assert_array_equal(boxes.across(np.array([0, 2])), [boxes.lateral[[0, 2]], boxes.lateral_vertical[[0, 2]]])
     assert boxes.n_boxes[1] == 0 and 5 < MIN_BOXES
     np.testing.assert_allclose(boxes.range_bias[1], boxes.range_bias[0], rtol=0.05)  # too few flat: the craters' fit
     assert boxes.n_boxes[0] < int((cls == 0).sum())  # the gross ones left out
     with pytest.raises(MllaError, match="box noise: 3 true boxes"):
-        fit_box_noise(*(a[:3] for a in (cls, *_box_sample(rng, n, cls, bias, k_r, k_lat, k_size))))
+        fit_box_noise(*(a[:3] for a in (cls, *_box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size))))
 
 
 def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
@@ -136,12 +142,13 @@ def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
     sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.2, n), rng.uniform(0.01, 0.05, n), np.full(n, 0.01)
     k_lat = np.where(rng.uniform(size=n) < 0.2, 0.3, 0.05)
     range_err = 0.25 * s + rng.normal(size=n) * np.hypot(sigma_r, 0.1 * s)
-    lateral = np.linalg.norm(rng.normal(size=(n, 2)), axis=1) * np.hypot(sigma_lat, k_lat * s)
+    lateral_h, lateral_v = rng.normal(size=(2, n)) * np.hypot(sigma_lat, k_lat * s)
     size_err = rng.normal(size=n) * np.sqrt(var_rel + 0.1**2)
-    args = (np.zeros(n, int), s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel)
+    args = (np.zeros(n, int), s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel)
     core, whole = fit_box_noise(*args), fit_box_noise(*args, map_var_m2=0.25)
-    assert core.lateral[0] < 0.06 and core.n_boxes[0] < 0.9 * n
-    assert abs(whole.lateral[0] - np.sqrt(np.mean(k_lat**2))) < 0.01 and whole.n_boxes[0] > 0.99 * n
+    assert max(core.across(np.array([0]))) < 0.06 and core.n_boxes[0] < 0.9 * n
+    np.testing.assert_allclose(whole.across(np.array([0])), np.sqrt(np.mean(k_lat**2)), atol=0.01)
+    assert whole.n_boxes[0] > 0.99 * n
     np.testing.assert_allclose([whole.range_bias[0], whole.range_sigma[0]], [0.25, 0.1], atol=0.01)
 
 
@@ -153,14 +160,22 @@ def test_box_noise_travels_in_the_calibration_file(tmp_path):
     weights = np.array([[0.1, 1.2, -0.3], [0.0, 1.0, 0.0], [-0.2, 0.9, 0.1]])
     boxes = BoxNoise(range_bias=np.array([0.27, 0.28, -0.4]), range_sigma=np.array([0.08, 0.05, 0.4]),
                      lateral=np.array([0.08, 0.06, 0.05]), size_sigma_rel=np.array([0.1, 0.15, 0.2]),
-                     n_boxes=np.array([41, 56, 88]))
+                     n_boxes=np.array([41, 56, 88]), lateral_vertical=np.array([0.02, 0.01, 0.05]))
     calibration_path(w).write_text(DetectorCalibration(weights, np.array([10, 0, 5]), boxes).to_json(sha256_of(w)))
     back = load_calibration(w).boxes
-    for f in ("range_bias", "range_sigma", "lateral", "size_sigma_rel", "n_boxes"):
+    for f in ("range_bias", "range_sigma", "lateral", "lateral_vertical", "size_sigma_rel", "n_boxes"):
         np.testing.assert_array_equal(getattr(back, f), getattr(boxes, f))
+    one_sigma = DetectorCalibration(weights, np.array([10, 0, 5]), replace(boxes, lateral_vertical=None))
+    calibration_path(w).write_text(one_sigma.to_json(sha256_of(w)))  # a file fitted before the vertical axis
+    back = load_calibration(w).boxes
+    assert back.lateral_vertical is None and back.terms(np.array([1]), np.array([2.0]))[3] is None
+    np.testing.assert_array_equal(back.across(np.array([2, 0])), [[0.05, 0.08], [0.05, 0.08]])  # one sigma, both axes
     calibration_path(w).write_text(DetectorCalibration(weights, np.array([10, 0, 5])).to_json(sha256_of(w)))
     assert load_calibration(w).boxes is None  # a file fitted before box noise: boxes taken for exact
     text = DetectorCalibration(weights, np.array([10, 0, 5]), boxes).to_json(sha256_of(w))
+    calibration_path(w).write_text(text.replace('"lateral_vertical": 0.01', '"lateral_vertical": Infinity', 1))
+    with pytest.raises(MllaError, match="model.calibration.json: box_noise: each class needs a finite lateral_vertical"):
+        load_calibration(w)
     calibration_path(w).write_text(text.replace('"lateral": 0.08', '"lateral": NaN', 1))
     with pytest.raises(MllaError, match="model.calibration.json: box_noise: each class needs finite"):
         load_calibration(w)
@@ -181,19 +196,19 @@ def test_shared_box_noise_fit_recovers_the_common_share():
     cls[:4] = 1
     rho_r, rho_lat = np.array([0.8, 0.0, 0.1]), np.array([0.7, 0.0, 0.75])
     boxes = BoxNoise(range_bias=np.array([0.25, 0.25, -0.4]), range_sigma=np.array([0.1, 0.1, 0.08]),
-                     lateral=np.array([0.08, 0.08, 0.05]), size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 100))
+                     lateral=np.array([0.2, 0.2, 0.05]), size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 100),
+                     lateral_vertical=np.array([0.03, 0.03, 0.05]))
     s = np.tile(rng.uniform(0.5, 6.0, n), (2, 1)) * rng.uniform(0.95, 1.05, (2, n))
     sigma_r, sigma_lat = rng.uniform(0.02, 0.3, (2, n)), rng.uniform(0.01, 0.1, (2, n))
     total_r = np.sqrt(sigma_r**2 + (boxes.range_sigma[cls] * s) ** 2)
-    total_lat = np.sqrt(sigma_lat**2 + (boxes.lateral[cls] * s) ** 2)
+    total_lat = np.sqrt(sigma_lat[:, :, None] ** 2 + (np.stack(boxes.across(cls), axis=1) * s[:, :, None]) ** 2)
 
     def correlated(rho, shape):  # two unit-variance draws per pair, correlated by rho
         common = rng.normal(size=shape)
         r = np.sqrt(rho).reshape((n,) + (1,) * (len(shape) - 1))
         return np.array([r * common + np.sqrt(1 - r**2) * rng.normal(size=shape) for _ in range(2)])
     range_err = boxes.range_bias[cls] * s + correlated(rho_r[cls], (n,)) * total_r
-    lateral = correlated(rho_lat[cls], (n, 2)) * total_lat[:, :, None]
-    lateral = np.concatenate([lateral, np.zeros((2, n, 1))], axis=2)  # across a ray along z
+    lateral = correlated(rho_lat[cls], (n, 2)) * total_lat  # horizontal, vertical
     gross = rng.uniform(size=n) < 0.02
     range_err[1, gross] += 4.0 * s[1, gross]
     shared_r, shared_lat = fit_shared(cls, s, range_err, sigma_r, lateral, sigma_lat, boxes)
@@ -201,7 +216,7 @@ def test_shared_box_noise_fit_recovers_the_common_share():
     np.testing.assert_allclose(shared_lat[[0, 2]], rho_lat[[0, 2]], atol=0.05)
     assert (cls == 1).sum() < MIN_BOXES and abs(shared_r[1] - shared_r[0]) < 0.01  # too few flat pairs: the craters'
     turned = lateral.copy()
-    turned[1] = lateral[1][:, [1, 0, 2]] * [1.0, -1.0, 1.0]  # the later box's lateral error a quarter turn about the ray
+    turned[1] = lateral[1][:, [1, 0]] * [1.0, -1.0]  # the later box's lateral error a quarter turn about the ray
     assert np.all(fit_shared(cls, s, range_err, sigma_r, turned, sigma_lat, boxes)[1][[0, 2]] < 0.05)
     same = fit_shared(cls, s[[0, 0]], range_err[[0, 0]], sigma_r[[0, 0]], lateral[[0, 0]], sigma_lat[[0, 0]], boxes)
     np.testing.assert_array_equal(same, np.full((2, 3), SHARE_MAX))  # a repeated error: capped, a sighting keeps its own

@@ -349,3 +349,45 @@ def test_stereo_frame_ranges_boxes_and_drops_those_without_depth():
     assert (near.partial, edge.partial) == (False, True) and edge.cls == LandmarkClass.ROCK and edge.confidence == 0.6
     assert [d.true_id for d in stereo_frame(cam, 0.0, box[:1], [0], [0.5], depth).detections] == [-1]
     assert stereo_frame(cam, 0.0, np.zeros((0, 4)), [], [], depth).detections == ()
+
+
+def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, capsys):
+    """scripts/calibrate_detector.py --boxes: the held-out boxes (the labels as boxes, one
+    seed, a frame a minute) are written beside the calibration, a second run reads them
+    instead of rendering and fits the same calibration to the bit; boxes of another command
+    (other seeds) or a file that is not one are a one-line error naming it, exit status 2."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import calibrate_detector
+
+    boxes = tmp_path / "boxes.npz"
+
+    def run(*args: str) -> None:
+        monkeypatch.setattr(sys, "argv", ["calibrate_detector.py", "--source", "labels", "--seeds", "56", "--every", "60",
+                                          "--boxes", str(boxes), *args])
+        calibrate_detector.main()
+
+    run("--out", str(tmp_path / "a.json"))
+    assert boxes.is_file() and not list(tmp_path.glob(".*partial*"))
+    with np.load(boxes) as f:
+        assert len(f["box_cls"]) >= 50 and f["pair_lateral_hv"].shape[0] == 2 and f["pair_lateral_hv"].shape[2] == 2
+
+    def no_rendering(*args, **kwargs):
+        raise AssertionError("rendered again")
+    monkeypatch.setattr(calibrate_detector, "held_out_boxes", no_rendering)
+    run("--out", str(tmp_path / "b.json"))
+    assert (tmp_path / "a.json").read_text() == (tmp_path / "b.json").read_text()
+    capsys.readouterr()
+    for bad, why in (("--seeds", "the boxes of another command"), ("--every", "the boxes of another command")):
+        with pytest.raises(SystemExit) as exc:
+            run("--out", str(tmp_path / "c.json"), bad, "57")
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert f"--boxes {boxes}: {why}" in err
+    boxes.write_bytes(b"not an archive")
+    with pytest.raises(SystemExit) as exc:
+        run("--out", str(tmp_path / "c.json"))
+    assert exc.value.code == 2 and "not a file of held-out boxes" in capsys.readouterr().err
+    assert not (tmp_path / "c.json").exists()

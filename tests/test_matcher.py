@@ -626,6 +626,21 @@ def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
     np.testing.assert_allclose(shared(0.6, 0.6), 0.6 * noisy.cov_meas_G_m2, atol=1e-12)
     v_B = cam.R_CtoB @ v_C
     np.testing.assert_allclose(shared(0.6, 0.0), 0.6 * (v_B @ noisy.cov_meas_G_m2 @ v_B) * np.outer(v_B, v_B), atol=1e-12)
+    # Across the ray a box may scatter otherwise horizontally than vertically: the matcher's
+    # covariance in G is the one in C on the axes across the ray (across_axes), rotated.
+    from mlla_graph.mlla.measurement import across_axes
+
+    flat_box = replace(noise, lateral_vertical=np.full(3, 0.02))
+    wide = measurement(DetectorCalibration(identity, np.zeros(3, int), flat_box))
+    (h,), (u,) = across_axes(v_C[None])
+    assert abs(h @ v_C) < 1e-12 and abs(u @ v_C) < 1e-12 and abs(h[1]) < 1e-12  # h across the ray, level in the image
+    grown = cam.R_CtoB @ ((0.1 * s) ** 2 * vvT + (0.05 * s) ** 2 * np.outer(h, h) + (0.02 * s) ** 2 * np.outer(u, u)
+                          ) @ cam.R_CtoB.T
+    np.testing.assert_allclose(wide.cov_LinB_m2 - plain.cov_LinB_m2, grown, atol=1e-12)
+    np.testing.assert_array_equal(wide.p_LinB_m, noisy.p_LinB_m)
+    m = measurement(DetectorCalibration(identity, np.zeros(3, int), replace(
+        flat_box, shared_range=np.full(3, 0.6), shared_lateral=np.full(3, 0.6))))
+    np.testing.assert_allclose(m.cov_shared_G_m2, 0.6 * wide.cov_meas_G_m2, atol=1e-12)
 
 
 def test_a_confused_class_makes_a_match_ambiguous_never_a_match():

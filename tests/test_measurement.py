@@ -12,12 +12,15 @@ from mlla_graph.geometry import exp_so3
 from mlla_graph.mlla import Matcher
 from mlla_graph.mlla.measurement import (
     LeverArms,
+    across_axes,
     landmark_in_B,
     landmark_measurements,
     measurement_cov_G,
     position_fixes,
+    ray_covariance,
     state_cov_at_landmark,
     stereo_observations,
+    with_box_noise,
 )
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
@@ -96,6 +99,32 @@ def test_off_axis_range_correction_and_ray_aligned_covariance():
     e = np.cross(v, [0.0, 1.0, 0.0])
     e /= np.linalg.norm(e)
     assert e @ obs.cov_C_m2[0] @ e == pytest.approx(st.sigma_lateral(obs.range_m[0]) ** 2)
+
+
+def test_box_noise_across_the_ray_horizontally_and_vertically():
+    """A detector's box that scatters more across the ray horizontally than vertically
+    (``with_box_noise`` with a vertical sigma): on the optical axis the covariance is
+    diag(h^2, v^2, r^2) in C; off axis the horizontal axis stays level in the image (normal
+    to C's y) and the vertical one is normal to it and the ray; equal sigmas are the
+    one-sigma covariance, and the covariance turns with the frame it is taken in."""
+    cfg = Config()
+    cam, st = PinholeCamera.from_config(cfg.camera), StereoModel.from_config(cfg)
+    obs = _observations([_detection_at((cam.cx_px, cam.cy_px), 40.0), _detection_at((600.0, 400.0), 30.0)], cam, st)
+    wide = with_box_noise(obs, np.zeros(2), np.zeros(2), np.array([0.4, 0.4]), st.min_range_m, np.array([0.05, 0.05]))
+    s_lat, s_r = obs.sigma_lateral_m[0], obs.sigma_range_m[0]
+    np.testing.assert_allclose(wide.cov_C_m2[0], np.diag([s_lat**2 + 0.16, s_lat**2 + 0.0025, s_r**2]), atol=1e-15)
+    (h, u), v = (a[1] for a in across_axes(obs.bearing_C)), obs.bearing_C[1]
+    np.testing.assert_allclose([h @ v, u @ v, h @ u, h[1]], 0.0, atol=1e-15)
+    assert u[1] > 0.9  # mostly down the image
+    c = wide.cov_C_m2[1]
+    assert h @ c @ h == pytest.approx(obs.sigma_lateral_m[1] ** 2 + 0.16)
+    assert u @ c @ u == pytest.approx(obs.sigma_lateral_m[1] ** 2 + 0.0025)
+    assert v @ c @ v == pytest.approx(obs.sigma_range_m[1] ** 2)
+    one = ray_covariance(obs.bearing_C, obs.sigma_range_m, obs.sigma_lateral_m, obs.sigma_lateral_m)
+    np.testing.assert_allclose(one, obs.cov_C_m2, atol=1e-15)
+    R = exp_so3(np.array([0.3, -0.5, 1.1]))  # the same covariance taken in a turned frame, C's y axis turned with it
+    turned = ray_covariance(obs.bearing_C @ R.T, wide.sigma_range_m, wide.sigma_lateral_m, wide.sigma_vertical_m, R[:, 1])
+    np.testing.assert_allclose(turned, R @ wide.cov_C_m2 @ R.T, atol=1e-14)
 
 
 def test_unusable_ranges_are_invalid():

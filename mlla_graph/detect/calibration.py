@@ -18,8 +18,11 @@ of the box, and the depth at its centre pixel lies beyond a crater's centre (the
 the far inner wall). ``BoxNoise`` states, per class and in units of the box's size ``s``
 (its width at the stereo range [m]), what the true boxes of validation frames show beyond
 the stated model: the range's bias ``range_bias * s`` (the matcher subtracts it), an extra
-range sigma ``range_sigma * s``, an extra sigma ``lateral * s`` on each axis across the ray,
-and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
+range sigma ``range_sigma * s``, extra sigmas across the ray, ``lateral * s`` horizontally
+(along the image's rows) and ``lateral_vertical * s`` vertically (along its columns: a
+crater seen at a grazing angle is a wide, flat box whose centre slides along the rim far
+more than up and down; R12's crater boxes scatter about seven times as much across as up
+and down), and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
 likelihood with the stated sigma of each box in quadrature, on the boxes inside the fit's
 99.9 % chi-square gates widened by the map error's variance (``fit_box_noise``): a box is
 left out only where the matcher would refuse it even from an exact position, its error
@@ -36,8 +39,8 @@ A box's error is not white: the same landmark seen a second later, from nearly t
 place, is boxed the same way, and its error repeats. An estimator that took each
 sighting's error as independent would average it down over a landmark's sightings, which
 the data do not. ``BoxNoise.shared_range`` and ``shared_lateral`` are, per class, the
-correlation of a true box's whitened range error (and of its lateral error, across the
-ray) with that of the same landmark's box one match interval later (``fit_shared``, on
+correlation of a true box's whitened range error (and of its lateral errors, both axes
+across the ray) with that of the same landmark's box one match interval later (``fit_shared``, on
 pairs of true boxes inside the fit's gates, against the whole stated sigma, the box noise
 in quadrature: the bearing cone of a box centre that sits off its landmark is no more
 white than the box noise), clipped to [0, ``SHARE_MAX``]: a sighting keeps a tenth of its
@@ -61,7 +64,8 @@ SHA-256 of the weights it was fitted for and the inference width the detector ra
 (``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
 file without one was fitted at 640, the only width before it); ``load_calibration``
 returns None for other weights or another width. A file without ``box_noise`` (fitted
-before it existed) has none: the boxes are then taken for exact. The rendered labels as
+before it existed) has none: the boxes are then taken for exact; one without
+``lateral_vertical`` (fitted before 2026-12-18) states one lateral sigma on both axes. The rendered labels as
 boxes (``detector.source: labels``, the bound of a detector of these labels) have a
 calibration of their own, fitted the same way (``scripts/calibrate_detector.py --source
 labels``), stamped ``LABELS_SOURCE`` instead of a checksum: ``LABELS_CALIBRATION``.
@@ -93,6 +97,7 @@ _EPS = 1e-6
 LEGACY_IMGSZ = 640  # the inference width of a calibration file that names none [px]
 _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 _SHARED_FIELDS = ("shared_range", "shared_lateral")
+_VERTICAL_FIELD = "lateral_vertical"
 LABELS_CALIBRATION = Path(__file__).resolve().parent / "weights" / "labels.calibration.json"
 LABELS_SOURCE = "labels"  # the source stamp of the labels' calibration (no weights to checksum)
 
@@ -110,17 +115,28 @@ class BoxNoise:
 
     range_bias: np.ndarray  # (classes,) the range's bias / s: the matcher subtracts range_bias * s
     range_sigma: np.ndarray  # (classes,) extra range sigma / s
-    lateral: np.ndarray  # (classes,) extra sigma on each axis across the ray / s
+    lateral: np.ndarray  # (classes,) extra sigma across the ray horizontally / s (on both axes: lateral_vertical None)
     size_sigma_rel: np.ndarray  # (classes,) extra relative sigma of the detected size
     n_boxes: np.ndarray  # (classes,) true boxes each class was fitted on, inliers (0: fewer than MIN_BOXES, its kind's fit)
     shared_range: np.ndarray | None = None  # (classes,) range error's correlation across a landmark's sightings; None: 0
-    shared_lateral: np.ndarray | None = None  # (classes,) the same of the lateral error; None: 0
+    shared_lateral: np.ndarray | None = None  # (classes,) the same of the lateral errors; None: 0
+    lateral_vertical: np.ndarray | None = None  # (classes,) extra sigma across the ray vertically / s; None: lateral
 
-    def terms(self, cls: np.ndarray, size_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
-        extra range and lateral sigmas [m] and the extra relative size variance."""
+    def across(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per box of class values ``cls`` (n,): the extra sigmas / s across the ray,
+        horizontally and vertically."""
         cls = np.asarray(cls, int)
-        return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m,
+        return self.lateral[cls], (self.lateral if self.lateral_vertical is None else self.lateral_vertical)[cls]
+
+    def terms(self, cls: np.ndarray, size_m: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
+        extra range sigma and the extra sigmas across the ray horizontally and vertically [m]
+        (the vertical None where ``lateral_vertical`` is: the horizontal on both axes) and the
+        extra relative size variance."""
+        cls = np.asarray(cls, int)
+        vertical = None if self.lateral_vertical is None else self.lateral_vertical[cls] * size_m
+        return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m, vertical,
                 self.size_sigma_rel[cls] ** 2)
 
     def share(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
@@ -159,11 +175,13 @@ class DetectorCalibration:
                 c.label: {d.label: float(self.class_confusion[int(c), int(d)]) for d in LandmarkClass} for c in LandmarkClass}}
         if self.boxes is not None:
             b = self.boxes
-            spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]; shared_*: the "
-                                          "share of a detection's range / lateral variance its landmark's sightings have in "
-                                          "common", "classes": {
+            spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]; lateral: across "
+                                          "the ray horizontally, lateral_vertical: vertically; shared_*: the share of a "
+                                          "detection's range / lateral variance its landmark's sightings have in common",
+                                 "classes": {
                 c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)]),
-                          **{f: float(getattr(b, f)[int(c)]) for f in _SHARED_FIELDS if getattr(b, f) is not None}}
+                          **{f: float(getattr(b, f)[int(c)]) for f in (*_SHARED_FIELDS, _VERTICAL_FIELD)
+                             if getattr(b, f) is not None}}
                 for c in LandmarkClass}}
         return json.dumps(spec, indent=1) + "\n"
 
@@ -186,8 +204,11 @@ class DetectorCalibration:
                 shared = {f: np.array([r[f] for r in box_rows], dtype=float) for f in _SHARED_FIELDS if f in box_rows[0]}
                 if 0 < len(shared) < len(_SHARED_FIELDS):
                     raise KeyError(f"{' and '.join(_SHARED_FIELDS)} go together")
+                vertical = (np.array([r[_VERTICAL_FIELD] for r in box_rows], dtype=float)
+                            if _VERTICAL_FIELD in box_rows[0] else None)
                 boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
-                                 n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), **shared)
+                                 n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), lateral_vertical=vertical,
+                                 **shared)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise MllaError(f"{path}: not a detector calibration ({type(err).__name__}: {err})") from None
         if w.shape != (len(LandmarkClass), 3) or not np.all(np.isfinite(w)):
@@ -195,6 +216,8 @@ class DetectorCalibration:
         if boxes is not None and not all(np.all(np.isfinite(a)) for a in (boxes.range_bias, boxes.range_sigma,
                                                                           boxes.lateral, boxes.size_sigma_rel)):
             raise MllaError(f"{path}: box_noise: each class needs finite {', '.join(_BOX_FIELDS)}")
+        if boxes is not None and boxes.lateral_vertical is not None and not np.all(np.isfinite(boxes.lateral_vertical)):
+            raise MllaError(f"{path}: box_noise: each class needs a finite {_VERTICAL_FIELD}")
         for f in _SHARED_FIELDS:
             v = None if boxes is None else getattr(boxes, f)
             if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
@@ -245,21 +268,22 @@ def _sigma_fit(nll, n_params: int) -> np.ndarray:
     return minimize(nll, x0, method="Nelder-Mead", options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 4000}).x
 
 
-def _fit_box_class(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel, *,
+def _fit_box_class(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel, *,
                    map_var_m2: float) -> tuple[tuple[float, ...], int]:
-    """(range_bias, range_sigma, lateral, size_sigma_rel) of one class's true boxes (module
+    """(range_bias, range_sigma, lateral, lateral_vertical, size_sigma_rel) of one class's true boxes (module
     doc), fitted on the boxes inside the 99.9 % chi-square gates of the fit and the map
     error's per-axis variance ``map_var_m2`` (refitted until the inliers settle: a true
     box of a nested crater the matcher refuses would otherwise set the sigmas); and the
     number of inliers."""
     g1, g2 = chi2.ppf(_BOX_GATE, 1), chi2.ppf(_BOX_GATE, 2)
-    cols = (s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel)
+    cols = (s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel)
     inlier = np.ones(len(s), dtype=bool)
     for _ in range(_BOX_FIT_ROUNDS):
         fit = _fit_box_terms(*(a[inlier] for a in cols))
-        bias, k_r, k_lat, k_size = fit
+        bias, k_r, k_h, k_v, k_size = fit
         z_r = (range_err - bias * s) ** 2 / (sigma_r**2 + (k_r * s) ** 2 + map_var_m2)
-        z_lat = lateral_err**2 / (sigma_lat**2 + (k_lat * s) ** 2 + map_var_m2)
+        z_lat = (lateral_h**2 / (sigma_lat**2 + (k_h * s) ** 2 + map_var_m2)
+                 + lateral_v**2 / (sigma_lat**2 + (k_v * s) ** 2 + map_var_m2))
         z_size = size_err**2 / (var_rel + k_size**2)
         new = (z_r <= g1) & (z_lat <= g2) & (z_size <= g1)
         if np.array_equal(new, inlier) or new.sum() < MIN_BOXES:
@@ -268,35 +292,38 @@ def _fit_box_class(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_
     return fit, int(inlier.sum())
 
 
-def _fit_box_terms(s, range_err, sigma_r, lateral_err, sigma_lat, size_err, var_rel) -> tuple[float, float, float, float]:
-    """Maximum-likelihood (range_bias, range_sigma, lateral, size_sigma_rel) of boxes."""
+def _fit_box_terms(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err,
+                   var_rel) -> tuple[float, float, float, float, float]:
+    """Maximum-likelihood (range_bias, range_sigma, lateral, lateral_vertical, size_sigma_rel) of boxes."""
 
     def nll_range(x):
         v = sigma_r**2 + (math.exp(x[1]) * s) ** 2
         return 0.5 * np.sum((range_err - x[0] * s) ** 2 / v + np.log(v))
 
-    def nll_lateral(x):  # |e|^2 over two axes, each of variance v
+    def nll_axis(x, e):  # one axis across the ray
         v = sigma_lat**2 + (math.exp(x[0]) * s) ** 2
-        return np.sum(0.5 * lateral_err**2 / v + np.log(v))
+        return 0.5 * np.sum(e**2 / v + np.log(v))
 
     def nll_size(x):
         v = var_rel + math.exp(2.0 * x[0])
         return 0.5 * np.sum(size_err**2 / v + np.log(v))
 
     bias, log_k = _sigma_fit(nll_range, 2)
-    return float(bias), math.exp(log_k), math.exp(_sigma_fit(nll_lateral, 1)[0]), math.exp(_sigma_fit(nll_size, 1)[0])
+    k_h, k_v = (math.exp(_sigma_fit(lambda x, e=e: nll_axis(x, e), 1)[0]) for e in (lateral_h, lateral_v))
+    return float(bias), math.exp(log_k), k_h, k_v, math.exp(_sigma_fit(nll_size, 1)[0])
 
 
-def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m, size_err_rel,
+def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m, sigma_lateral_m, size_err_rel,
                   var_rel, map_var_m2: float = 0.0) -> BoxNoise:
     """``BoxNoise`` of true boxes (module doc), each with its class value ``cls``, size
     ``size_m`` [m], range error ``range_err_m`` (along the ray, beyond the landmark point
-    [m]) and its stated sigma, lateral error ``lateral_err_m`` (distance across the ray
-    [m]) and its stated per-axis sigma, and relative size error ``size_err_rel`` with its
-    stated variance ``var_rel``; all (n,). ``map_var_m2``: the map error's variance per
-    axis [m^2], which widens the fit's position gates (0: the model's own)."""
-    cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_lateral_m,
-                                           size_err_rel, var_rel)]
+    [m]) and its stated sigma, lateral errors ``lateral_h_m`` and ``lateral_v_m`` (across
+    the ray, horizontally and vertically, ``measurement.across_axes`` [m]) and their stated
+    per-axis sigma, and relative size error ``size_err_rel`` with its stated variance
+    ``var_rel``; all (n,). ``map_var_m2``: the map error's variance per axis [m^2], which
+    widens the fit's position gates (0: the model's own)."""
+    cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m,
+                                           sigma_lateral_m, size_err_rel, var_rel)]
     cls = np.asarray(cls, int)
     ok = np.all(np.isfinite(np.column_stack(cols)), axis=1) & (cols[0] > 0)
     if ok.sum() < MIN_BOXES:
@@ -307,7 +334,8 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_err_m, sigma_
         fit, n_in = _fit_box_class(*(a[rows] for a in cols), map_var_m2=map_var_m2)
         n[int(c)] = n_in if own else 0
         fits.append(fit)
-    return BoxNoise(**{f: np.array(v) for f, v in zip(_BOX_FIELDS, zip(*fits))}, n_boxes=n)
+    bias, k_r, k_h, k_v, k_size = (np.array(v) for v in zip(*fits))
+    return BoxNoise(range_bias=bias, range_sigma=k_r, lateral=k_h, size_sigma_rel=k_size, n_boxes=n, lateral_vertical=k_v)
 
 
 def _rows_for(c: LandmarkClass, cls: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -326,8 +354,10 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
     pairs of true boxes of one landmark in consecutive matched frames: class values ``cls``
     (n,) and per box of each pair (leading axis 2: the earlier, the later) its size
     ``size_m`` (2, n) [m], range error ``range_err_m`` (2, n) [m, along the ray, the bias
-    not taken off] and its stated sigma (2, n), lateral error vector ``lateral_m`` (2, n, 3)
-    [m, across the ray] and its stated per-axis sigma (2, n). Each error is whitened by its
+    not taken off] and its stated sigma (2, n), lateral errors ``lateral_m`` (2, n, 2) [m,
+    across the ray horizontally and vertically, ``measurement.across_axes``: the two
+    sightings' axes are nearly the same a match interval apart] and their stated per-axis
+    sigma (2, n). Each error is whitened by its
     whole sigma (stated and box noise in quadrature); per class, on the pairs whose boxes
     both lie inside the 99.9 % gates, the correlation ``sum(z_a . z_b) / sqrt(sum |z_a|^2
     sum |z_b|^2)``, clipped to [0, SHARE_MAX]; a class with fewer than ``MIN_BOXES`` pairs
@@ -336,8 +366,9 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
     s = np.asarray(size_m, float).reshape(2, -1)
     z_r = (np.asarray(range_err_m, float).reshape(2, -1) - boxes.range_bias[cls] * s) / np.sqrt(
         np.asarray(sigma_range_m, float).reshape(2, -1) ** 2 + (boxes.range_sigma[cls] * s) ** 2)
-    z_lat = np.asarray(lateral_m, float).reshape(2, -1, 3) / np.sqrt(
-        np.asarray(sigma_lateral_m, float).reshape(2, -1) ** 2 + (boxes.lateral[cls] * s) ** 2)[:, :, None]
+    k_lat = np.stack(boxes.across(cls), axis=1)  # (n, 2)
+    z_lat = np.asarray(lateral_m, float).reshape(2, -1, 2) / np.sqrt(
+        np.asarray(sigma_lateral_m, float).reshape(2, -1, 1) ** 2 + (k_lat * s[:, :, None]) ** 2)
     with np.errstate(invalid="ignore"):
         inside = (z_r**2 <= chi2.ppf(_BOX_GATE, 1)) & (np.sum(z_lat**2, axis=2) <= chi2.ppf(_BOX_GATE, 2))
     ok = np.all(inside, axis=0)

@@ -187,7 +187,9 @@ def _sightings(
         cov_B = cam.R_CtoB @ obs.cov_C_m2[sel] @ cam.R_CtoB.T
         shared_B = None  # the part of each sighting's error its landmark's sightings share: in the landmark's prior
         if shared is not None:
-            shared_B = cam.R_CtoB @ ray_covariance(obs.bearing_C[sel], shared[0][sel], shared[1][sel]) @ cam.R_CtoB.T
+            sh_r, sh_lat, sh_v = shared
+            shared_B = cam.R_CtoB @ ray_covariance(obs.bearing_C[sel], sh_r[sel], sh_lat[sel],
+                                                   None if sh_v is None else sh_v[sel]) @ cam.R_CtoB.T
             cov_B = cov_B - shared_B
         factors = F.landmark_factors([X(k)] * len(sel), [L(i) for i in lids], levers, cov_B, [None] * len(sel))
         for j, (lid, factor) in enumerate(zip(lids, factors)):

@@ -333,7 +333,8 @@ class Matcher:
         reason = np.where(is_partial, CODE[RejectReason.PARTIAL], reason)
         live = reason == NO_REASON
         w_B = landmark_in_B(self.camera, obs.p_LinC_m)
-        v_G = obs.bearing_C @ (R_BtoG @ self.camera.R_CtoB).T
+        R_CtoG = R_BtoG @ self.camera.R_CtoB
+        v_G = obs.bearing_C @ R_CtoG.T
         sigma_r, rel_range = obs.sigma_range_m, obs.sigma_range_m / obs.range_m
         s_det, var_rel = self.detected_sizes(cols, obs)
         var_rel = var_rel + var_rel_box
@@ -348,8 +349,8 @@ class Matcher:
             live=live,
             w_B=w_B,
             w_G=w_B @ R_BtoG.T,
-            cov_meas_G=ray_covariance(v_G, sigma_r, obs.sigma_lateral_m),
-            cov_shared_G=None if shared is None else ray_covariance(v_G, *shared),
+            cov_meas_G=ray_covariance(v_G, sigma_r, obs.sigma_lateral_m, obs.sigma_vertical_m, R_CtoG[:, 1]),
+            cov_shared_G=None if shared is None else ray_covariance(v_G, *shared, R_CtoG[:, 1]),
             s_det=s_det,
             var_rel=var_rel,
             cls=cls,

@@ -13,7 +13,12 @@ bearing cone is perpendicular to the ray, so the covariance here is the same dia
 taken in the ray-aligned frame: ``sigma_r^2 v v^T + sigma_lat^2 (I - v v^T)`` with
 ``sigma_r = sigma_Z(Z_hat) / v_z`` (eq. 4) and ``sigma_lat = r_hat tan(theta/2) / 3``
 (eq. 8). On the optical axis (``v = e_z``) it is exactly the paper's matrix; off axis it
-stays honest, which the paper's axis-aligned form is not at the image corners.
+stays honest, which the paper's axis-aligned form is not at the image corners. A trained
+detector's boxes scatter otherwise across the ray horizontally than vertically
+(``detect.calibration.BoxNoise``): their observations carry a vertical sigma of their own
+(``StereoObservations.sigma_vertical_m``), and the lateral term becomes
+``sigma_h^2 h h^T + sigma_v^2 u u^T`` on the axes across the ray (``across_axes``: ``h``
+horizontal, normal to the camera's y axis, ``u = v x h``).
 
 Position fix (eq. 6, 12). The paper's ``h`` points landmark -> vehicle; here the lever
 vector points body -> landmark: ``w_B = p_CinB + R_CtoB p_LinC`` and
@@ -59,9 +64,10 @@ class StereoObservations:
     bearing_C: np.ndarray  # (n, 3) unit bearings v (eq. 10-11)
     range_m: np.ndarray  # (n,) bias-corrected range r_hat along v
     sigma_range_m: np.ndarray  # (n,) sigma of r_hat, sigma_Z / v_z (eq. 4)
-    sigma_lateral_m: np.ndarray  # (n,) sigma across the ray, from the bearing cone (eq. 8)
+    sigma_lateral_m: np.ndarray  # (n,) sigma across the ray, from the bearing cone (eq. 8); horizontally where the next is set
     p_LinC_m: np.ndarray  # (n, 3) landmark position in C
     valid: np.ndarray  # (n,) bool
+    sigma_vertical_m: np.ndarray | None = None  # (n,) sigma across the ray vertically (a detector's boxes); None: sigma_lateral_m
 
     def __len__(self) -> int:
         return len(self.range_m)
@@ -69,14 +75,30 @@ class StereoObservations:
     @cached_property
     def cov_C_m2(self) -> np.ndarray:
         """(n, 3, 3) measurement covariance in C (eq. 7-8, ray aligned)."""
-        return ray_covariance(self.bearing_C, self.sigma_range_m, self.sigma_lateral_m)
+        return ray_covariance(self.bearing_C, self.sigma_range_m, self.sigma_lateral_m, self.sigma_vertical_m)
 
 
-def ray_covariance(v: np.ndarray, sigma_r: np.ndarray, sigma_lat: np.ndarray) -> np.ndarray:
+def across_axes(v: np.ndarray, down: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The unit axes across unit rays v (n, 3): ``h`` horizontal (normal to the camera's y
+    axis ``down``, (3,) in the frame of v; None: C's, e_y) and ``u = v x h``, each (n, 3);
+    on the optical axis of C they are x and y."""
+    h = np.cross(_EY if down is None else down, v)
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    return h, np.cross(v, h)
+
+
+def ray_covariance(v: np.ndarray, sigma_r: np.ndarray, sigma_lat: np.ndarray, sigma_vert: np.ndarray | None = None,
+                   down: np.ndarray | None = None) -> np.ndarray:
     """Covariances ``sigma_r^2 v v^T + sigma_lat^2 (I - v v^T)`` (n, 3, 3) of points along
-    unit rays v (n, 3), in the frame of v (eq. 7-8, ray aligned)."""
+    unit rays v (n, 3), in the frame of v (eq. 7-8, ray aligned); given ``sigma_vert`` (n,),
+    ``sigma_lat`` is the horizontal sigma across the ray and ``sigma_vert`` the vertical, on
+    ``across_axes(v, down)``."""
     vvT = v[:, :, None] * v[:, None, :]
-    return sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (_I3 - vvT)
+    if sigma_vert is None:
+        return sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (_I3 - vvT)
+    h, u = across_axes(v, down)
+    return (sigma_r[:, None, None] ** 2 * vvT + sigma_lat[:, None, None] ** 2 * (h[:, :, None] * h[:, None, :])
+            + sigma_vert[:, None, None] ** 2 * (u[:, :, None] * u[:, None, :]))
 
 
 def stereo_observations(
@@ -108,38 +130,46 @@ def stereo_observations(
 
 def detection_observations(
     cols: DetectionColumns, camera: PinholeCamera, stereo: StereoModel, boxes: BoxNoise | None
-) -> tuple[StereoObservations, np.ndarray | float, tuple[np.ndarray, np.ndarray] | None]:
+) -> tuple[StereoObservations, np.ndarray | float, tuple[np.ndarray, np.ndarray, np.ndarray | None] | None]:
     """A frame's detections (``Frame.columns``) as stereo observations, a detector's boxes
     with the noise ``boxes`` states (``with_box_noise``); the boxes' extra relative size
-    variance (n,) (0 without); and the range and lateral sigmas (n,) [m] of the part of
-    each observation's error that its landmark's sightings share (``BoxNoise.share``;
-    None: none shared), which the observations' sigmas include."""
+    variance (n,) (0 without); and the range, lateral and vertical sigmas (n,) [m] of the
+    part of each observation's error that its landmark's sightings share
+    (``BoxNoise.share``; None: none shared; the vertical None: the lateral on both axes),
+    which the observations' sigmas include: ``ray_covariance``'s arguments."""
     obs = stereo_observations(camera.box_centre_px(cols.bbox_px), cols.range_m, camera, stereo)
     if boxes is None:
         return obs, 0.0, None
-    bias, sigma_r, sigma_lat, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m)
-    obs = with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m)
+    bias, sigma_r, sigma_lat, sigma_vert, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m)
+    obs = with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m, sigma_vert)
     share = boxes.share(cols.cls)
     if share is None:
         return obs, var_rel, None
-    return obs, var_rel, (np.sqrt(share[0]) * obs.sigma_range_m, np.sqrt(share[1]) * obs.sigma_lateral_m)
+    lat = np.sqrt(share[1])
+    return obs, var_rel, (np.sqrt(share[0]) * obs.sigma_range_m, lat * obs.sigma_lateral_m,
+                          None if obs.sigma_vertical_m is None else lat * obs.sigma_vertical_m)
 
 
 def with_box_noise(
     obs: StereoObservations, range_bias_m: np.ndarray, sigma_range_m: np.ndarray, sigma_lateral_m: np.ndarray,
-    min_range_m: float,
+    min_range_m: float, sigma_vertical_m: np.ndarray | None = None,
 ) -> StereoObservations:
     """The observations of a detector's boxes (``detect.calibration.BoxNoise``): each range
     less its bias ``range_bias_m`` (n,) [m], and the extra range and lateral sigmas (n,) [m]
-    added in quadrature; a range that falls below ``min_range_m`` is no range."""
+    added in quadrature, the lateral horizontally and ``sigma_vertical_m`` (n,) vertically
+    (None: the lateral on both axes); a range that falls below ``min_range_m`` is no range."""
     rng = obs.range_m - range_bias_m
     valid = obs.valid & (rng >= min_range_m)
     rng = np.where(valid, rng, np.nan)
+    vertical = obs.sigma_vertical_m
+    if sigma_vertical_m is not None:
+        vertical = np.hypot(obs.sigma_lateral_m if vertical is None else vertical, sigma_vertical_m)
     return replace(
         obs,
         range_m=rng,
         sigma_range_m=np.hypot(obs.sigma_range_m, sigma_range_m),
         sigma_lateral_m=np.hypot(obs.sigma_lateral_m, sigma_lateral_m),
+        sigma_vertical_m=vertical,
         p_LinC_m=rng[:, None] * obs.bearing_C,
         valid=valid,
     )
@@ -317,3 +347,4 @@ class LeverArms:
 
 
 _I3 = np.eye(3)
+_EY = np.array([0.0, 1.0, 0.0])  # C's y axis (down in the image)
