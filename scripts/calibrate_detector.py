@@ -3,6 +3,7 @@ finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
+        [--lateral-per-axis]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -29,6 +30,9 @@ docs/detector.md. ``--out`` writes the calibration elsewhere. ``--boxes FILE.npz
 held-out boxes and their errors (20-odd minutes of rendering and detection): written when
 the file is absent, read instead of rendering when it holds the boxes of the same seeds,
 frames, detector and box confidence (a change of the fit alone needs no new boxes).
+``--lateral-per-axis`` fits the boxes' lateral sigma on each axis across the ray
+(``BoxNoise.lateral_vertical``) instead of one for both (docs/detector.md, "Across the ray":
+measured, not the default).
 """
 
 from __future__ import annotations
@@ -192,6 +196,8 @@ def main() -> None:
                                              "mlla_graph/detect/weights/labels.calibration.json)")
     ap.add_argument("--boxes", type=Path, help="the held-out boxes (.npz): written when absent, read when they are "
                                                "this command's (module doc)")
+    ap.add_argument("--lateral-per-axis", action="store_true",
+                    help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args()
     labels = args.source == "labels"
     detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,
@@ -215,7 +221,8 @@ def main() -> None:
     cam = Config().camera
     backend = "" if labels else chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
     used = b["box_conf"] >= args.box_conf
-    boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])))
+    boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])),
+                          per_axis=args.lateral_per_axis)
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
     named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
@@ -235,7 +242,8 @@ def main() -> None:
     what = (f"every label of the frame as a box at its label's box, confidence {LABEL_CONFIDENCE:g} (`detector.source: labels`)" if labels
             else f"weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}")
     options = (" --source labels" if labels else f" --conf {args.conf:g}") + f" --box-conf {args.box_conf:g}" + (
-        "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else ""))
+        "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else "")) + (
+        " --lateral-per-axis" if args.lateral_per_axis else "")
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every}{options}` "
             f"({what}). Held-out seeds, the paper's sun, {len(b['cls'])} boxes"
             + ("" if labels else f" at confidence >= {args.conf:g}")

@@ -104,9 +104,9 @@ def _box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size):
 
 
 def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
-    """Per class the range bias and sigma, the sigmas across the ray horizontally and
-    vertically (a crater's box slides along its rim: 0.2 s across, 0.03 s up and down; a
-    rock's the same both ways) and the size sigma."""
+    """Per class the range bias and sigma, the lateral sigma (one for both axes, or per
+    axis: a crater's box slides along its rim, 0.2 s across, 0.03 s up and down; a rock's
+    the same both ways) and the size sigma."""
     from mlla_graph.detect.calibration import MIN_BOXES, fit_box_noise
 
     rng = np.random.default_rng(12)
@@ -115,7 +115,13 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
     cls[:5] = 1  # too few flat craters
     bias, k_r = np.array([0.27, 0.0, -0.4]), np.array([0.08, 0.0, 0.1])
     k_h, k_v, k_size = np.array([0.2, 0.0, 0.05]), np.array([0.03, 0.0, 0.05]), np.array([0.15, 0.0, 0.2])
-    boxes = fit_box_noise(cls, *_box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size))
+    sample = _box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size)
+    one = fit_box_noise(cls, *sample)  # one lateral sigma for both axes: their mean square
+    assert one.lateral_vertical is None
+    np.testing.assert_allclose(one.lateral[[0, 2]], np.sqrt(0.5 * (k_h**2 + k_v**2))[[0, 2]], rtol=0.12)
+    boxes = fit_box_noise(cls, *sample, per_axis=True)
+    np.testing.assert_allclose([boxes.range_bias, boxes.range_sigma, boxes.size_sigma_rel],  # the inliers differ a little
+                               [one.range_bias, one.range_sigma, one.size_sigma_rel], rtol=0.02)
     for c in (0, 2):
         np.testing.assert_allclose([boxes.range_bias[c], boxes.range_sigma[c], boxes.lateral[c], boxes.lateral_vertical[c],
                                     boxes.size_sigma_rel[c]], [bias[c], k_r[c], k_h[c], k_v[c], k_size[c]], rtol=0.12,

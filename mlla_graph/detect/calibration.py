@@ -18,11 +18,12 @@ of the box, and the depth at its centre pixel lies beyond a crater's centre (the
 the far inner wall). ``BoxNoise`` states, per class and in units of the box's size ``s``
 (its width at the stereo range [m]), what the true boxes of validation frames show beyond
 the stated model: the range's bias ``range_bias * s`` (the matcher subtracts it), an extra
-range sigma ``range_sigma * s``, extra sigmas across the ray, ``lateral * s`` horizontally
-(along the image's rows) and ``lateral_vertical * s`` vertically (along its columns: a
-crater seen at a grazing angle is a wide, flat box whose centre slides along the rim far
-more than up and down; R12's crater boxes scatter about seven times as much across as up
-and down), and an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
+range sigma ``range_sigma * s``, an extra sigma ``lateral * s`` on each axis across the ray
+or, fitted per axis (``fit_box_noise(per_axis=True)``), ``lateral * s`` horizontally (along
+the image's rows) and ``lateral_vertical * s`` vertically (along its columns: a crater seen
+at a grazing angle is a wide, flat box whose centre slides along the rim far more than up
+and down; R12's crater boxes scatter about seven times as much across as up and down), and
+an extra relative sigma ``size_sigma_rel`` of the size; each is fitted by maximum
 likelihood with the stated sigma of each box in quadrature, on the boxes inside the fit's
 99.9 % chi-square gates widened by the map error's variance (``fit_box_noise``): a box is
 left out only where the matcher would refuse it even from an exact position, its error
@@ -269,7 +270,7 @@ def _sigma_fit(nll, n_params: int) -> np.ndarray:
 
 
 def _fit_box_class(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel, *,
-                   map_var_m2: float) -> tuple[tuple[float, ...], int]:
+                   map_var_m2: float, per_axis: bool) -> tuple[tuple[float, ...], int]:
     """(range_bias, range_sigma, lateral, lateral_vertical, size_sigma_rel) of one class's true boxes (module
     doc), fitted on the boxes inside the 99.9 % chi-square gates of the fit and the map
     error's per-axis variance ``map_var_m2`` (refitted until the inliers settle: a true
@@ -279,7 +280,7 @@ def _fit_box_class(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_
     cols = (s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel)
     inlier = np.ones(len(s), dtype=bool)
     for _ in range(_BOX_FIT_ROUNDS):
-        fit = _fit_box_terms(*(a[inlier] for a in cols))
+        fit = _fit_box_terms(*(a[inlier] for a in cols), per_axis=per_axis)
         bias, k_r, k_h, k_v, k_size = fit
         z_r = (range_err - bias * s) ** 2 / (sigma_r**2 + (k_r * s) ** 2 + map_var_m2)
         z_lat = (lateral_h**2 / (sigma_lat**2 + (k_h * s) ** 2 + map_var_m2)
@@ -292,9 +293,10 @@ def _fit_box_class(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_
     return fit, int(inlier.sum())
 
 
-def _fit_box_terms(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err,
-                   var_rel) -> tuple[float, float, float, float, float]:
-    """Maximum-likelihood (range_bias, range_sigma, lateral, lateral_vertical, size_sigma_rel) of boxes."""
+def _fit_box_terms(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel, *,
+                   per_axis: bool) -> tuple[float, float, float, float, float]:
+    """Maximum-likelihood (range_bias, range_sigma, lateral, lateral_vertical, size_sigma_rel)
+    of boxes; without ``per_axis`` one lateral sigma of both axes (returned twice)."""
 
     def nll_range(x):
         v = sigma_r**2 + (math.exp(x[1]) * s) ** 2
@@ -309,19 +311,23 @@ def _fit_box_terms(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_
         return 0.5 * np.sum(size_err**2 / v + np.log(v))
 
     bias, log_k = _sigma_fit(nll_range, 2)
-    k_h, k_v = (math.exp(_sigma_fit(lambda x, e=e: nll_axis(x, e), 1)[0]) for e in (lateral_h, lateral_v))
+    if per_axis:
+        k_h, k_v = (math.exp(_sigma_fit(lambda x, e=e: nll_axis(x, e), 1)[0]) for e in (lateral_h, lateral_v))
+    else:
+        k_h = k_v = math.exp(_sigma_fit(lambda x: nll_axis(x, lateral_h) + nll_axis(x, lateral_v), 1)[0])
     return float(bias), math.exp(log_k), k_h, k_v, math.exp(_sigma_fit(nll_size, 1)[0])
 
 
 def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m, sigma_lateral_m, size_err_rel,
-                  var_rel, map_var_m2: float = 0.0) -> BoxNoise:
+                  var_rel, map_var_m2: float = 0.0, per_axis: bool = False) -> BoxNoise:
     """``BoxNoise`` of true boxes (module doc), each with its class value ``cls``, size
     ``size_m`` [m], range error ``range_err_m`` (along the ray, beyond the landmark point
     [m]) and its stated sigma, lateral errors ``lateral_h_m`` and ``lateral_v_m`` (across
     the ray, horizontally and vertically, ``measurement.across_axes`` [m]) and their stated
     per-axis sigma, and relative size error ``size_err_rel`` with its stated variance
     ``var_rel``; all (n,). ``map_var_m2``: the map error's variance per axis [m^2], which
-    widens the fit's position gates (0: the model's own)."""
+    widens the fit's position gates (0: the model's own). ``per_axis``: a lateral sigma for
+    each axis (``lateral_vertical``), else one for both (``lateral_vertical`` None)."""
     cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m,
                                            sigma_lateral_m, size_err_rel, var_rel)]
     cls = np.asarray(cls, int)
@@ -331,11 +337,12 @@ def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_
     fits, n = [], np.zeros(len(LandmarkClass), dtype=int)
     for c in LandmarkClass:
         rows, own = _rows_for(c, cls, ok)
-        fit, n_in = _fit_box_class(*(a[rows] for a in cols), map_var_m2=map_var_m2)
+        fit, n_in = _fit_box_class(*(a[rows] for a in cols), map_var_m2=map_var_m2, per_axis=per_axis)
         n[int(c)] = n_in if own else 0
         fits.append(fit)
     bias, k_r, k_h, k_v, k_size = (np.array(v) for v in zip(*fits))
-    return BoxNoise(range_bias=bias, range_sigma=k_r, lateral=k_h, size_sigma_rel=k_size, n_boxes=n, lateral_vertical=k_v)
+    return BoxNoise(range_bias=bias, range_sigma=k_r, lateral=k_h, size_sigma_rel=k_size, n_boxes=n,
+                    lateral_vertical=k_v if per_axis else None)
 
 
 def _rows_for(c: LandmarkClass, cls: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, bool]:

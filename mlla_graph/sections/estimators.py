@@ -84,8 +84,8 @@ class MllaConfig(Section):
         "auto",
         description="the detector's calibration (detect/calibration.py): P(true landmark | class, confidence, range) in "
         "the unmapped test's false-positive hypothesis, so a weak box needs a clearer likelihood ratio, and its boxes' "
-        "noise (range bias, range sigma, sigmas across the ray horizontally and vertically, size sigma, in units of "
-        "the box size) added to each detection's "
+        "noise (range bias, range, lateral (across the ray: one sigma for both axes, or one each) and size sigmas in "
+        "units of the box size) added to each detection's "
         "measurement model: 'auto' (the calibration beside the YOLO weights when the run's detections are YOLO's, the "
         "labels' own, detect/weights/labels.calibration.json, when they are the rendered labels), a calibration JSON file, "
         "or null (none: the boxes are exact, as the semantic camera's)",
