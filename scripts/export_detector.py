@@ -73,8 +73,12 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
     quant_pre_process(str(onnx), str(work / "pre.onnx"), skip_symbolic_shape=True)
     out = onnx.with_suffix(".int8.onnx")
     out.with_suffix(".onnx.json").unlink(missing_ok=True)  # no stamp beside a model being written
+    # Weights in 7 bits (reduce_range): ONNX Runtime's u8s8 kernels on x86 CPUs without VNNI (AVX2, AVX-512F)
+    # saturate their 16-bit sums; with full-range weights the model kept 0.62 of the float boxes on an AVX2 AMD EPYC
+    # against 0.97 on a VNNI Xeon (docs/detector.md).
     quantize_static(str(work / "pre.onnx"), str(out), Frames(), quant_format=QuantFormat.QDQ, per_channel=True,
-                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, nodes_to_exclude=keep_float)
+                    reduce_range=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    nodes_to_exclude=keep_float)
     shutil.copyfile(onnx.with_suffix(".onnx.json"), out.with_suffix(".onnx.json"))
     shutil.rmtree(work, ignore_errors=True)
     return out
