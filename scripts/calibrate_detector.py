@@ -31,8 +31,8 @@ held-out boxes and their errors (20-odd minutes of rendering and detection): wri
 the file is absent, read instead of rendering when it holds the boxes of the same seeds,
 frames, detector and box confidence (a change of the fit alone needs no new boxes).
 ``--lateral-per-axis`` fits the boxes' lateral sigma on each axis across the ray
-(``BoxNoise.lateral_vertical``) instead of one for both (docs/detector.md, "Across the ray":
-measured, not the default).
+(``BoxNoise.lateral_vertical``) instead of one for both (docs/detector.md, "across the ray,
+per axis": measured, not the default).
 """
 
 from __future__ import annotations
@@ -258,10 +258,11 @@ def main() -> None:
             f"whose gates the map error ({np.sqrt(np.max(b['map_var'])):.2f} m per axis) widens; "
             f"shared: the correlation of the whitened range and lateral errors of a landmark's true boxes {PAIR_DT_S:g} s "
             "apart, on the pairs of them):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
-            "horizontal / vertical | size sigma (relative) | pairs | shared range / lateral |\n"
-            "|---|---|---|---|---|---|---|---|\n"
-            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | {la:.3f} / {lv:.3f} s | {ss:.3f} | {npair} | "
-                        f"{sr:.2f} / {sl:.2f} |"
+            + ("per axis" if boxes.lateral_vertical is None else "horizontal / vertical")
+            + " | size sigma (relative) | pairs | shared range / lateral |\n|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | "
+                        + (f"{la:.3f} s" if boxes.lateral_vertical is None else f"{la:.3f} / {lv:.3f} s")
+                        + f" | {ss:.3f} | {npair} | {sr:.2f} / {sl:.2f} |"
                         for c, n, rb, rs, la, lv, ss, npair, sr, sl in zip(
                             ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
                             boxes.across(np.arange(3))[1], boxes.size_sigma_rel,

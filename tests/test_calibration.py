@@ -172,7 +172,7 @@ def test_box_noise_travels_in_the_calibration_file(tmp_path):
     for f in ("range_bias", "range_sigma", "lateral", "lateral_vertical", "size_sigma_rel", "n_boxes"):
         np.testing.assert_array_equal(getattr(back, f), getattr(boxes, f))
     one_sigma = DetectorCalibration(weights, np.array([10, 0, 5]), replace(boxes, lateral_vertical=None))
-    calibration_path(w).write_text(one_sigma.to_json(sha256_of(w)))  # a file fitted before the vertical axis
+    calibration_path(w).write_text(one_sigma.to_json(sha256_of(w)))  # one lateral sigma (the default fit)
     back = load_calibration(w).boxes
     assert back.lateral_vertical is None and back.terms(np.array([1]), np.array([2.0]))[3] is None
     np.testing.assert_array_equal(back.across(np.array([2, 0])), [[0.05, 0.08], [0.05, 0.08]])  # one sigma, both axes

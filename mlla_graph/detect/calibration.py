@@ -66,7 +66,8 @@ SHA-256 of the weights it was fitted for and the inference width the detector ra
 file without one was fitted at 640, the only width before it); ``load_calibration``
 returns None for other weights or another width. A file without ``box_noise`` (fitted
 before it existed) has none: the boxes are then taken for exact; one without
-``lateral_vertical`` (fitted before 2026-12-18) states one lateral sigma on both axes. The rendered labels as
+``lateral_vertical`` (the default fit, and every file before 2026-12-18) states one lateral
+sigma on both axes. The rendered labels as
 boxes (``detector.source: labels``, the bound of a detector of these labels) have a
 calibration of their own, fitted the same way (``scripts/calibrate_detector.py --source
 labels``), stamped ``LABELS_SOURCE`` instead of a checksum: ``LABELS_CALIBRATION``.
@@ -177,7 +178,8 @@ class DetectorCalibration:
         if self.boxes is not None:
             b = self.boxes
             spec["box_noise"] = {"model": "range - range_bias s, sigmas in units of the box size s [m]; lateral: across "
-                                          "the ray horizontally, lateral_vertical: vertically; shared_*: the share of a "
+                                          "the ray (horizontally where lateral_vertical states the vertical, else on both "
+                                          "axes); shared_*: the share of a "
                                           "detection's range / lateral variance its landmark's sightings have in common",
                                  "classes": {
                 c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)]),
