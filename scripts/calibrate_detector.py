@@ -29,7 +29,8 @@ section "## Held-out frames" (for the labels "## Held-out frames: every label as
 docs/detector.md. ``--out`` writes the calibration elsewhere. ``--boxes FILE.npz`` keeps the
 held-out boxes and their errors (20-odd minutes of rendering and detection): written when
 the file is absent, read instead of rendering when it holds the boxes of the same seeds,
-frames, detector and box confidence (a change of the fit alone needs no new boxes).
+frames, detector (with its ``truth_iou``) and box confidence (a change of the fit alone needs
+no new boxes).
 ``--lateral-per-axis`` fits the boxes' lateral sigma on each axis across the ray
 (``BoxNoise.lateral_vertical``) instead of one for both (docs/detector.md, "across the ray,
 per axis": measured, not the default).
@@ -209,6 +210,7 @@ def main() -> None:
     if not out.parent.is_dir():
         ap.error(f"--out {out}: no such folder")
     stamp = json.dumps({"seeds": args.seeds, "every": args.every, "box_conf": args.box_conf, "source": args.source,
+                        "truth_iou": detector.truth_iou,
                         **({} if labels else {"weights": sha256_of(args.weights), "conf": args.conf, "imgsz": args.imgsz,
                                               "backend": args.backend})}, sort_keys=True)
     b = _kept_boxes(args.boxes, stamp, ap) if args.boxes is not None and args.boxes.is_file() else None
