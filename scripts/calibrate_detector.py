@@ -42,6 +42,7 @@ import argparse
 import json
 import os
 import sys
+import zipfile
 from dataclasses import replace
 from pathlib import Path
 
@@ -76,7 +77,7 @@ from mlla_graph.types import Frame  # noqa: E402
 NEAR_M = 30.0
 PAIR_DT_S = 1.0  # the second rendering of a sampled frame, this much later [s]
 
-BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_h", "lateral_v", "sigma_lat", "size_err", "var_rel")
+BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_hv", "sigma_lat", "size_err", "var_rel")
 PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_hv", "sigma_lat")
 
 
@@ -91,8 +92,7 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
     lateral_hv = np.column_stack([np.einsum("ij,ij->i", lateral_C, a) for a in across_axes(obs.bearing_C)])
     s_det, var_rel = matcher.detected_sizes(cols, obs)
     return {"box_cls": cols.cls, "size": cols.size_m * obs.range_m / cols.range_m, "range_err": obs.range_m - along,
-            "sigma_r": obs.sigma_range_m, "lateral_h": lateral_hv[:, 0], "lateral_v": lateral_hv[:, 1],
-            "lateral_hv": lateral_hv, "sigma_lat": obs.sigma_lateral_m,
+            "sigma_r": obs.sigma_range_m, "lateral_hv": lateral_hv, "sigma_lat": obs.sigma_lateral_m,
             "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0, "var_rel": var_rel}
 
 
@@ -169,7 +169,7 @@ def _kept_boxes(path: Path, stamp: str, ap: argparse.ArgumentParser) -> dict[str
     try:
         with np.load(path) as f:
             b = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, zipfile.BadZipFile) as err:
         ap.error(f"--boxes {path}: not a file of held-out boxes ({err})")
     if "stamp" not in b or str(b.pop("stamp")) != stamp:
         ap.error(f"--boxes {path}: the boxes of another command (seeds, frames, detector or box confidence); "

@@ -96,11 +96,11 @@ def _box_sample(rng, n, cls, bias, k_r, k_h, k_v, k_size):
     s = rng.uniform(0.5, 6.0, n)
     sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.5, n), rng.uniform(0.01, 0.1, n), rng.uniform(0.005, 0.02, n)
     range_err = bias[cls] * s + rng.normal(size=n) * np.hypot(sigma_r, k_r[cls] * s)
-    lateral_h, lateral_v = (rng.normal(size=n) * np.hypot(sigma_lat, k[cls] * s) for k in (k_h, k_v))
+    lateral = np.column_stack([rng.normal(size=n) * np.hypot(sigma_lat, k[cls] * s) for k in (k_h, k_v)])
     size_err = rng.normal(size=n) * np.sqrt(var_rel + k_size[cls] ** 2)
     gross = rng.uniform(size=n) < 0.03
     range_err[gross] += rng.choice([-1.0, 1.0], gross.sum()) * 3.0 * s[gross]
-    return s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel
+    return s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel
 
 
 def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
@@ -148,9 +148,9 @@ def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
     sigma_r, sigma_lat, var_rel = rng.uniform(0.02, 0.2, n), rng.uniform(0.01, 0.05, n), np.full(n, 0.01)
     k_lat = np.where(rng.uniform(size=n) < 0.2, 0.3, 0.05)
     range_err = 0.25 * s + rng.normal(size=n) * np.hypot(sigma_r, 0.1 * s)
-    lateral_h, lateral_v = rng.normal(size=(2, n)) * np.hypot(sigma_lat, k_lat * s)
+    lateral = (rng.normal(size=(2, n)) * np.hypot(sigma_lat, k_lat * s)).T  # horizontal, vertical
     size_err = rng.normal(size=n) * np.sqrt(var_rel + 0.1**2)
-    args = (np.zeros(n, int), s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_err, var_rel)
+    args = (np.zeros(n, int), s, range_err, sigma_r, lateral, sigma_lat, size_err, var_rel)
     core, whole = fit_box_noise(*args), fit_box_noise(*args, map_var_m2=0.25)
     assert max(core.across(np.array([0]))) < 0.06 and core.n_boxes[0] < 0.9 * n
     np.testing.assert_allclose(whole.across(np.array([0])), np.sqrt(np.mean(k_lat**2)), atol=0.01)

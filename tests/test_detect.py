@@ -386,8 +386,10 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
         assert exc.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert f"--boxes {boxes}: {why}" in err
-    boxes.write_bytes(b"not an archive")
-    with pytest.raises(SystemExit) as exc:
-        run("--out", str(tmp_path / "c.json"))
-    assert exc.value.code == 2 and "not a file of held-out boxes" in capsys.readouterr().err
+    kept = boxes.read_bytes()
+    for broken in (b"not an archive", kept[:200]):  # not one; one cut short
+        boxes.write_bytes(broken)
+        with pytest.raises(SystemExit) as exc:
+            run("--out", str(tmp_path / "c.json"))
+        assert exc.value.code == 2 and "not a file of held-out boxes" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()

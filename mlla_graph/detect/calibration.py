@@ -320,17 +320,18 @@ def _fit_box_terms(s, range_err, sigma_r, lateral_h, lateral_v, sigma_lat, size_
     return float(bias), math.exp(log_k), k_h, k_v, math.exp(_sigma_fit(nll_size, 1)[0])
 
 
-def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m, sigma_lateral_m, size_err_rel,
-                  var_rel, map_var_m2: float = 0.0, per_axis: bool = False) -> BoxNoise:
+def fit_box_noise(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral_m, size_err_rel, var_rel,
+                  map_var_m2: float = 0.0, per_axis: bool = False) -> BoxNoise:
     """``BoxNoise`` of true boxes (module doc), each with its class value ``cls``, size
     ``size_m`` [m], range error ``range_err_m`` (along the ray, beyond the landmark point
-    [m]) and its stated sigma, lateral errors ``lateral_h_m`` and ``lateral_v_m`` (across
-    the ray, horizontally and vertically, ``measurement.across_axes`` [m]) and their stated
-    per-axis sigma, and relative size error ``size_err_rel`` with its stated variance
-    ``var_rel``; all (n,). ``map_var_m2``: the map error's variance per axis [m^2], which
+    [m]) and its stated sigma, lateral errors ``lateral_m`` (n, 2) (across the ray,
+    horizontally and vertically, ``measurement.across_axes`` [m]) and their stated per-axis
+    sigma, and relative size error ``size_err_rel`` with its stated variance ``var_rel``;
+    all (n,) but ``lateral_m``. ``map_var_m2``: the map error's variance per axis [m^2], which
     widens the fit's position gates (0: the model's own). ``per_axis``: a lateral sigma for
     each axis (``lateral_vertical``), else one for both (``lateral_vertical`` None)."""
-    cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral_h_m, lateral_v_m,
+    lateral = np.asarray(lateral_m, float).reshape(-1, 2)
+    cols = [np.asarray(a, float) for a in (size_m, range_err_m, sigma_range_m, lateral[:, 0], lateral[:, 1],
                                            sigma_lateral_m, size_err_rel, var_rel)]
     cls = np.asarray(cls, int)
     ok = np.all(np.isfinite(np.column_stack(cols)), axis=1) & (cols[0] > 0)
