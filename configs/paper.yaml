@@ -96,7 +96,7 @@ detector:  # The detector: the semantic camera with error injection, YOLO26n on 
   yolo_imgsz: 768  # YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)
   yolo_backend: auto  # YOLO inference: 'auto' (the float ONNX model exported beside the weights, else its 8-bit copy, else PyTorch), or one of them, an error when it is not exported (detect/yolo.py; latency: BENCHMARKS.md)
   yolo_nms_iou: 0.5  # YOLO's non-maximum suppression, per class: a box overlapping a more confident one of its class at more than this IoU is dropped (detect/yolo.py; ultralytics' default 0.7 leaves two boxes on one landmark) [-]
-  truth_iou: 0.5  # a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it overlaps best at this IoU or more (evaluation only) [-]
+  truth_iou: 0.3  # a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it overlaps best at this IoU or more: the truth of the calibration and of the false-fix count, not of the estimators (0.5 called far rocks boxed a pixel off no landmark; docs/detector.md) [-]
   omission_rate: 0.0  # probability a visible landmark is missed [-]
   commission_rate: 0.0  # false positives per frame, Poisson mean [-]
   class_confusion: 0.0  # probability a detection gets a wrong class [-]

@@ -241,9 +241,10 @@ class DetectorConfig(Section):
         "more than this IoU is dropped (detect/yolo.py; ultralytics' default 0.7 leaves two boxes on one landmark) [-]",
     )
     truth_iou: float = Field(
-        0.5, gt=0, le=1,
+        0.3, gt=0, le=1,
         description="a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it "
-        "overlaps best at this IoU or more (evaluation only) [-]"
+        "overlaps best at this IoU or more: the truth of the calibration and of the false-fix count, not of the "
+        "estimators (0.5 called far rocks boxed a pixel off no landmark; docs/detector.md) [-]"
     )
     omission_rate: float = Field(0.0, ge=0, le=1, description="probability a visible landmark is missed [-]")
     commission_rate: float = Field(0.0, ge=0, description="false positives per frame, Poisson mean [-]")
