@@ -60,6 +60,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     fit_box_noise,
     fit_calibration,
     fit_class_confusion,
+    fit_partial_view,
     fit_shared,
 )
 from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, inference_hw, sha256_of  # noqa: E402
@@ -226,7 +227,10 @@ def main() -> None:
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])),
                           per_axis=args.lateral_per_axis)
     shared_range, shared_lateral = fit_shared(b["pair_cls"], *(b[f"pair_{k}"] for k in PAIR_KEYS), boxes=boxes)
-    boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral)
+    partial_share, partial_offset = fit_partial_view(b["box_cls"][used], b["size"][used], b["size_err"][used],
+                                                     b["lateral_hv"][used][:, 0], boxes)
+    boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral, partial_share=partial_share,
+                    partial_offset=partial_offset)
     named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
     confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
@@ -259,16 +263,20 @@ def main() -> None:
             "(`BoxNoise`, in units of the box size s; the matcher subtracts the range bias; boxes: the inliers of the fit, "
             f"whose gates the map error ({np.sqrt(np.max(b['map_var'])):.2f} m per axis) widens; "
             f"shared: the correlation of the whitened range and lateral errors of a landmark's true boxes {PAIR_DT_S:g} s "
-            "apart, on the pairs of them):\n\n| class | true boxes | range bias | range sigma | lateral sigma "
+            "apart, on the pairs of them; in part: the share of the true boxes over two size sigmas short of their "
+            "landmark and the rms of their horizontal offset over the size they miss, `fit_partial_view`):"
+            "\n\n| class | true boxes | range bias | range sigma | lateral sigma "
             + ("per axis" if boxes.lateral_vertical is None else "horizontal / vertical")
-            + " | size sigma (relative) | pairs | shared range / lateral |\n|---|---|---|---|---|---|---|---|\n"
+            + " | size sigma (relative) | pairs | shared range / lateral | in part: share / offset |"
+            "\n|---|---|---|---|---|---|---|---|---|\n"
             + "\n".join(f"| {c} | {n} | {rb:+.3f} s | {rs:.3f} s | "
                         + (f"{la:.3f} s" if boxes.lateral_vertical is None else f"{la:.3f} / {lv:.3f} s")
-                        + f" | {ss:.3f} | {npair} | {sr:.2f} / {sl:.2f} |"
-                        for c, n, rb, rs, la, lv, ss, npair, sr, sl in zip(
+                        + f" | {ss:.3f} | {npair} | {sr:.2f} / {sl:.2f} | {ps:.3f} / {po:.2f} |"
+                        for c, n, rb, rs, la, lv, ss, npair, sr, sl, ps, po in zip(
                             ("rimmed", "flat", "rock"), boxes.n_boxes, boxes.range_bias, boxes.range_sigma, boxes.lateral,
                             boxes.across(np.arange(3))[1], boxes.size_sigma_rel,
-                            np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range, shared_lateral)) + "\n"
+                            np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range, shared_lateral,
+                            partial_share, partial_offset)) + "\n"
             + f"\nClass confusion at confidence >= {args.box_conf:g} (`class_confusion`, P(detected class | the class of "
             f"the landmark a box names), {int(named.sum())} boxes that name one; rows: the landmark's class):\n\n"
             "| landmark | as rimmed | as flat | as rock |\n|---|---|---|---|\n"

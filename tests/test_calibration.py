@@ -307,3 +307,63 @@ def test_the_labels_have_a_calibration_of_their_own(tmp_path):
     assert np.all(shipped.n_boxes > 1000) and np.all(shipped.boxes.n_boxes > 100)
     p = shipped.probability(np.array([0, 1, 2]), np.full(3, 0.99), np.array([10.0, 10.0, 10.0]))
     assert np.all(p > 0.8)
+
+
+def test_partial_view_fit_recovers_the_share_and_the_offset():
+    """A quarter of the rimmed craters' boxes show a part of the crater (their size 0.2-0.8
+    of it), their centre off it horizontally by 0.45 of the size they miss; the fit finds
+    the share of the boxes beyond two size sigmas short (those of 0.2-0.7: a fifth of all)
+    and the offset; rocks are seen whole."""
+    from mlla_graph.detect.calibration import BoxNoise, fit_partial_view
+
+    rng = np.random.default_rng(5)
+    n = 4000
+    cls = rng.choice([0, 2], n)
+    s_true = rng.uniform(2.0, 8.0, n)
+    e = rng.normal(size=n) * 0.05  # the whole views: 5 % size sigma
+    part = (cls == 0) & (rng.uniform(size=n) < 0.25)
+    e[part] = rng.uniform(-0.8, -0.2, part.sum())
+    s_det = s_true * (1.0 + e)
+    lateral = rng.normal(size=n) * 0.05 * s_det
+    lateral[part] = rng.choice([-1.0, 1.0], part.sum()) * 0.45 * (s_true - s_det)[part]
+    e[cls == 2] = rng.uniform(-0.8, -0.2, (cls == 2).sum())  # rocks: never taken for parts
+    boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.zeros(3), lateral=np.full(3, 0.05),
+                     size_sigma_rel=np.full(3, 0.05), n_boxes=np.full(3, 100))
+    share, offset = fit_partial_view(cls, s_det, e, lateral, boxes)
+    beyond = (cls == 0) & (e < -0.1)  # the parts and the whole views two sigmas short
+    assert share[0] == pytest.approx(beyond.sum() / (cls == 0).sum(), abs=1e-12)
+    assert share[0] == pytest.approx(0.25, abs=0.03)
+    assert offset[0] == pytest.approx(0.45, rel=0.02)
+    assert share[1] == offset[1] == 0.0  # no flat craters
+    assert share[2] == offset[2] == 0.0
+
+
+def test_partial_view_travels_in_the_calibration_file(tmp_path):
+    from mlla_graph.detect.calibration import BoxNoise
+
+    w = tmp_path / "model.pt"
+    w.write_bytes(b"weights")
+    weights = np.tile([0.0, 1.0, 0.0], (3, 1))
+    boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
+                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), partial_share=np.array([0.15, 0.14, 0.0]),
+                     partial_offset=np.array([0.41, 0.4, 0.0]))
+    text = DetectorCalibration(weights, np.zeros(3, int), boxes).to_json(sha256_of(w))
+    calibration_path(w).write_text(text)
+    share, offset = load_calibration(w).boxes.partial_view()
+    np.testing.assert_array_equal(share, boxes.partial_share)
+    np.testing.assert_array_equal(offset, boxes.partial_offset)
+    none = replace(boxes, partial_share=np.zeros(3))
+    assert none.partial_view() is None and replace(boxes, partial_share=None, partial_offset=None).partial_view() is None
+    calibration_path(w).write_text(DetectorCalibration(weights, np.zeros(3, int), replace(
+        boxes, partial_share=None, partial_offset=None)).to_json(sha256_of(w)))
+    assert load_calibration(w).boxes.partial_share is None  # a file without: whole views only
+    half = json.loads(text)
+    for row in half["box_noise"]["classes"].values():
+        del row["partial_offset"]
+    calibration_path(w).write_text(json.dumps(half))
+    with pytest.raises(MllaError, match="model.calibration.json: not a detector calibration .*go together"):
+        load_calibration(w)
+    for a, b in (('"partial_share": 0.15', '"partial_share": 1.0'), ('"partial_offset": 0.41', '"partial_offset": -0.1')):
+        calibration_path(w).write_text(text.replace(a, b, 1))
+        with pytest.raises(MllaError, match=r"model.calibration.json: box_noise: each class needs a partial_share in \[0, 1\)"):
+            load_calibration(w)

@@ -21,8 +21,8 @@ import pytest
 from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
-from mlla_graph.geometry import exp_so3
 from mlla_graph.eval.matching import MatchScenario, match_from_truth, match_statistics, range_table, scenario_from_dataset
+from mlla_graph.geometry import exp_so3
 from mlla_graph.mlla import Matcher, RejectReason
 from mlla_graph.mlla import index as index_module
 from mlla_graph.mlla.consistency import (
@@ -30,9 +30,9 @@ from mlla_graph.mlla.consistency import (
     chi_square_threshold,
     frame_consistency,
     mahalanobis_sq,
+    refined_position,
     reprojection_test,
 )
-from mlla_graph.mlla.matcher import refined_position
 from mlla_graph.stereo import StereoModel
 from mlla_graph.types import Detection, Frame, LandmarkClass, Landmarks
 from mlla_graph.world.orbital_map import build_orbital_map
@@ -680,3 +680,52 @@ def test_a_confused_class_makes_a_match_ambiguous_never_a_match():
     assert outcome(twins, weak).matched
     rimmed_only = twins.subset(np.array([1]))
     assert outcome(rimmed_only, confused).reason is RejectReason.NO_CANDIDATE
+
+
+def test_a_crater_seen_in_part_makes_a_match_ambiguous():
+    """A 2 m box 0.7 m off a 2.6 m flat crater (id 1), a flat crater of 8 m 3 m beside it
+    (id 2), whose part the box could show (detect.calibration.BoxNoise.partial_view: its
+    centre 0.45 of the missed 6 m off horizontally). With whole views only the 8 m crater
+    fails the size gate and the box matches id 1 beyond any alternative; with partial views
+    the 8 m crater caps the likelihood ratio (ambiguous at ambiguity_ratio 100, matched at
+    3), less the farther it is (20 m: no cap); a rock's box is seen whole. (The unmapped
+    test, which weighs ambiguity_ratio too, is off.)"""
+    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+
+    cfg = Config()
+    R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
+    cam = PinholeCamera.from_config(cfg.camera)
+
+    def box(point, size, cls=LandmarkClass.CRATER_FLAT):
+        p_C = cam.world_to_camera(point[None], R, p)
+        u, v = cam.project(p_C)[0]
+        half = 0.5 * size * cam.focal_px / np.linalg.norm(p_C)
+        return Detection(cls=cls, bbox_px=(u - half, v - 3, u + half, v + 3), confidence=1.0,
+                         range_m=float(np.linalg.norm(p_C)), size_m=size, partial=False)
+
+    def craters(y_big, cls=LandmarkClass.CRATER_FLAT):
+        return Landmarks(id=np.array([1, 2]), cls=np.full(2, cls, np.int8),
+                         position_m=np.array([[30.0, 0.0, 0.0], [30.0, y_big, 0.0]]),
+                         size_m=np.array([[2.6, 2.6, 0.0], [8.0, 8.0, 0.0]]))
+
+    whole = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
+                     size_sigma_rel=np.full(3, 0.15), n_boxes=np.full(3, 50))
+    part = replace(whole, partial_share=np.array([0.15, 0.15, 0.0]), partial_offset=np.array([0.45, 0.45, 0.0]))
+    identity = np.tile([0.0, 1.0, 0.0], (3, 1))
+
+    def outcome(boxes, landmarks, det, ratio=3.0):
+        c = cfg.model_copy(update={"mlla": cfg.mlla.model_copy(update={"ambiguity_ratio": ratio, "unmapped_test": False})})
+        m = Matcher(landmarks, c, calibration=DetectorCalibration(identity, np.zeros(3, int), boxes))
+        return m.match_frame(Frame(0.0, (det,)), R, p, 1e-4 * np.eye(3)).outcomes[0]
+
+    det = box(np.array([30.0, 0.7, 0.0]), 2.0)
+    alone = outcome(whole, craters(3.0), det)
+    assert alone.matched and alone.landmark_id == 1 and alone.likelihood_ratio > 1e100
+    capped = outcome(part, craters(3.0), det)
+    assert capped.matched and capped.landmark_id == 1 and 3.0 < capped.likelihood_ratio < 100.0
+    assert outcome(part, craters(3.0), det, ratio=100.0).reason is RejectReason.AMBIGUITY
+    assert outcome(whole, craters(3.0), det, ratio=100.0).matched
+    assert outcome(part, craters(20.0), det).likelihood_ratio > 1e100
+    rock = box(np.array([30.0, 0.7, 0.0]), 2.0, LandmarkClass.ROCK)
+    rocks = outcome(part, craters(3.0, LandmarkClass.ROCK), rock)
+    assert rocks.matched and rocks.likelihood_ratio == outcome(whole, craters(3.0, LandmarkClass.ROCK), rock).likelihood_ratio

@@ -52,6 +52,17 @@ detection's covariance apart (``LandmarkMeasurement.cov_shared_G_m2``); an estim
 that carries landmarks as variables puts it into the landmark's prior with the map error,
 where it is shared by the sightings, and only the rest into each sighting's noise.
 
+A box may show a part of its landmark: a crater at a grazing angle whose near wall or
+floor the image does not show is boxed on its lit far wall alone, a box far smaller than
+the crater and off its centre (on the labels' held-out boxes 15 % of the crater boxes are
+over two size sigmas short of their crater, and their centre sits horizontally across the
+ray 0.40-0.45 of the size they miss off the crater's centre, nearly always: the box covers
+one side). ``BoxNoise.partial_share`` is, per class, the share of such boxes among the
+true ones and ``partial_offset`` the root mean square of that offset over the missed size
+(``fit_partial_view``); the matcher weighs a larger crater near a box as the box of a part
+of it (``mlla.partial``), an alternative that can make a match ambiguous. A
+rock is seen whole (share 0).
+
 A detector also confuses classes: on R7's held-out frames half the true boxes of flat
 craters say rimmed, a quarter of the rimmed ones flat. ``class_confusion`` is P(detected
 class | the landmark's class), counted on the boxes that name a landmark (any class) at
@@ -100,6 +111,8 @@ LEGACY_IMGSZ = 640  # the inference width of a calibration file that names none 
 _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 _SHARED_FIELDS = ("shared_range", "shared_lateral")
 _VERTICAL_FIELD = "lateral_vertical"
+_PARTIAL_FIELDS = ("partial_share", "partial_offset")
+PARTIAL_SIGMAS = 2.0  # a true box is "in part" when its size falls this many size sigmas short of its landmark's
 LABELS_CALIBRATION = Path(__file__).resolve().parent / "weights" / "labels.calibration.json"
 LABELS_SOURCE = "labels"  # the source stamp of the labels' calibration (no weights to checksum)
 
@@ -123,6 +136,8 @@ class BoxNoise:
     shared_range: np.ndarray | None = None  # (classes,) range error's correlation across a landmark's sightings; None: 0
     shared_lateral: np.ndarray | None = None  # (classes,) the same of the lateral errors; None: 0
     lateral_vertical: np.ndarray | None = None  # (classes,) extra sigma across the ray vertically / s; None: lateral
+    partial_share: np.ndarray | None = None  # (classes,) P(a true box shows only part of its landmark); None: 0
+    partial_offset: np.ndarray | None = None  # (classes,) such a box's horizontal offset sigma / the size it misses
 
     def across(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per box of class values ``cls`` (n,): the extra sigmas / s across the ray,
@@ -140,6 +155,13 @@ class BoxNoise:
         vertical = None if self.lateral_vertical is None else self.lateral_vertical[cls] * size_m
         return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m, vertical,
                 self.size_sigma_rel[cls] ** 2)
+
+    def partial_view(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(``partial_share``, ``partial_offset``) per class value, None where no class's
+        boxes show their landmarks in part (``fit_partial_view``)."""
+        if self.partial_share is None or self.partial_offset is None or not np.any(self.partial_share):
+            return None
+        return self.partial_share, self.partial_offset
 
     def share(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """Per box of class values ``cls`` (n,): the shares of its range and of its lateral
@@ -183,7 +205,7 @@ class DetectorCalibration:
                                           "detection's range / lateral variance its landmark's sightings have in common",
                                  "classes": {
                 c.label: {**{f: float(getattr(b, f)[int(c)]) for f in _BOX_FIELDS}, "n_boxes": int(b.n_boxes[int(c)]),
-                          **{f: float(getattr(b, f)[int(c)]) for f in (*_SHARED_FIELDS, _VERTICAL_FIELD)
+                          **{f: float(getattr(b, f)[int(c)]) for f in (*_SHARED_FIELDS, _VERTICAL_FIELD, *_PARTIAL_FIELDS)
                              if getattr(b, f) is not None}}
                 for c in LandmarkClass}}
         return json.dumps(spec, indent=1) + "\n"
@@ -207,11 +229,14 @@ class DetectorCalibration:
                 shared = {f: np.array([r[f] for r in box_rows], dtype=float) for f in _SHARED_FIELDS if f in box_rows[0]}
                 if 0 < len(shared) < len(_SHARED_FIELDS):
                     raise KeyError(f"{' and '.join(_SHARED_FIELDS)} go together")
+                partial = {f: np.array([r[f] for r in box_rows], dtype=float) for f in _PARTIAL_FIELDS if f in box_rows[0]}
+                if 0 < len(partial) < len(_PARTIAL_FIELDS):
+                    raise KeyError(f"{' and '.join(_PARTIAL_FIELDS)} go together")
                 vertical = (np.array([r[_VERTICAL_FIELD] for r in box_rows], dtype=float)
                             if _VERTICAL_FIELD in box_rows[0] else None)
                 boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
                                  n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), lateral_vertical=vertical,
-                                 **shared)
+                                 **shared, **partial)
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise MllaError(f"{path}: not a detector calibration ({type(err).__name__}: {err})") from None
         if w.shape != (len(LandmarkClass), 3) or not np.all(np.isfinite(w)):
@@ -221,6 +246,10 @@ class DetectorCalibration:
             raise MllaError(f"{path}: box_noise: each class needs finite {', '.join(_BOX_FIELDS)}")
         if boxes is not None and boxes.lateral_vertical is not None and not np.all(np.isfinite(boxes.lateral_vertical)):
             raise MllaError(f"{path}: box_noise: each class needs a finite {_VERTICAL_FIELD}")
+        if boxes is not None and boxes.partial_share is not None and boxes.partial_offset is not None and not (
+                np.all((boxes.partial_share >= 0) & (boxes.partial_share < 1))
+                and np.all(np.isfinite(boxes.partial_offset) & (boxes.partial_offset >= 0))):
+            raise MllaError(f"{path}: box_noise: each class needs a partial_share in [0, 1) and a finite partial_offset >= 0")
         for f in _SHARED_FIELDS:
             v = None if boxes is None else getattr(boxes, f)
             if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
@@ -390,6 +419,33 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
         for k, (a, b) in enumerate(((z_r[0, m, None], z_r[1, m, None]), (z_lat[0, m], z_lat[1, m]))):
             out[k, int(c)] = float(np.clip(np.sum(a * b) / math.sqrt(np.sum(a**2) * np.sum(b**2)), 0.0, SHARE_MAX))
     return out[0], out[1]
+
+
+def fit_partial_view(cls, size_m, size_err_rel, lateral_h_m, boxes: BoxNoise) -> tuple[np.ndarray, np.ndarray]:
+    """``BoxNoise.partial_share`` and ``partial_offset`` per class value (module doc) from
+    true boxes: class values ``cls`` (n,), each box's size ``size_m`` [m], its size error
+    ``size_err_rel = s_det / s_landmark - 1`` (n,) and its lateral error across the ray
+    horizontally ``lateral_h_m`` (n,) [m]. Per crater class, a box is "in part" when its size error is below
+    ``-PARTIAL_SIGMAS`` of the class's size sigma (``boxes.size_sigma_rel``): the share is
+    theirs among the class's boxes, the offset the root mean square of their horizontal
+    error over the size they miss, ``s_landmark - s_det``. A rock is seen whole (its
+    share 0): on the labels' held-out boxes its size error's 5th percentile is -0.19 where
+    the craters' is -0.63."""
+    cls, s, e = np.asarray(cls, int), np.asarray(size_m, float), np.asarray(size_err_rel, float)
+    lat = np.asarray(lateral_h_m, float)
+    share, offset = np.zeros(len(LandmarkClass)), np.zeros(len(LandmarkClass))
+    ok = np.isfinite(e) & np.isfinite(lat) & np.isfinite(s) & (e > -1.0)
+    for c in (LandmarkClass.CRATER_RIMMED, LandmarkClass.CRATER_FLAT):
+        m = ok & (cls == int(c))
+        if m.sum() < MIN_BOXES:
+            continue
+        part = m & (e < -PARTIAL_SIGMAS * boxes.size_sigma_rel[int(c)])
+        share[int(c)] = float(np.mean(part[m]))
+        if part.any():
+            # s_det / (1 + e) is the landmark's size: the box misses s_det (-e) / (1 + e) of it.
+            miss = s[part] * -e[part] / (1.0 + e[part])
+            offset[int(c)] = float(np.sqrt(np.mean((lat[part] / miss) ** 2)))
+    return share, offset
 
 
 def run_calibration(ds, cfg) -> DetectorCalibration | None:

@@ -30,6 +30,29 @@ CONFUSION_MIN = 0.05  # q below which another class is no alternative of a box's
 
 
 @dataclass(frozen=True, eq=False)
+class PartialViews:
+    """A frame's partial-view alternatives (``partial``): detection, map row and cost on
+    the scale of the 4D distances of its pairs, each."""
+
+    det: np.ndarray  # (k,) detection index
+    row: np.ndarray  # (k,) map row
+    cost: np.ndarray  # (k,) -2 log of its likelihood relative to a whole view's (weight 1 - pi) at d2_4 = 0
+
+    @classmethod
+    def none(cls) -> "PartialViews":
+        return cls(np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))
+
+    def best_other(self, dets: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
+        """Per detection of ``dets`` (of n) the least cost of a partial view of another map
+        row than its ``rows`` (inf without one)."""
+        chosen_row = np.full(n, -1, dtype=np.intp)
+        chosen_row[dets] = rows
+        best = np.full(n, np.inf)
+        np.minimum.at(best, self.det, np.where(self.row == chosen_row[self.det], np.inf, self.cost))
+        return best[dets]
+
+
+@dataclass(frozen=True, eq=False)
 class Pairs:
     """Scored (detection, map row) pairs of one frame, after the class and size gates."""
 
@@ -43,6 +66,7 @@ class Pairs:
     has: np.ndarray  # detections that have pairs (ascending)
     start: np.ndarray  # first pair of each of them
     logdet_S: np.ndarray  # log det S of each of them
+    partial: PartialViews | None = None  # partial-view alternatives; None: the boxes show whole landmarks
 
 
 def assign(pairs: Pairs, n: int, joint: bool) -> np.ndarray:
@@ -96,6 +120,8 @@ def ambiguity(pairs: Pairs, chosen: np.ndarray, reason: np.ndarray, log_ambiguit
     others[chosen[has]] = np.inf
     alt = np.minimum.reduceat(others, pairs.start)  # per detection with pairs
     alt = alt[pairs.has.searchsorted(has)]
+    if pairs.partial is not None:
+        alt = np.minimum(alt, pairs.partial.best_other(has, pairs.row[chosen[has]], n))
     log_ratio = 0.5 * (alt - pairs.d2_4[chosen[has]])
     ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
     reason[has[log_ratio < log_ambiguity]] = CODE[RejectReason.AMBIGUITY]

@@ -20,7 +20,8 @@ corrected by the *other* matches of the frame (leave-one-out fusion of the prior
 other position fixes), by reprojection and, since a pixel test is blind along the line of
 sight, by its own position fix (3 dof); the worst offender is dropped and the test
 repeated, so one false match cannot drag the reference. With a single match the
-reference is the prior.
+reference is the prior. ``refined_position`` fuses the prior with a frame's fixes for the
+matcher's second pass.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from mlla_graph.camera import PinholeCamera
+from mlla_graph.geometry import skew_batch
 
 # Variance added to the prior position covariance before inverting it [m^2] (1 um sigma),
 # so that an exactly known prior position stays usable.
@@ -180,3 +182,43 @@ def frame_consistency(
             return active, res_px
         score = np.maximum(m2_px / gate_px2, m2_fix / gate_fix)
         active[int(np.argmax(np.where(failing, score, -np.inf)))] = False
+
+
+def refined_position(
+    fix_p: np.ndarray,
+    fix_cov: np.ndarray,
+    w_G: np.ndarray,
+    p_BinG: np.ndarray,
+    P_pos: np.ndarray,
+    P_att: np.ndarray | None,
+    P_att_pos: np.ndarray | None,
+    info_prior: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """The position estimate fused with a frame's fixes, for the second matching pass.
+
+    Information form over the prior (``p_BinG``, ``P_pos``) and the fixes (``fix_p``
+    (k, 3), ``fix_cov`` (k, 3, 3)), ``P_f = (P^-1 + sum C_i^-1)^-1``. The fixes share the
+    attitude error: fix_i - p_true = eps_i - [w_i]_x dtheta (``w_G`` (k, 3): body ->
+    landmark in G; dtheta as in ``match_frame``), so to first order, with
+    ``M = sum C_i^-1 [w_i]_x`` and ``dp = p_true - estimate``:
+    ``cov(dp_f) = P_f + P_f (M P_att M^T + P^-1 P_att_pos^T M^T + M P_att_pos P^-1) P_f``
+    and ``E[dtheta dp_f^T] = (P_att_pos P^-1 + P_att M^T) P_f``.
+    ``info_prior``: ``consistency.prior_information(P_pos)`` where the caller has it.
+    Returns (p_f, its covariance, its cross-covariance with the attitude or None).
+    """
+    if info_prior is None:
+        info_prior = prior_information(P_pos)
+    C_inv = np.linalg.inv(fix_cov)
+    P_f = np.linalg.inv(info_prior + C_inv.sum(axis=0))
+    eta = info_prior @ p_BinG + np.einsum("nij,nj->i", C_inv, fix_p)
+    p_f = P_f @ eta
+    if P_att is None:
+        return p_f, P_f, None
+    M = np.sum(C_inv @ skew_batch(w_G), axis=0)
+    inner = M @ P_att @ M.T
+    cross = (P_att @ M.T) @ P_f
+    if P_att_pos is not None:
+        inner = inner + info_prior @ P_att_pos.T @ M.T + M @ P_att_pos @ info_prior
+        cross = (P_att_pos @ info_prior + P_att @ M.T) @ P_f
+    cov = P_f + P_f @ inner @ P_f
+    return p_f, 0.5 * (cov + cov.T), cross

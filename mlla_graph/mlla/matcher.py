@@ -43,7 +43,12 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
      candidate, none shares one) and the ambiguity test: the chosen 4D likelihood must
      exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``;
      with a detector that confuses classes, the others include the landmarks of the
-     classes it takes for the box's, weighted (``assignment.class_alternatives``);
+     classes it takes for the box's, weighted (``assignment.class_alternatives``); with
+     boxes that may show a part of their crater (``BoxNoise.partial_view``), each near
+     crater larger than the box, as the box of a part of it (``partial``: its
+     horizontal offset across the ray grows with the size the box misses, the box's size
+     is uniform up to the crater's, weighted by the share of such boxes). Both can make a
+     match ambiguous, never be one;
 5. stage-1 false-match check (``consistency.frame_consistency``): reprojection and fix of
    each match against the prior fused with the frame's other fixes (leave-one-out);
 6. a second pass (``refine_pass``): when the accepted fixes shrink the horizontal
@@ -74,20 +79,21 @@ from mlla_graph import MllaError
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config, MapModelConfig
 from mlla_graph.detect.calibration import DetectorCalibration, run_calibration
-from mlla_graph.geometry import skew_batch
 from mlla_graph.mlla.assignment import Pairs, ambiguity, assign, class_alternatives, whitened
-from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency, prior_information
+from mlla_graph.mlla.consistency import chi_square_threshold, frame_consistency, prior_information, refined_position
 from mlla_graph.mlla.index import MapGrid, RegionCandidates
 from mlla_graph.mlla.measurement import (
     LeverArms,
     MeasurementArrays,
     StereoObservations,
+    across_axes,
     detection_observations,
     landmark_in_B,
     ray_covariance,
     state_cov_at_landmark,
 )
 from mlla_graph.mlla.outcomes import CODE, NO_REASON, FrameMatchResult, OutcomeColumns, RejectReason
+from mlla_graph.mlla.partial import PartialViewModel
 from mlla_graph.mlla.pnp import solve_pose_pnp
 from mlla_graph.mlla.search_region import SearchRegion, search_region
 from mlla_graph.mlla.unmapped import UnmappedPrior
@@ -128,46 +134,6 @@ def _checked(a, shape: tuple[int, ...], name: str, covariance: bool = False) -> 
         if asym > tol or not (dominant or np.linalg.eigvalsh(arr)[0] >= -tol):
             raise ValueError(f"{name} must be a symmetric positive semi-definite covariance")
     return arr
-
-
-def refined_position(
-    fix_p: np.ndarray,
-    fix_cov: np.ndarray,
-    w_G: np.ndarray,
-    p_BinG: np.ndarray,
-    P_pos: np.ndarray,
-    P_att: np.ndarray | None,
-    P_att_pos: np.ndarray | None,
-    info_prior: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """The position estimate fused with a frame's fixes, for the second matching pass.
-
-    Information form over the prior (``p_BinG``, ``P_pos``) and the fixes (``fix_p``
-    (k, 3), ``fix_cov`` (k, 3, 3)), ``P_f = (P^-1 + sum C_i^-1)^-1``. The fixes share the
-    attitude error: fix_i - p_true = eps_i - [w_i]_x dtheta (``w_G`` (k, 3): body ->
-    landmark in G; dtheta as in ``match_frame``), so to first order, with
-    ``M = sum C_i^-1 [w_i]_x`` and ``dp = p_true - estimate``:
-    ``cov(dp_f) = P_f + P_f (M P_att M^T + P^-1 P_att_pos^T M^T + M P_att_pos P^-1) P_f``
-    and ``E[dtheta dp_f^T] = (P_att_pos P^-1 + P_att M^T) P_f``.
-    ``info_prior``: ``consistency.prior_information(P_pos)`` where the caller has it.
-    Returns (p_f, its covariance, its cross-covariance with the attitude or None).
-    """
-    if info_prior is None:
-        info_prior = prior_information(P_pos)
-    C_inv = np.linalg.inv(fix_cov)
-    P_f = np.linalg.inv(info_prior + C_inv.sum(axis=0))
-    eta = info_prior @ p_BinG + np.einsum("nij,nj->i", C_inv, fix_p)
-    p_f = P_f @ eta
-    if P_att is None:
-        return p_f, P_f, None
-    M = np.sum(C_inv @ skew_batch(w_G), axis=0)
-    inner = M @ P_att @ M.T
-    cross = (P_att @ M.T) @ P_f
-    if P_att_pos is not None:
-        inner = inner + info_prior @ P_att_pos.T @ M.T + M @ P_att_pos @ info_prior
-        cross = (P_att_pos @ info_prior + P_att @ M.T) @ P_f
-    cov = P_f + P_f @ inner @ P_f
-    return p_f, 0.5 * (cov + cov.T), cross
 
 
 class Matcher:
@@ -220,6 +186,8 @@ class Matcher:
         self.calibration = calibration
         self._boxes = None if calibration is None else calibration.boxes
         self._alternatives = class_alternatives(None if calibration is None else calibration.class_confusion)
+        views = None if self._boxes is None else self._boxes.partial_view()
+        self._partial = None if views is None else PartialViewModel(*views, pos, self._alt_d2)
         # A false positive's density per class value: the detectable area, sizes up to the largest mapped one.
         area = math.radians(self.cfg.sector_fov_deg) * 0.5 * self.cfg.sector_range_m**2
         if self.cfg.detectable_area == "circle":
@@ -359,6 +327,7 @@ class Matcher:
             size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
             size_var=s_det**2 * (var_rel + self._size_var_map),
             false_odds=false_odds,
+            h_G=across_axes(v_G, R_CtoG[:, 1])[0],
         )
 
     def _decide(
@@ -479,19 +448,16 @@ class Matcher:
 
     def _score_pairs(self, fo: _FrameObs, rc: RegionCandidates, p_CinG, p_pred, S, reason) -> Pairs:
         """The (detection, candidate) pairs of the frame that pass class and size gates,
-        scored at once; a pair is eligible ("gated") inside both chi-square gates and, with
-        the unmapped test, when likelier than an unmapped look-alike. Sets NO_CANDIDATE /
-        SIZE / GATE / UNMAPPED in ``reason``.
-
+        scored at once, and the partial views among the near ones (``partial``); a pair is
+        eligible ("gated") inside both chi-square gates and, with the unmapped test, when
+        likelier than an unmapped look-alike. Sets NO_CANDIDATE / SIZE / GATE / UNMAPPED.
         Only region candidates within ``sqrt(_alt_d2 lambda_max(S_xy))`` of a detection's
-        predicted landmark are paired: farther ones have d^2 > _alt_d2, so they can
-        neither be gated nor make a choice ambiguous. SIZE thus means that the candidates
-        near enough all fail the size gate ``|s_det - s_map| <= size_gate_rel s_map +
-        size_gate_abs_m + k s_det sigma_r / r``. The distances come from the Cholesky
-        factor of the 4x4 covariance of [position, size] (the size shares the range error
-        with the position along the ray: cross term ``sigma_r^2 (s / r) v_G``), whose
-        leading 3x3 block is that of S; it is formed only for the detections with a
-        size-gated pair."""
+        predicted landmark are paired: farther ones have d^2 > _alt_d2, so they can neither
+        be gated nor make a choice ambiguous; SIZE means that those all fail the size gate
+        ``|s_det - s_map| <= size_gate_rel s_map + size_gate_abs_m + k s_det sigma_r / r``.
+        The distances come from the Cholesky factor of the 4x4 covariance of [position,
+        size] (cross term ``sigma_r^2 (s / r) v_G``: the size shares the range error), whose
+        leading 3x3 block is that of S, formed for the detections with a size-gated pair."""
         c = self.cfg
         n, s_det = len(fo.dets), fo.s_det
         a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
@@ -512,6 +478,7 @@ class Matcher:
         own = np.concatenate(owns)[order]  # of the box's class: the pairs that can be chosen
         n_near = np.bincount(det[own], minlength=n)
         s_map = self.apparent_size(row, p_CinG)
+        before_size = (det, row, s_map, class_cost)
         keep = np.abs(s_det[det] - s_map) <= c.size_gate_rel * s_map + c.size_gate_abs_m + fo.size_margin[det]
         det, row, s_map, class_cost, own = det[keep], row[keep], s_map[keep], class_cost[keep], own[keep]
         n_size = np.bincount(det[own], minlength=n)
@@ -553,9 +520,10 @@ class Matcher:
         if len(has):
             best_d2[has] = np.minimum.reduceat(np.where(own, d2, np.inf), start)
             best_d2[np.isinf(best_d2)] = np.nan
+        views = None if self._partial is None else self._partial.alternatives(fo.cls, fo.s_det, fo.h_G, before_size, has, L4, p_pred)
         return Pairs(
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
-            logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]),
+            logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]), partial=views,
         )
 
 
@@ -579,6 +547,7 @@ class _FrameObs:
     size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
     size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
     false_odds: np.ndarray | None  # (n,) (1 - P) / P of the calibrated confidence; None: no calibration
+    h_G: np.ndarray  # (n, 3) the horizontal axis across the ray in G (measurement.across_axes)
 
 
 @dataclass(frozen=True, eq=False)
