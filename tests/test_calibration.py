@@ -228,17 +228,24 @@ def test_shared_box_noise_fit_recovers_the_common_share():
     np.testing.assert_array_equal(same, np.full((2, 3), SHARE_MAX))  # a repeated error: capped, a sighting keeps its own
 
 
-def test_shared_box_noise_travels_in_the_calibration_file(tmp_path):
+def _box_noise_file(tmp_path, **fields):
+    """Weights ``model.pt`` and their calibration file with a BoxNoise of ``fields`` beside
+    a plain one: (weights path, confidence weights, the BoxNoise, the file's text)."""
     from mlla_graph.detect.calibration import BoxNoise
 
     w = tmp_path / "model.pt"
     w.write_bytes(b"weights")
     weights = np.tile([0.0, 1.0, 0.0], (3, 1))
     boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
-                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), shared_range=np.array([0.8, 0.7, 0.1]),
-                     shared_lateral=np.array([0.6, 0.5, 0.75]))
+                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), **fields)
     text = DetectorCalibration(weights, np.zeros(3, int), boxes).to_json(sha256_of(w))
     calibration_path(w).write_text(text)
+    return w, weights, boxes, text
+
+
+def test_shared_box_noise_travels_in_the_calibration_file(tmp_path):
+    w, weights, boxes, text = _box_noise_file(tmp_path, shared_range=np.array([0.8, 0.7, 0.1]),
+                                              shared_lateral=np.array([0.6, 0.5, 0.75]))
     back = load_calibration(w).boxes
     np.testing.assert_array_equal(back.shared_range, boxes.shared_range)
     np.testing.assert_array_equal(back.shared_lateral, boxes.shared_lateral)
@@ -339,16 +346,8 @@ def test_partial_view_fit_recovers_the_share_and_the_offset():
 
 
 def test_partial_view_travels_in_the_calibration_file(tmp_path):
-    from mlla_graph.detect.calibration import BoxNoise
-
-    w = tmp_path / "model.pt"
-    w.write_bytes(b"weights")
-    weights = np.tile([0.0, 1.0, 0.0], (3, 1))
-    boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.05),
-                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), partial_share=np.array([0.15, 0.14, 0.0]),
-                     partial_offset=np.array([0.41, 0.4, 0.0]))
-    text = DetectorCalibration(weights, np.zeros(3, int), boxes).to_json(sha256_of(w))
-    calibration_path(w).write_text(text)
+    w, weights, boxes, text = _box_noise_file(tmp_path, partial_share=np.array([0.15, 0.14, 0.0]),
+                                              partial_offset=np.array([0.41, 0.4, 0.0]))
     share, offset = load_calibration(w).boxes.partial_view()
     np.testing.assert_array_equal(share, boxes.partial_share)
     np.testing.assert_array_equal(offset, boxes.partial_offset)
