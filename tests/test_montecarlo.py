@@ -32,6 +32,39 @@ def test_summary_table():
     assert table["a"]["runs"] == 2 and table["a"]["rmse_pos_m_mean"] == 2.0
     assert table["a"]["rmse_pos_m_std"] == pytest.approx(np.sqrt(2.0))
     assert table["b"]["rmse_pos_m_std"] == 0.0 and table["a"]["false_fixes_accepted_mean"] == 0.5
+    assert table["a"]["false_fixes_overlapping_mean"] is None  # runs that did not count them
+    counted = [outcome(0, "a", 1.0), outcome(1, "a", 3.0)]
+    for k, o in enumerate(counted):
+        o.metrics["n_false_fixes_overlapping"] = k
+    assert summarize(counted)["a"]["false_fixes_overlapping_mean"] == 0.5
+
+
+def test_false_fixes_on_an_overlapping_landmark_are_counted_apart():
+    """A 6 m crater (id 1) with a 2 m one inside it 1.5 m from its centre (id 2), a 2 m crater
+    4.5 m away (id 3, rims 0.5 m apart) and a rock 1 m from it (id 4, 0.4 m: they touch):
+    fixes of 2 for 1 and of 4 for 3 are false on an overlapping landmark, of 3 for 1 false
+    only, of 1 for 1 right, of 2 for a box of no landmark (-1) false; a rejected one is not
+    counted."""
+    from types import SimpleNamespace
+
+    from mlla_graph.estimators.base import FixRecord
+    from mlla_graph.eval.metrics import fix_counts, overlapping
+    from mlla_graph.types import LandmarkClass, Landmarks
+
+    lm = Landmarks(id=np.array([1, 2, 3, 4]), cls=np.array([0, 0, 1, int(LandmarkClass.ROCK)], np.int8),
+                   position_m=np.array([[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [4.5, 0.0, 0.0], [5.5, 0.0, 0.0]]),
+                   size_m=np.array([[6.0, 6.0, 0.0], [2.0, 2.0, 0.0], [2.0, 2.0, 0.0], [0.4, 0.3, 0.4]]))
+    np.testing.assert_array_equal(overlapping(lm, np.array([2, 3, 4, 2, 9]), np.array([1, 1, 3, 4, 1])),
+                                  [True, False, True, False, False])
+
+    def fix(matched, true, accepted=True):
+        return FixRecord(0.0, "mlla", matched, true, accepted, 1.0)
+
+    fixes = [fix(2, 1), fix(4, 3), fix(3, 1), fix(1, 1), fix(2, -1), fix(2, 1, accepted=False)]
+    counts = fix_counts(SimpleNamespace(fixes=fixes), lm)
+    assert counts["n_fixes_accepted"] == 5 and counts["n_false_fixes_accepted"] == 4
+    assert counts["n_false_fixes_overlapping"] == 2
+    assert "n_false_fixes_overlapping" not in fix_counts(SimpleNamespace(fixes=fixes))
 
 
 def test_unknown_estimator_is_refused():

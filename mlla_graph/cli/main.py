@@ -92,7 +92,7 @@ def run_estimator(args: argparse.Namespace, run) -> None:
         print(chosen)
     result = run(ds, cfg)
     duration = float(ds.imu.t_s[-1] - ds.imu.t_s[0])
-    metrics = result_metrics(result, ds.groundtruth, ds.groundtruth_nav, duration)
+    metrics = result_metrics(result, ds.groundtruth, ds.groundtruth_nav, duration, ds.true_landmarks)
     write_result(args.out, result, metrics, force=args.force)
     keys = ("rmse_pos_m", "rmse_ori_deg", "final_pos_err_m", "nees_pos_mean", "n_fixes_accepted",
             "n_false_fixes_accepted", "n_reacquisitions", "realtime_factor")

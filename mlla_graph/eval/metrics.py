@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from mlla_graph import MllaError
 from mlla_graph.estimators.base import EstimatorResult
-from mlla_graph.types import Trajectory
+from mlla_graph.types import Landmarks, Trajectory
 
 
 def truth_at(gt: Trajectory, t: np.ndarray) -> tuple[np.ndarray, Rotation]:
@@ -99,23 +99,49 @@ def compute_metrics(result: EstimatorResult, gt: Trajectory, gt_nav: np.ndarray 
     )
 
 
-def fix_counts(result: EstimatorResult) -> dict[str, int]:
+def fix_counts(result: EstimatorResult, true_landmarks: Landmarks | None = None) -> dict[str, int]:
+    """Accepted and rejected fixes, the false ones among them (``FixRecord.is_false``) and,
+    given the run's true landmarks, the accepted false fixes whose landmark overlaps the
+    true one (``overlapping``)."""
     accepted = [f for f in result.fixes if f.accepted]
-    return {
+    out = {
         "n_fixes_accepted": len(accepted),
         "n_fixes_rejected": len(result.fixes) - len(accepted),
         "n_false_fixes_accepted": sum(f.is_false for f in accepted),
         "n_false_fixes_offered": sum(f.is_false for f in result.fixes),
     }
+    if true_landmarks is not None:
+        false = [f for f in accepted if f.is_false]
+        out["n_false_fixes_overlapping"] = int(overlapping(true_landmarks, np.array([f.landmark_id for f in false], int),
+                                                           np.array([f.true_id for f in false], int)).sum())
+    return out
 
 
-def result_metrics(result: EstimatorResult, gt: Trajectory | None, gt_nav: np.ndarray | None, duration_s: float) -> dict:
-    """Everything ``metrics.json`` holds: error metrics (with ground truth), fix counts,
+def overlapping(landmarks: Landmarks, ids_a: np.ndarray, ids_b: np.ndarray) -> np.ndarray:
+    """Per pair of landmark ids (n,) each: whether the two landmarks of ``landmarks`` overlap,
+    horizontally nearer than the sum of their radii (half their ``horizontal_size_m``): one
+    inside the other or their rims crossing, so that a box can show parts of both. False
+    where an id is not among them (-1: a box of no landmark)."""
+    row = {int(i): k for k, i in enumerate(landmarks.id)}
+    a = np.array([row.get(int(i), -1) for i in ids_a], dtype=np.intp)
+    b = np.array([row.get(int(i), -1) for i in ids_b], dtype=np.intp)
+    known = (a >= 0) & (b >= 0)
+    a, b = a[known], b[known]
+    apart = np.linalg.norm(landmarks.position_m[a, :2] - landmarks.position_m[b, :2], axis=1)
+    out = np.zeros(len(known), dtype=bool)
+    out[known] = apart < 0.5 * (landmarks.horizontal_size_m[a] + landmarks.horizontal_size_m[b])
+    return out
+
+
+def result_metrics(result: EstimatorResult, gt: Trajectory | None, gt_nav: np.ndarray | None, duration_s: float,
+                   true_landmarks: Landmarks | None = None) -> dict:
+    """Everything ``metrics.json`` holds: error metrics (with ground truth), fix counts
+    (with the true landmarks, the false ones on a landmark overlapping the true one),
     matcher outcome counts, runtime and real-time factor (traverse duration / runtime)."""
     out: dict = {}
     if gt is not None:
         out.update(compute_metrics(result, gt, gt_nav).as_dict())
-    out.update(fix_counts(result))
+    out.update(fix_counts(result, true_landmarks))
     out.update(result.health)
     out["matcher"] = dict(sorted(result.matches.items()))
     out["runtime_s"] = result.runtime_s

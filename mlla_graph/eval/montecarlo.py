@@ -124,7 +124,7 @@ def run_estimators(ds: Dataset, cfg: Config, estimators: Sequence[str], seed: in
     out = []
     for name in estimators:
         res = ESTIMATORS[name](ds, cfg)
-        m = result_metrics(res, gt, ds.groundtruth_nav, duration)
+        m = result_metrics(res, gt, ds.groundtruth_nav, duration, ds.true_landmarks)
         res, _ = scored_part(res, gt)
         series = error_series(res, gt, ds.groundtruth_nav)
         out.append(RunOutcome(seed, name, m, series["t_s"], series["nees_pos"], series["nees_ori"], series))
@@ -182,6 +182,8 @@ def summarize(outcomes: list[RunOutcome]) -> dict[str, dict]:
             "nees_pos": consistency([o.nees_pos for o in runs], 3),
             "nees_ori": consistency([o.nees_ori for o in runs], 3),
             "false_fixes_accepted_mean": float(np.mean([o.metrics["n_false_fixes_accepted"] for o in runs])),
+            "false_fixes_overlapping_mean": (float(np.mean([o.metrics["n_false_fixes_overlapping"] for o in runs]))
+                                             if all("n_false_fixes_overlapping" in o.metrics for o in runs) else None),
             "realtime_factor_mean": float(np.mean([o.metrics["realtime_factor"] for o in runs])),
         }
     return table

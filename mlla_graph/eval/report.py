@@ -116,10 +116,18 @@ def _rows(by: dict[str, list[RunRecord]], lead: str = "") -> list[str]:
             f"| {lead}{name} | {r['runs']} | {r['rmse_pos_m_mean']:.3f} ± {r['rmse_pos_m_std']:.3f} | {base} | {gain} "
             f"| {PAPER.get(name, '-')} | {_paper_improvement(name)} | {r['rmse_ori_deg_mean']:.3f} "
             f"| {npos.mean:.2f} ([{npos.lower:.2f}, {npos.upper:.2f}], {100 * npos.fraction_inside:.0f} %) "
-            f"| {nori.mean:.2f} ({100 * nori.fraction_inside:.0f} %) | {r['false_fixes_accepted_mean']:.1f} "
+            f"| {nori.mean:.2f} ({100 * nori.fraction_inside:.0f} %) | {_false_fixes(r)} "
             f"| {_crb_ratio(by[name], by[CRB])} |"
         )
     return rows
+
+
+def _false_fixes(r: dict) -> str:
+    """The false fixes accepted a run, and of them those on a landmark overlapping the true one where counted."""
+    shown = f"{r['false_fixes_accepted_mean']:.1f}"
+    if r.get("false_fixes_overlapping_mean") is not None:
+        shown += f" ({r['false_fixes_overlapping_mean']:.1f} overlapping)"
+    return shown
 
 
 def _header(store, records: list[RunRecord]) -> list[str]:
@@ -133,8 +141,10 @@ def _header(store, records: list[RunRecord]) -> list[str]:
         "RMSE: per run over the estimates against the truth (no alignment), then mean ± std over runs. Improvement: "
         "1 - RMSE / RMSE of the baseline (the same estimator without MLLA). NEES: the run-averaged NEES (3 dof) at each "
         "time, its time mean, the two-sided 95 % interval of chi2(3N) / N and the share of times inside. False fixes: "
-        "accepted fixes of a wrong landmark, mean per run. RMSE / sqrt(CRB): RMS over runs of the RMSE over the root of "
-        "the mean trace of the smoothing CRB of the positions (eval/crb.py; 1 = efficient). Timing: timing.md.", "",
+        "accepted fixes of a wrong landmark, mean per run (overlapping: of them, those on a landmark that overlaps the true "
+        "one, nearer than the sum of their radii, where the runs counted them). RMSE / sqrt(CRB): RMS over runs of the "
+        "RMSE over the root of the mean trace of the smoothing CRB of the positions (eval/crb.py; 1 = efficient). "
+        "Timing: timing.md.", "",
     ]
 
 
