@@ -425,8 +425,9 @@ def fit_partial_view(cls, size_m, size_err_rel, lateral_h_m, boxes: BoxNoise) ->
     """``BoxNoise.partial_share`` and ``partial_offset`` per class value (module doc) from
     true boxes: class values ``cls`` (n,), each box's size ``size_m`` [m], its size error
     ``size_err_rel = s_det / s_landmark - 1`` (n,) and its lateral error across the ray
-    horizontally ``lateral_h_m`` (n,) [m]. Per crater class, a box is "in part" when its size error is below
-    ``-PARTIAL_SIGMAS`` of the class's size sigma (``boxes.size_sigma_rel``): the share is
+    horizontally ``lateral_h_m`` (n,) [m]. Per crater class, a box is "in part" when its
+    size error is below ``-PARTIAL_SIGMAS`` of the class's size sigma
+    (``boxes.size_sigma_rel``): the share is
     theirs among the class's boxes, the offset the root mean square of their horizontal
     error over the size they miss, ``s_landmark - s_det``. A rock is seen whole (its
     share 0): on the labels' held-out boxes its size error's 5th percentile is -0.19 where
@@ -435,9 +436,9 @@ def fit_partial_view(cls, size_m, size_err_rel, lateral_h_m, boxes: BoxNoise) ->
     lat = np.asarray(lateral_h_m, float)
     share, offset = np.zeros(len(LandmarkClass)), np.zeros(len(LandmarkClass))
     ok = np.isfinite(e) & np.isfinite(lat) & np.isfinite(s) & (e > -1.0)
-    for c in (LandmarkClass.CRATER_RIMMED, LandmarkClass.CRATER_FLAT):
+    for c in LandmarkClass:
         m = ok & (cls == int(c))
-        if m.sum() < MIN_BOXES:
+        if not c.is_crater or m.sum() < MIN_BOXES:
             continue
         part = m & (e < -PARTIAL_SIGMAS * boxes.size_sigma_rel[int(c)])
         share[int(c)] = float(np.mean(part[m]))

@@ -31,7 +31,7 @@ CONFUSION_MIN = 0.05  # q below which another class is no alternative of a box's
 
 @dataclass(frozen=True, eq=False)
 class PartialViews:
-    """A frame's partial-view alternatives (``partial``): detection, map row and cost on
+    """A frame's partial-view alternatives (``mlla.partial``): detection, map row and cost on
     the scale of the 4D distances of its pairs, each."""
 
     det: np.ndarray  # (k,) detection index

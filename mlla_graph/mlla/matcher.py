@@ -327,7 +327,7 @@ class Matcher:
             size_cross=(sigma_r * s_det * rel_range)[:, None] * v_G,
             size_var=s_det**2 * (var_rel + self._size_var_map),
             false_odds=false_odds,
-            h_G=across_axes(v_G, R_CtoG[:, 1])[0],
+            h_G=None if self._partial is None else across_axes(v_G, R_CtoG[:, 1])[0],
         )
 
     def _decide(
@@ -455,9 +455,8 @@ class Matcher:
         predicted landmark are paired: farther ones have d^2 > _alt_d2, so they can neither
         be gated nor make a choice ambiguous; SIZE means that those all fail the size gate
         ``|s_det - s_map| <= size_gate_rel s_map + size_gate_abs_m + k s_det sigma_r / r``.
-        The distances come from the Cholesky factor of the 4x4 covariance of [position,
-        size] (cross term ``sigma_r^2 (s / r) v_G``: the size shares the range error), whose
-        leading 3x3 block is that of S, formed for the detections with a size-gated pair."""
+        Distances: the Cholesky factor of the 4x4 [position, size] covariance (cross term
+        ``sigma_r^2 (s / r) v_G``), its 3x3 block S's, for detections with a size-gated pair."""
         c = self.cfg
         n, s_det = len(fo.dets), fo.s_det
         a, b, d = S[:, 0, 0], S[:, 0, 1], S[:, 1, 1]
@@ -520,7 +519,8 @@ class Matcher:
         if len(has):
             best_d2[has] = np.minimum.reduceat(np.where(own, d2, np.inf), start)
             best_d2[np.isinf(best_d2)] = np.nan
-        views = None if self._partial is None else self._partial.alternatives(fo.cls, fo.s_det, fo.h_G, before_size, has, L4, p_pred)
+        views = (None if self._partial is None or fo.h_G is None
+                 else self._partial.alternatives(fo.cls, fo.s_det, fo.h_G, before_size, has, L4, p_pred))
         return Pairs(
             det=det, row=row, d2=d2, d2_4=d2_4, gated=gated, n_class=n_class, best_d2=best_d2, has=has, start=start,
             logdet_S=2.0 * np.log(L4[:, 0, 0] * L4[:, 1, 1] * L4[:, 2, 2]), partial=views,
@@ -547,7 +547,7 @@ class _FrameObs:
     size_cross: np.ndarray  # (n, 3) sigma_r^2 (s_det / r) v_G: size x position covariance [m^2]
     size_var: np.ndarray  # (n,) size variance, the map's size error included [m^2]
     false_odds: np.ndarray | None  # (n,) (1 - P) / P of the calibrated confidence; None: no calibration
-    h_G: np.ndarray  # (n, 3) the horizontal axis across the ray in G (measurement.across_axes)
+    h_G: np.ndarray | None  # (n, 3) the horizontal axis across the ray in G (measurement.across_axes); None: no partial views
 
 
 @dataclass(frozen=True, eq=False)
