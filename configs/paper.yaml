@@ -143,7 +143,7 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   size_sigma_rel_rock: 0.2  # the same for a rock [-] (chosen: the matcher predicts the width across the line of sight from size_x, size_y; irregular outlines and the exposed part spread it by ~20%: RESULTS.md, tuning record)
   box_edge_sigma_px: 0.5  # sigma of one box edge [px]; sets the box-width part of the size sigma (detector spec)
   gate_probability: 0.999  # chi-square probability of the gates: position 3 dof (eq. 5), position + size 4 dof, reprojection 2 dof, PnP residual 2n-6 dof [-] (chosen: the gate alone loses 1 - p of the true matches; the ambiguity, unmapped and stage-1 tests keep the false ones out)
-  ambiguity_ratio: 3.0  # reject when best / second-best likelihood (or best / unmapped look-alike) is below this [-]
+  ambiguity_ratio: 3.0  # reject when best / the other candidates' summed likelihood (or best / unmapped look-alike) is below this [-]
   joint_assignment: true  # assign a frame's detections jointly (no landmark used twice)
   refine_pass: true  # when a frame's fixes shrink the horizontal position covariance plus the map's at least twofold, match the frame again from the position fused with them (beyond the paper: recovers matches a loose prior made ambiguous)
   unmapped_test: true  # reject a match unless it is ambiguity_ratio times likelier than the detection showing a landmark too small for the map (the crater/rock size-frequency laws below the orbital map's limits)

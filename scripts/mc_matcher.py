@@ -90,7 +90,7 @@ def main() -> None:
         lines.append(f"| {lo:g}-{hi:g} | {st.n_mapped} | {_pct(st.recall)} | {_pct(st.precision)} | {reasons} |")
     lines += [
         "",
-        "True pose, the ambiguity ratio (best / second-best likelihood) and the unmapped test:",
+        "True pose, the ambiguity ratio (best / the other candidates' likelihoods summed) and the unmapped test:",
         "",
         "| ambiguity_ratio | unmapped_test | recall | precision | absent rejected |",
         "|---|---|---|---|---|",

@@ -643,6 +643,28 @@ def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
     np.testing.assert_allclose(m.cov_shared_G_m2, 0.6 * wide.cov_meas_G_m2, atol=1e-12)
 
 
+def test_crowding_neighbours_are_weighed_together():
+    """A box on a flat crater (id 1) with equal craters 0.8 m to either side: each
+    neighbour alone leaves the match (likelihood ratio 4.2-4.4, above ambiguity_ratio 3),
+    both together make it ambiguous, the ratio being the chosen likelihood over the sum
+    of the others', 1 / (1 / r_a + 1 / r_b); 1 m apart the match stands against both."""
+    cfg = Config()
+    R, p = np.eye(3), np.array([0.0, -1.25, 0.875])
+    det = _detection_of(cfg, np.array([30.0, 0.0, 0.0]), R, p)
+
+    def outcome(*ys):
+        lm = Landmarks(id=np.arange(1, len(ys) + 1), cls=np.full(len(ys), LandmarkClass.CRATER_FLAT, np.int8),
+                       position_m=np.array([[30.0, y, 0.0] for y in ys]), size_m=np.tile([4.0, 4.0, 0.0], (len(ys), 1)))
+        return Matcher(lm, cfg).match_frame(Frame(t_s=0.0, detections=(det,)), R, p, 1e-4 * np.eye(3)).outcomes[0]
+
+    for d, matched in ((0.8, False), (1.0, True)):
+        a, b, both = outcome(0.0, d), outcome(0.0, -d), outcome(0.0, d, -d)
+        assert a.matched and b.matched and a.landmark_id == b.landmark_id == 1
+        assert both.matched is matched and (both.landmark_id == 1 if matched else both.reason is RejectReason.AMBIGUITY)
+        assert both.likelihood_ratio == pytest.approx(1.0 / (1.0 / a.likelihood_ratio + 1.0 / b.likelihood_ratio), rel=1e-9)
+    assert 3.0 < outcome(0.0, 0.8).likelihood_ratio < 5.0 and outcome(0.0, 0.8, -0.8).likelihood_ratio < 3.0
+
+
 def test_a_confused_class_makes_a_match_ambiguous_never_a_match():
     """Twin craters 0.3 m apart, one flat (id 5) and one rimmed (id 6), a box labelled flat
     between them: without a class confusion the flat one is matched; with the calibration's

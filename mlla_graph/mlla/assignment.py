@@ -2,7 +2,7 @@
 beyond the paper): the joint assignment of the frame's detections (linear_sum_assignment
 over the 4D -log L with a dummy column per detection: as many detections as possible get
 an eligible candidate, none shares one) and the ambiguity test against the detection's
-best other size-gated candidate.
+other size-gated candidates, their likelihoods summed.
 
 A detector that confuses classes (its calibration's ``class_confusion``) adds
 alternatives: for a box of class k, the landmarks of each class c whose boxes say k at
@@ -41,15 +41,6 @@ class PartialViews:
     @classmethod
     def none(cls) -> "PartialViews":
         return cls(np.zeros(0, np.intp), np.zeros(0, np.intp), np.zeros(0))
-
-    def best_other(self, dets: np.ndarray, rows: np.ndarray, n: int) -> np.ndarray:
-        """Per detection of ``dets`` (of n) the least cost of a partial view of another map
-        row than its ``rows`` (inf without one)."""
-        chosen_row = np.full(n, -1, dtype=np.intp)
-        chosen_row[dets] = rows
-        best = np.full(n, np.inf)
-        np.minimum.at(best, self.det, np.where(self.row == chosen_row[self.det], np.inf, self.cost))
-        return best[dets]
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,22 +98,35 @@ def assign(pairs: Pairs, n: int, joint: bool) -> np.ndarray:
 
 
 def ambiguity(pairs: Pairs, chosen: np.ndarray, reason: np.ndarray, log_ambiguity: float) -> np.ndarray:
-    """Likelihood ratio of each chosen pair to the detection's best other size-gated
-    candidate (4D); sets ASSIGNMENT / AMBIGUITY (log ratio below ``log_ambiguity``) in
-    ``reason``. Returns the ratios (n,)."""
+    """Likelihood ratio of each chosen pair to all the detection's other size-gated
+    candidates together (4D; with the partial views of other map rows): the posterior odds
+    of the choice against "one of the others" under equal priors, where the best other
+    alone would overstate them wherever neighbours crowd. Sets ASSIGNMENT / AMBIGUITY (log
+    ratio below ``log_ambiguity``) in ``reason``. Returns the ratios (n,)."""
     n = len(chosen)
     ratio = np.full(n, np.nan)
     reason[(reason == NO_REASON) & (chosen < 0)] = CODE[RejectReason.ASSIGNMENT]
     has = (chosen >= 0).nonzero()[0]
     if not len(has):
         return ratio
-    others = pairs.d2_4.copy()
-    others[chosen[has]] = np.inf
-    alt = np.minimum.reduceat(others, pairs.start)  # per detection with pairs
-    alt = alt[pairs.has.searchsorted(has)]
-    if pairs.partial is not None:
-        alt = np.minimum(alt, pairs.partial.best_other(has, pairs.row[chosen[has]], n))
-    log_ratio = 0.5 * (alt - pairs.d2_4[chosen[has]])
+    slot = np.full(n, -1, dtype=np.intp)
+    slot[has] = np.arange(len(has))
+    d2_chosen = pairs.d2_4[chosen[has]]
+    other = slot[pairs.det] >= 0
+    other[chosen[has]] = False
+    s = slot[pairs.det[other]]
+    # Each other's likelihood over the chosen's; an other beyond the gates (d2 inf) adds 0.
+    rel = np.zeros(len(has))  # bincount of no weights is an int array
+    rel += np.bincount(s, weights=np.exp(-0.5 * (pairs.d2_4[other] - d2_chosen[s])), minlength=len(has))
+    views = pairs.partial
+    if views is not None and len(views.det):
+        chosen_row = np.full(n, -1, dtype=np.intp)
+        chosen_row[has] = pairs.row[chosen[has]]
+        v = (slot[views.det] >= 0) & (views.row != chosen_row[views.det])
+        s = slot[views.det[v]]
+        rel += np.bincount(s, weights=np.exp(-0.5 * (views.cost[v] - d2_chosen[s])), minlength=len(has))
+    with np.errstate(divide="ignore"):
+        log_ratio = -np.log(rel)
     ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
     reason[has[log_ratio < log_ambiguity]] = CODE[RejectReason.AMBIGUITY]
     return ratio

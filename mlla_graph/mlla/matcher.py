@@ -41,7 +41,9 @@ Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
    * joint assignment of the frame's detections (linear_sum_assignment over the 4D
      -log L, a dummy column per detection: as many detections as possible get an eligible
      candidate, none shares one) and the ambiguity test: the chosen 4D likelihood must
-     exceed that of the detection's best other size-gated candidate by ``ambiguity_ratio``;
+     exceed the sum of the detection's other size-gated candidates' by ``ambiguity_ratio``
+     (the posterior odds against "one of the others": among crowded neighbours the best
+     other alone overstates them; labels seed 70: 130 -> 98 false of 3500 fixes);
      with a detector that confuses classes, the others include the landmarks of the
      classes it takes for the box's, weighted (``assignment.class_alternatives``); with
      boxes that may show a part of their crater (``BoxNoise.partial_view``), each near
@@ -559,7 +561,7 @@ class _Decision:
     reason: np.ndarray  # (n,) int8 reason codes, NO_REASON for a match
     d2: np.ndarray  # (n,) position Mahalanobis^2 of the chosen (or best) candidate
     log_lik: np.ndarray  # (n,) its position log-likelihood (eq. 5)
-    ratio: np.ndarray  # (n,) likelihood ratio to the best alternative
+    ratio: np.ndarray  # (n,) likelihood ratio to the alternatives summed
     reproj: np.ndarray  # (n,) reprojection residual [px]
     fix_idx: np.ndarray  # (k,) detections matched after the stage-1 check
     fix_p: np.ndarray  # (k, 3) their position fixes (eq. 6)

@@ -31,7 +31,7 @@ class RejectReason(str, Enum):
     SIZE = "size"  # the near ones all fail the size gate
     UNMAPPED = "unmapped"  # gated ones are no likelier than an unmapped look-alike
     ASSIGNMENT = "assignment"  # joint assignment gave its eligible candidates to other detections
-    AMBIGUITY = "ambiguity"  # chosen / best other likelihood below ambiguity_ratio
+    AMBIGUITY = "ambiguity"  # chosen / the others' summed likelihood below ambiguity_ratio
     REPROJECTION = "reprojection"  # stage-1 check (reprojection or fix) against the other matches failed
 
 
@@ -53,7 +53,7 @@ class DetectionOutcome:
     n_candidates: int = 0  # map landmarks of its class in the search region
     mahalanobis: float = math.nan  # position Mahalanobis distance of the candidate (eq. 5)
     log_likelihood: float = math.nan  # log of its position density (eq. 5) [log 1/m^3]
-    likelihood_ratio: float = math.nan  # chosen / best other candidate, 4D (inf: no other)
+    likelihood_ratio: float = math.nan  # chosen / the other candidates summed, 4D (inf: no other)
     reprojection_px: float = math.nan  # stage-1 reprojection residual
     measurement: LandmarkMeasurement | None = None  # of the matched landmark (eq. 6-12), for a match
 

@@ -66,7 +66,8 @@ class MllaConfig(Section):
         "unmapped and stage-1 tests keep the false ones out)",
     )
     ambiguity_ratio: float = Field(
-        3.0, ge=1, description="reject when best / second-best likelihood (or best / unmapped look-alike) is below this [-]"
+        3.0, ge=1,
+        description="reject when best / the other candidates' summed likelihood (or best / unmapped look-alike) is below this [-]",
     )
     joint_assignment: bool = Field(True, description="assign a frame's detections jointly (no landmark used twice)")
     refine_pass: bool = Field(
