@@ -155,7 +155,7 @@ def test_shipped_weights_find_near_landmarks(paper):
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
     frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
     (R8 navigated worse); R7 with the suppression at IoU 0.5 (detector.yolo_nms_iou) 0.43
-    (104 of 240); R12 (shipped since) 0.46 (111 of 240)."""
+    (104 of 240); R12 0.46 (111 of 240); R14 (shipped since) 0.48 (115 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
@@ -262,7 +262,7 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
     (on the 84 validation frames: 0.91 at 0.25 and at 0.05; recall and precision the same
     to 0.002, docs/detector.md; on these frames 0.93 / 0.95, with the suppression at IoU 0.5
-    0.93 / 0.93; R12's 0.97 / 0.92)."""
+    0.93 / 0.93; R12's 0.97 / 0.92; R14's 0.87 / 0.94)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.rendered import box_iou
 
