@@ -111,20 +111,17 @@ def ambiguity(pairs: Pairs, chosen: np.ndarray, reason: np.ndarray, log_ambiguit
         return ratio
     slot = np.full(n, -1, dtype=np.intp)
     slot[has] = np.arange(len(has))
-    d2_chosen = pairs.d2_4[chosen[has]]
-    other = slot[pairs.det] >= 0
-    other[chosen[has]] = False
-    s = slot[pairs.det[other]]
-    # Each other's likelihood over the chosen's; an other beyond the gates (d2 inf) adds 0.
+    chosen_row = np.full(n, -1, dtype=np.intp)
+    chosen_row[has] = pairs.row[chosen[has]]
+    # The others: the pairs (other rows, confused classes' too) and the partial views of other rows.
+    views = pairs.partial if pairs.partial is not None else PartialViews.none()
+    det, row, cost = (np.concatenate((pairs.det, views.det)), np.concatenate((pairs.row, views.row)),
+                      np.concatenate((pairs.d2_4, views.cost)))
+    other = (slot[det] >= 0) & (row != chosen_row[det])
+    s = slot[det[other]]
+    # Each other's likelihood over the chosen's; one beyond the gates (d2 inf) adds 0.
     rel = np.zeros(len(has))  # bincount of no weights is an int array
-    rel += np.bincount(s, weights=np.exp(-0.5 * (pairs.d2_4[other] - d2_chosen[s])), minlength=len(has))
-    views = pairs.partial
-    if views is not None and len(views.det):
-        chosen_row = np.full(n, -1, dtype=np.intp)
-        chosen_row[has] = pairs.row[chosen[has]]
-        v = (slot[views.det] >= 0) & (views.row != chosen_row[views.det])
-        s = slot[views.det[v]]
-        rel += np.bincount(s, weights=np.exp(-0.5 * (views.cost[v] - d2_chosen[s])), minlength=len(has))
+    rel += np.bincount(s, weights=np.exp(-0.5 * (cost[other] - pairs.d2_4[chosen[has]][s])), minlength=len(has))
     with np.errstate(divide="ignore"):
         log_ratio = -np.log(rel)
     ratio[has] = np.exp(np.minimum(log_ratio, 700.0))
