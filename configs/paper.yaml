@@ -94,6 +94,7 @@ detector:  # The detector: the semantic camera with error injection, YOLO26n on 
   yolo_weights: null  # YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)
   yolo_confidence: 0.25  # smallest YOLO confidence kept [-] (ultralytics' default)
   yolo_imgsz: 768  # YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)
+  yolo_skip_sky: false  # YOLO does not run on the rows of black sky above the horizon (a margin of them kept), about 0.4 of a rover's frame: the model's cost falls by about as much, its boxes move a little (detect/yolo.py; measured, not the default: docs/detector.md; latency: BENCHMARKS.md)
   yolo_backend: auto  # YOLO inference: 'auto' (the float ONNX model exported beside the weights, else its 8-bit copy, else PyTorch), or one of them, an error when it is not exported (detect/yolo.py; latency: BENCHMARKS.md)
   yolo_nms_iou: 0.5  # YOLO's non-maximum suppression, per class: a box overlapping a more confident one of its class at more than this IoU is dropped (detect/yolo.py; ultralytics' default 0.7 leaves two boxes on one landmark) [-]
   truth_iou: 0.3  # a YOLO box names the true landmark whose visible pixels' box (the rendered instance buffer) it overlaps best at this IoU or more: the truth of the calibration and of the false-fix count, not of the estimators (0.5 called far rocks boxed a pixel off no landmark; docs/detector.md) [-]

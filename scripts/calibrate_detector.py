@@ -3,7 +3,7 @@ finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
-        [--lateral-per-axis]
+        [--skip-sky] [--lateral-per-axis]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -63,7 +63,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     fit_partial_view,
     fit_shared,
 )
-from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, inference_hw, sha256_of  # noqa: E402
+from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import across_axes, stereo_observations  # noqa: E402
@@ -198,12 +198,14 @@ def main() -> None:
                                              "mlla_graph/detect/weights/labels.calibration.json)")
     ap.add_argument("--boxes", type=Path, help="the held-out boxes (.npz): written when absent, read when they are "
                                                "this command's (module doc)")
+    ap.add_argument("--skip-sky", action="store_true",
+                    help="the detector below the sky (detector.yolo_skip_sky; default: the whole frame)")
     ap.add_argument("--lateral-per-axis", action="store_true",
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args()
     labels = args.source == "labels"
     detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,
-                              yolo_imgsz=args.imgsz, yolo_backend=args.backend)
+                              yolo_imgsz=args.imgsz, yolo_backend=args.backend, yolo_skip_sky=args.skip_sky)
     shipped = LABELS_CALIBRATION if labels else calibration_path(WEIGHTS)
     out = args.out or (LABELS_CALIBRATION if labels else calibration_path(args.weights))
     if not labels and out.resolve() == shipped and args.weights.resolve() != WEIGHTS:
@@ -213,7 +215,8 @@ def main() -> None:
     stamp = json.dumps({"seeds": args.seeds, "every": args.every, "box_conf": args.box_conf, "source": args.source,
                         "truth_iou": detector.truth_iou,
                         **({} if labels else {"weights": sha256_of(args.weights), "conf": args.conf, "imgsz": args.imgsz,
-                                              "backend": args.backend})}, sort_keys=True)
+                                              "backend": args.backend, **({"skip_sky": True} if args.skip_sky else {})})},
+                       sort_keys=True)
     b = _kept_boxes(args.boxes, stamp, ap) if args.boxes is not None and args.boxes.is_file() else None
     if b is None:
         b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
@@ -221,8 +224,7 @@ def main() -> None:
             tmp = args.boxes.with_name(f".{args.boxes.name}.partial.npz")  # complete or absent
             np.savez_compressed(tmp, stamp=np.array(stamp), **b)
             os.replace(tmp, args.boxes)
-    cam = Config().camera
-    backend = "" if labels else chosen_model(args.weights, inference_hw(cam.width_px, cam.height_px, args.imgsz), args.backend)[1]
+    backend = "" if labels else chosen_model(args.weights, args.imgsz, args.backend)[1]
     used = b["box_conf"] >= args.box_conf
     boxes = fit_box_noise(*(b[k][used] for k in BOX_KEYS), map_var_m2=float(np.max(b["map_var"])),
                           per_axis=args.lateral_per_axis)

@@ -2,10 +2,11 @@
 
     .venv/bin/python scripts/export_detector.py [--weights PATH] [--imgsz 768] [--int8]
 
-writes ``NAME.onnx`` beside the weights (fixed input: one 3-channel image, the camera's
-frame resized to ``imgsz`` pixels wide, ``detector.yolo_imgsz``) and ``NAME.onnx.json``
-with the SHA-256 of the weights it came from and the input size, which
-``mlla_graph.detect.yolo`` checks before it uses the model. ``--int8`` also writes its
+writes ``NAME.onnx`` beside the weights (input: one 3-channel image, the camera's frame
+resized to ``imgsz`` pixels wide, ``detector.yolo_imgsz``, of any height: the detector runs
+it on the rows below the sky, ``detector.yolo_skip_sky``) and ``NAME.onnx.json`` with the
+SHA-256 of the weights it came from and the input width, which ``mlla_graph.detect.yolo``
+checks before it uses the model. ``--int8`` also writes its
 8-bit copy ``NAME.int8.onnx`` (and ``NAME.int8.onnx.json``): ONNX Runtime's static
 quantization (QDQ, weights per channel), its activation ranges calibrated on rendered
 frames of traverses the detector is never validated on (``INT8_SEEDS``), the detection head
@@ -54,7 +55,7 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     model = onnx_lib.load(str(onnx))
-    name, hw = model.graph.input[0].name, tuple(d.dim_value for d in model.graph.input[0].type.tensor_type.shape.dim[2:])
+    name, width = model.graph.input[0].name, json.loads(onnx.with_suffix(".onnx.json").read_text())["width_px"]
     head = next(n for n in model.graph.node if model.graph.output[0].name in n.output).name.rsplit("/", 1)[0] + "/"
     keep_float = [n.name for n in model.graph.node if n.name.startswith(head)]  # the detection head (module doc)
 
@@ -66,8 +67,8 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
             image = next(self.left, None)
             if image is None:
                 return None
-            x = model_input(image, hw)[0].astype(np.float32) / np.float32(255.0)
-            return {name: np.ascontiguousarray(np.broadcast_to(x, (1, 3, *hw)))}
+            x = model_input(image, width)[0].astype(np.float32) / np.float32(255.0)  # whole frames: a crop's rows too
+            return {name: np.ascontiguousarray(np.broadcast_to(x, (1, 3, *x.shape)))}
 
     work = Path(tempfile.mkdtemp(prefix="mlla_int8_"))
     quant_pre_process(str(onnx), str(work / "pre.onnx"), skip_symbolic_shape=True)
@@ -85,8 +86,8 @@ def quantize(onnx: Path, images: list[np.ndarray]) -> Path:
 
 
 def export(weights: Path, imgsz: int = IMGSZ) -> Path:
-    """The ONNX model of ``weights`` for frames resized to ``imgsz`` pixels wide and its
-    stamp, beside them (module doc)."""
+    """The ONNX model of ``weights`` for frames resized to ``imgsz`` pixels wide (any height)
+    and its stamp, beside them (module doc)."""
     cam = Config().camera
     hw = inference_hw(cam.width_px, cam.height_px, imgsz)
     work = Path(tempfile.mkdtemp(prefix="mlla_onnx_"))
@@ -94,11 +95,11 @@ def export(weights: Path, imgsz: int = IMGSZ) -> Path:
     from ultralytics import YOLO
 
     shutil.copyfile(weights, work / weights.name)  # ultralytics writes the export beside its input
-    made = Path(YOLO(str(work / weights.name)).export(format="onnx", imgsz=hw, dynamic=False, simplify=True, device="cpu"))
+    made = Path(YOLO(str(work / weights.name)).export(format="onnx", imgsz=hw, dynamic=True, simplify=True, device="cpu"))
     out = weights.with_suffix(".onnx")
     weights.with_suffix(".onnx.json").unlink(missing_ok=True)  # no stamp beside a model being written
     shutil.copyfile(made, out)
-    weights.with_suffix(".onnx.json").write_text(json.dumps({"source_sha256": sha256_of(weights), "imgsz": list(hw)}) + "\n")
+    weights.with_suffix(".onnx.json").write_text(json.dumps({"source_sha256": sha256_of(weights), "width_px": imgsz}) + "\n")
     shutil.rmtree(work, ignore_errors=True)
     return out
 

@@ -118,10 +118,10 @@ def test_inference_width_must_fit_the_stride(paper, weights, tmp_path):
     assert inference_hw(640, 480, 768) == (576, 768) and inference_hw(640, 480, 640) == (480, 640)
     assert inference_hw(1241, 376, 768) == (256, 768)
     image = np.random.default_rng(0).integers(0, 255, (376, 1241), dtype=np.uint8)
-    pixels, scale = model_input(image, (256, 768))
-    assert pixels.shape == (256, 768) and scale == 768 / 1241 and np.all(pixels[233:] == PAD_GREY)
+    pixels, scale, top = model_input(image, 768)
+    assert pixels.shape == (256, 768) and scale == 768 / 1241 and top == 0 and np.all(pixels[233:] == PAD_GREY)
     own = image[:288, :384]
-    kept, one = model_input(own, (288, 384))
+    kept, one, _ = model_input(own, 384)
     assert kept is own and one == 1.0  # at its own size: the frame itself
     wide = PinholeCamera.from_config(config_from_dict({"camera": {"width_px": 1241, "height_px": 376}}, "test").camera)
     det = YoloDetector(wide, weights, conf=0.001, backend="pytorch")
@@ -145,6 +145,49 @@ def _seed0_frames(paper):
         j = int(np.argmin(np.abs(ds.groundtruth.t_s - ds.frames[k].t_s)))
         img = renderer.render(quat_to_matrix(ds.groundtruth.q_BtoG[j]), ds.groundtruth.p_BinG_m[j], np.random.default_rng(k))
         yield ds.frames[k], img
+
+
+def test_the_sky_is_skipped_on_the_strides_grid():
+    """The rows of black sky above the horizon are left out of the model's input, less a
+    margin of 32 frame rows, from a row on the grid of YOLO's stride 32 (the kept rows are the
+    whole frame's input rows); a star or two is still sky, a bright Earth is not; a frame
+    without sky is run whole."""
+    from mlla_graph.detect.yolo import SKY_MARGIN_PX, model_input, sky_rows
+
+    rng = np.random.default_rng(3)
+    image = np.zeros((480, 640), dtype=np.uint8)
+    image[200:] = rng.integers(60, 255, (280, 640))
+    image[50, [100, 400]] = 255  # two stars
+    assert sky_rows(image) == 200 - SKY_MARGIN_PX
+    whole, scale, top = model_input(image, 768)
+    pixels, same, skipped = model_input(image, 768, skip_sky=True)
+    assert top == 0 and same == scale and skipped == 192  # 168 frame rows are 201.6 input rows: 6 strides
+    assert pixels.shape == (384, 768) and np.array_equal(pixels, whole[192:])
+    image[20:40, 300:340] = 200  # the Earth
+    assert sky_rows(image) == 0 and model_input(image, 768, skip_sky=True)[2] == 0
+    assert sky_rows(np.full((480, 640), 90, dtype=np.uint8)) == 0
+
+
+def test_skipping_the_sky_keeps_the_boxes(paper):
+    """The shipped weights on frames of seed 0 every 30 s, at the runs' confidence 0.25, run
+    below the sky (the default) and on the whole frame: the share of the whole frame's boxes
+    that a box of their class overlaps at IoU >= 0.7 (0.95 of 108 measured; the frame shifted down
+    by a single row keeps 0.71: the network is not shift-invariant, which is why the sky is
+    cut on the stride's grid), and the share of the frame's rows the model sees (0.56)."""
+    from mlla_graph.detect.yolo import YoloDetector, sky_rows
+
+    ds = paper.dataset
+    dets = [YoloDetector(ds.camera, skip_sky=skip) for skip in (False, True)]
+    best, shown = [], []
+    for _, img in _seed0_frames(paper):
+        a, b = (d.detect(0.0, img.image, img.depth_m).detections for d in dets)
+        shown.append(1.0 - sky_rows(img.image) / img.image.shape[0])
+        if a and b:
+            same = np.array([[x.cls == y.cls for y in b] for x in a])
+            best.extend((box_iou([x.bbox_px for x in a], [y.bbox_px for y in b]) * same).max(axis=1))
+    kept = np.mean(np.array(best) >= 0.7)
+    print(f"\nwhole-frame boxes kept below the sky {kept:.3f} of {len(best)}; rows seen {np.mean(shown):.2f}")
+    assert len(best) >= 80 and kept >= 0.9 and np.mean(shown) < 0.8
 
 
 def test_shipped_weights_find_near_landmarks(paper):
@@ -209,7 +252,7 @@ def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
     export(w, 640)  # an export for another inference width serves that width only
     assert YoloDetector(ds.camera, w, imgsz=640).backend == "onnxruntime"
     assert YoloDetector(ds.camera, w).backend == "pytorch"
-    with pytest.raises(MllaError, match="for 768 x 576 images"):
+    with pytest.raises(MllaError, match="for images 768 px wide"):
         YoloDetector(ds.camera, w, backend="onnxruntime")
     export(w)
     (tmp_path / "model.onnx").write_bytes(b"not a model")
@@ -235,7 +278,7 @@ def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
     ds, w = paper.dataset, tmp_path / "model.pt"
     shutil.copyfile(weights, w)
     export(w)
-    with pytest.raises(MllaError, match="no 8-bit ONNX model exported from these weights for 768 x 576 images"):
+    with pytest.raises(MllaError, match="no 8-bit ONNX model exported from these weights for images 768 px wide"):
         YoloDetector(ds.camera, w, backend="onnxruntime-int8")
     frames = rendered_frames(paper, 2)
     assert quantize(tmp_path / "model.onnx", [f.image for f in frames]) == tmp_path / "model.int8.onnx"
@@ -246,7 +289,7 @@ def test_int8_export_runs_when_asked_and_is_checked(paper, weights, tmp_path):
     assert len(boxes["auto"].detections) > 10 and len(boxes["onnxruntime-int8"].detections) > 10
     (tmp_path / "model.onnx.json").unlink()
     assert YoloDetector(ds.camera, w).backend == "onnxruntime-int8"
-    (tmp_path / "model.int8.onnx.json").write_text('{"source_sha256": "0123", "imgsz": [576, 768]}')
+    (tmp_path / "model.int8.onnx.json").write_text('{"source_sha256": "0123", "width_px": 768}')
     assert YoloDetector(ds.camera, w).backend == "pytorch"
     with pytest.raises(MllaError, match="detector.yolo_backend: 'tensorrt' is not one of auto, onnxruntime-int8"):
         YoloDetector(ds.camera, w, backend="tensorrt")  # type: ignore[arg-type]

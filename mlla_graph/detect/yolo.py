@@ -36,8 +36,21 @@ never imports ultralytics or torch. Both run on the frame resized by one factor 
 below filled with ultralytics' grey up to a multiple of 32, none for the 640 x 480 frame
 at 768: ``model_input``) and map the boxes back to the frame's pixels. Upscaling
 helps the small boxes: the R7 weights, trained at 640, reach held-out mAP50 0.222 at 640,
-0.261 at 768, 0.293 at 896 (docs/detector.md). An export is used only at the size it was
-exported for.
+0.261 at 768, 0.293 at 896 (docs/detector.md). An export is used only at the width it was
+exported for; its height is free (ONNX's dynamic axes).
+
+The sky (``detector.yolo_skip_sky``, off by default: docs/detector.md): the airless sky is black, and nothing the detector
+looks for lies in it. The rows at the top of a frame that hold no pixel brighter than
+``SKY_GREY`` (fewer than ``SKY_ROW_PX`` of them a row) are sky (``sky_rows``). The model
+runs on its input (the whole frame resized) from a row on the grid of its stride, at least
+``SKY_MARGIN_PX`` above the first row of ground, down: a far landmark on the horizon keeps
+sky above it as context, and each kept pixel meets the network's filters where it meets them
+on the whole frame. The network is not shift-invariant: on frames of seed 0, the frame shifted
+down by one row keeps 0.71 of the boxes at IoU >= 0.7 with their class, cropped on the
+stride's grid 0.95 (docs/detector.md). On the held-out frames the first row of ground lies
+210 rows down (median; 133 at the tenth percentile): the model sees about 0.6 of the frame,
+and its cost falls by about as much (BENCHMARKS.md). A frame whose sky is not dark (a bright Earth,
+stray light) is run whole from the first bright row on.
 
 Nothing is downloaded: ``offline_ultralytics`` points ultralytics at a settings folder of
 its own, holding matplotlib's DejaVu Sans as the Arial.ttf it looks for, and sets
@@ -79,20 +92,21 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def exported_model(weights: Path, input_hw: tuple[int, int], int8: bool = False) -> Path | None:
-    """The ONNX model exported from ``weights`` for ``input_hw`` (height, width) images
+def exported_model(weights: Path, width_px: int, int8: bool = False) -> Path | None:
+    """The ONNX model exported from ``weights`` for images ``width_px`` wide, of any height
     (``NAME.onnx``; ``int8``: its 8-bit quantized copy ``NAME.int8.onnx``; module doc), or
-    None when there is none, or it was exported from other weights or for another size."""
+    None when there is none, or it was exported from other weights or for another width (or
+    for one height only, as exports were before the sky was skipped)."""
     onnx = weights.with_suffix(".int8.onnx" if int8 else ".onnx")
     stamp = onnx.with_suffix(".onnx.json")
     if not onnx.is_file() or not stamp.is_file():
         return None
     try:
         meta = json.loads(stamp.read_text())
-        source, size = meta.get("source_sha256"), tuple(meta.get("imgsz", ()))
+        source, width = meta.get("source_sha256"), meta.get("width_px")
     except (json.JSONDecodeError, AttributeError, TypeError):
         return None
-    return onnx if source == sha256_of(weights) and size == tuple(input_hw) else None
+    return onnx if source == sha256_of(weights) and width == width_px else None
 
 
 STRIDE = 32  # YOLO's largest stride: both sides of its input are multiples of it
@@ -107,21 +121,37 @@ def inference_hw(width_px: int, height_px: int, imgsz: int) -> tuple[int, int]:
 
 
 PAD_GREY = 114  # ultralytics' letterbox fill
+SKY_GREY = 40  # a pixel brighter than this is not the black sky (the rendered sky is 0, JPEG noise on it < 10)
+SKY_ROW_PX = 3  # a row with this many such pixels is ground (a star or two is not)
+SKY_MARGIN_PX = 32  # rows of sky above the first row of ground the model still sees [px of the frame]
 
 
-def model_input(image: np.ndarray, input_hw: tuple[int, int]) -> tuple[np.ndarray, float]:
-    """A grey (H, W) frame as the model's (height, width) input ``input_hw``: resized by one
-    factor to its width (OpenCV's bilinear resize, as ultralytics' letterbox does it), the
-    rows below filled with ultralytics' grey up to its height; and the factor. Both
-    backends run on it, so they see the same pixels."""
+def sky_rows(image: np.ndarray) -> int:
+    """The rows at the top of a grey frame that are sky, less a margin (module doc): those
+    above the first row with SKY_ROW_PX pixels brighter than SKY_GREY, less SKY_MARGIN_PX."""
+    ground = np.count_nonzero(image > SKY_GREY, axis=1) >= SKY_ROW_PX
+    return max(0, (int(np.argmax(ground)) if ground.any() else image.shape[0]) - SKY_MARGIN_PX)
+
+
+def model_input(image: np.ndarray, width_px: int, skip_sky: bool = False) -> tuple[np.ndarray, float, int]:
+    """A grey (H, W) image as the model's input ``width_px`` wide: resized by one factor to
+    that width (OpenCV's bilinear resize, as ultralytics' letterbox does it), the rows below
+    filled with ultralytics' grey up to a multiple of YOLO's stride; ``skip_sky``: from the
+    last row on the stride's grid above ``sky_rows`` on (module doc). Returns it, the factor
+    and the input rows left out at the top. Both backends run on it, so they see the same
+    pixels."""
     import cv2
 
-    scale = input_hw[1] / image.shape[1]
-    size = (input_hw[1], round(image.shape[0] * scale))
+    scale = width_px / image.shape[1]
+    size = (width_px, round(image.shape[0] * scale))
     x = image if size == (image.shape[1], image.shape[0]) else cv2.resize(image, size, interpolation=cv2.INTER_LINEAR)
-    if x.shape[0] < input_hw[0]:
-        x = np.vstack([x, np.full((input_hw[0] - x.shape[0], x.shape[1]), PAD_GREY, dtype=x.dtype)])
-    return x, scale
+    top = int(sky_rows(image) * scale) // STRIDE * STRIDE if skip_sky else 0
+    if top:
+        x = x[top:]
+    rows = -(-x.shape[0] // STRIDE) * STRIDE
+    if x.shape[0] < rows:
+        x = np.vstack([x, np.full((rows - x.shape[0], x.shape[1]), PAD_GREY, dtype=x.dtype)])
+    return x, scale, top
 
 
 def offline_ultralytics(settings_dir: str | Path) -> None:
@@ -139,35 +169,36 @@ def offline_ultralytics(settings_dir: str | Path) -> None:
 
 BACKENDS: tuple[YoloBackend, ...] = get_args(YoloBackend)  # "auto": the float ONNX model, else the 8-bit one, else PyTorch
 
+SKIP_SKY = DetectorConfig().yolo_skip_sky  # whether the model skips the rows of sky (module doc)
 NMS_IOU = DetectorConfig().yolo_nms_iou  # the suppression's default IoU (module doc; ultralytics' is 0.7)
 MAX_BOXES = 300  # ultralytics' max_det
 
 
 class OnnxBoxes:
     """The exported model under ONNX Runtime (module doc): ``boxes`` gives a grey image's
-    boxes (xyxy [px]), model class indices and confidences above ``conf``."""
+    boxes (xyxy [px]), model class indices and confidences above ``conf``, run on its
+    ``model_input`` ``width_px`` wide (``skip_sky``: below the sky)."""
 
-    def __init__(self, onnx: Path, nms_iou: float = NMS_IOU):
+    def __init__(self, onnx: Path, width_px: int, nms_iou: float = NMS_IOU):
         import onnxruntime
 
-        self.nms_iou = nms_iou
+        self.width_px, self.nms_iou = width_px, nms_iou
         try:
             self.session = onnxruntime.InferenceSession(str(onnx), providers=["CPUExecutionProvider"])
             meta = self.session.get_modelmeta().custom_metadata_map
             self.names: dict[int, str] = ast.literal_eval(meta["names"])
         except Exception as err:  # onnxruntime raises its own kinds on a bad model
             raise MllaError(f"{onnx}: not an exported YOLO model ({type(err).__name__}: {err})".splitlines()[0]) from None
-        inp, out = self.session.get_inputs()[0], self.session.get_outputs()[0]
-        self.input_name, self.input_hw = inp.name, tuple(inp.shape[2:])
-        if out.shape[:2] != [1, 4 + len(self.names)]:
+        self.input_name, out = self.session.get_inputs()[0].name, self.session.get_outputs()[0]
+        if len(out.shape) != 3 or out.shape[1] != 4 + len(self.names):
             raise MllaError(f"{onnx}: output {out.shape} is not the one-to-many head (1, 4 + classes, boxes)")
 
-    def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def boxes(self, image: np.ndarray, conf: float, skip_sky: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Boxes in the pixels of ``image``, run on its ``model_input``."""
         import cv2
 
-        pixels, scale = model_input(image, self.input_hw)
-        x = np.broadcast_to(pixels.astype(np.float32) / np.float32(255.0), (1, 3, *self.input_hw))
+        pixels, scale, top = model_input(image, self.width_px, skip_sky)
+        x = np.broadcast_to(pixels.astype(np.float32) / np.float32(255.0), (1, 3, *pixels.shape))
         pred = self.session.run(None, {self.input_name: np.ascontiguousarray(x)})[0][0].T  # (boxes, 4 + classes)
         scores = pred[:, 4:]
         cls = scores.argmax(axis=1)
@@ -179,16 +210,15 @@ class OnnxBoxes:
         kept = cv2.dnn.NMSBoxesBatched(xywh_corner, p.tolist(), cls.tolist(), conf, self.nms_iou)  # by score, descending
         best = np.asarray(kept, dtype=int).reshape(-1)[:MAX_BOXES]
         h, w = image.shape
-        box = np.hstack([corner[best], corner[best] + xywh[best, 2:]]) / scale
+        box = (np.hstack([corner[best], corner[best] + xywh[best, 2:]]) + [0.0, top, 0.0, top]) / scale
         box = np.clip(box, 0.0, [w, h, w, h])
         return box, cls[best], p[best].astype(float)
 
 
 class UltralyticsBoxes:
-    """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``,
-    at ``input_hw`` (height, width)."""
+    """The checkpoint through ultralytics' predictor on PyTorch: ``boxes`` as ``OnnxBoxes``."""
 
-    def __init__(self, weights: Path, settings_dir: str | Path | None, input_hw: tuple[int, int], nms_iou: float = NMS_IOU):
+    def __init__(self, weights: Path, settings_dir: str | Path | None, width_px: int, nms_iou: float = NMS_IOU):
         offline_ultralytics(settings_dir or Path.home() / ".config" / "mlla_graph" / "ultralytics")
         from ultralytics import YOLO
 
@@ -197,25 +227,25 @@ class UltralyticsBoxes:
         except Exception as err:  # ultralytics and torch raise many kinds on a bad checkpoint
             raise MllaError(f"{weights}: not a YOLO checkpoint ({type(err).__name__}: {err})".splitlines()[0]) from None
         self.names = dict(self.model.names)
-        self.input_hw, self.nms_iou = input_hw, nms_iou
+        self.width_px, self.nms_iou = width_px, nms_iou
 
-    def boxes(self, image: np.ndarray, conf: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def boxes(self, image: np.ndarray, conf: float, skip_sky: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         from ultralytics.engine.results import Results
 
-        pixels, scale = model_input(image, self.input_hw)  # at the input size: ultralytics' letterbox leaves it
-        results = self.model.predict(np.repeat(pixels[:, :, None], 3, axis=2), imgsz=self.input_hw, conf=conf,
+        pixels, scale, top = model_input(image, self.width_px, skip_sky)  # at the input size: ultralytics' letterbox leaves it
+        results = self.model.predict(np.repeat(pixels[:, :, None], 3, axis=2), imgsz=pixels.shape, conf=conf,
                                      iou=self.nms_iou, device="cpu", verbose=False)
         res = next(iter(results))  # one image, not streamed: a list of one Results
         boxes = res.boxes if isinstance(res, Results) else None
         if boxes is None:
             raise MllaError(f"the detector returned no boxes (a {type(res).__name__}): not a detection model")
         h, w = image.shape
-        box = np.clip(_host(boxes.xyxy).astype(float).reshape(-1, 4) / scale, 0.0, [w, h, w, h])
+        box = np.clip((_host(boxes.xyxy).astype(float).reshape(-1, 4) + [0.0, top, 0.0, top]) / scale, 0.0, [w, h, w, h])
         return box, _host(boxes.cls).astype(int), _host(boxes.conf).astype(float)
 
 
-def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend) -> tuple[Path | None, YoloBackend]:
-    """The exported model ``backend`` runs for ``weights`` at ``input_hw`` (None: PyTorch on
+def chosen_model(weights: Path, width_px: int, backend: YoloBackend) -> tuple[Path | None, YoloBackend]:
+    """The exported model ``backend`` runs for ``weights`` at ``width_px`` (None: PyTorch on
     the checkpoint) and the backend's name ("auto": the first of BACKENDS exported; module
     doc); an unknown backend, or one not exported, is an error."""
     if backend not in BACKENDS:
@@ -223,12 +253,12 @@ def chosen_model(weights: Path, input_hw: tuple[int, int], backend: YoloBackend)
     exports: tuple[tuple[YoloBackend, bool], ...] = (("onnxruntime", False), ("onnxruntime-int8", True))  # auto's order
     for kind, int8 in exports:
         if backend in ("auto", kind):
-            onnx = exported_model(weights, input_hw, int8=int8)
+            onnx = exported_model(weights, width_px, int8=int8)
             if onnx is not None:
                 return onnx, kind
             if backend == kind:
                 raise MllaError(f"{weights}: no {'8-bit ' if int8 else ''}ONNX model exported from these weights for "
-                                f"{input_hw[1]} x {input_hw[0]} images (make it with scripts/export_detector.py"
+                                f"images {width_px} px wide (make it with scripts/export_detector.py --imgsz {width_px}"
                                 f"{' --int8' if int8 else ''})")
     return None, "pytorch"
 
@@ -238,30 +268,31 @@ class YoloDetector:
     names are the ``LandmarkClass`` labels), at ``conf`` and above, on the frame resized to
     ``imgsz`` pixels wide, a box of a class dropped where a likelier one of it overlaps it
     at IoU ``nms_iou`` (module doc); ``backend`` "auto" takes the exported float ONNX model,
-    else the 8-bit one, when there is one for these weights and this size, else PyTorch
-    (module doc)."""
+    else the 8-bit one, when there is one for these weights and this width, else PyTorch;
+    ``skip_sky``: the model does not run on the rows of black sky above the horizon (module
+    doc)."""
 
     def __init__(self, camera: PinholeCamera, weights: str | Path = WEIGHTS, conf: float = 0.25,
                  settings_dir: str | Path | None = None, backend: YoloBackend = "auto",
-                 imgsz: int = IMGSZ, nms_iou: float = NMS_IOU):
+                 imgsz: int = IMGSZ, nms_iou: float = NMS_IOU, skip_sky: bool = SKIP_SKY):
         weights = Path(weights)
         if not weights.is_file():
             raise MllaError(f"{weights}: no detector weights (make them with scripts/train_detector.py)")
-        hw = inference_hw(camera.width_px, camera.height_px, imgsz)
-        onnx, self.backend = chosen_model(weights, hw, backend)
-        self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx, nms_iou) if onnx else
-                                                   UltralyticsBoxes(weights, settings_dir, hw, nms_iou))
+        inference_hw(camera.width_px, camera.height_px, imgsz)  # checks the width
+        onnx, self.backend = chosen_model(weights, imgsz, backend)
+        self.model: OnnxBoxes | UltralyticsBoxes = (OnnxBoxes(onnx, imgsz, nms_iou) if onnx else
+                                                   UltralyticsBoxes(weights, settings_dir, imgsz, nms_iou))
         labels = {c.label: c for c in LandmarkClass}
         names = self.model.names
         if sorted(names.values()) != sorted(labels):
             raise MllaError(f"{weights}: the model's classes {sorted(names.values())} are not {sorted(labels)}")
         self._cls = np.array([int(labels[names[k]]) for k in sorted(names)])  # model class index -> LandmarkClass
-        self.camera, self.conf = camera, conf
+        self.camera, self.conf, self.skip_sky = camera, conf, skip_sky
 
     def detect(self, t_s: float, image: np.ndarray, depth_m: np.ndarray) -> Frame:
         """Detections of one grey (H, W) uint8 image with its stereo depth map [m] (NaN: none)."""
         cam = self.camera
         if image.shape != (cam.height_px, cam.width_px) or depth_m.shape != image.shape:
             raise ValueError(f"image and depth must be {(cam.height_px, cam.width_px)}, got {image.shape}, {depth_m.shape}")
-        box, model_cls, conf = self.model.boxes(image, self.conf)
+        box, model_cls, conf = self.model.boxes(image, self.conf, self.skip_sky)
         return stereo_frame(cam, t_s, box, self._cls[model_cls], conf, depth_m)

@@ -230,6 +230,12 @@ class DetectorConfig(Section):
         description="YOLO sees each frame resized to this width, a multiple of 32, its height filled up to one [px] (docs/detector.md: "
         "upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)",
     )
+    yolo_skip_sky: bool = Field(
+        False,
+        description="YOLO does not run on the rows of black sky above the horizon (a margin of them kept), about 0.4 of "
+        "a rover's frame: the model's cost falls by about as much, its boxes move a little (detect/yolo.py; measured, "
+        "not the default: docs/detector.md; latency: BENCHMARKS.md)",
+    )
     yolo_backend: YoloBackend = Field(
         "auto",
         description="YOLO inference: 'auto' (the float ONNX model exported beside the weights, else its 8-bit copy, else "

@@ -96,7 +96,8 @@ def frame_detector(d: DetectorConfig, camera: PinholeCamera, landmarks: Landmark
     if d.source != "yolo":
         raise ValueError(f"detector.source {d.source!r} renders no images")
     detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
-                            backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou)
+                            backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou,
+                            skip_sky=d.yolo_skip_sky)
 
     def yolo(t_s: float, img: RenderedFrame, depth_m: np.ndarray) -> Frame:
         shown = image_labels(img, landmarks, sun_elevation_deg, ANY_PIXELS)
