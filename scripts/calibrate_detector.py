@@ -3,7 +3,7 @@ finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
-        [--skip-sky] [--lateral-per-axis]
+        [--skip-sky | --no-skip-sky] [--lateral-per-axis]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -63,7 +63,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     fit_partial_view,
     fit_shared,
 )
-from mlla_graph.detect.yolo import BACKENDS, IMGSZ, WEIGHTS, chosen_model, sha256_of  # noqa: E402
+from mlla_graph.detect.yolo import BACKENDS, IMGSZ, SKIP_SKY, WEIGHTS, chosen_model, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
 from mlla_graph.mlla import Matcher  # noqa: E402
 from mlla_graph.mlla.measurement import across_axes, stereo_observations  # noqa: E402
@@ -198,8 +198,8 @@ def main() -> None:
                                              "mlla_graph/detect/weights/labels.calibration.json)")
     ap.add_argument("--boxes", type=Path, help="the held-out boxes (.npz): written when absent, read when they are "
                                                "this command's (module doc)")
-    ap.add_argument("--skip-sky", action="store_true",
-                    help="the detector below the sky (detector.yolo_skip_sky; default: the whole frame)")
+    ap.add_argument("--skip-sky", action=argparse.BooleanOptionalAction, default=SKIP_SKY,
+                    help="the detector below the sky or on the whole frame (detector.yolo_skip_sky; default: its default)")
     ap.add_argument("--lateral-per-axis", action="store_true",
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args()
@@ -236,7 +236,7 @@ def main() -> None:
     named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
     confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
-                    imgsz=args.imgsz, class_confusion=confusion)
+                    imgsz=args.imgsz, class_confusion=confusion, skip_sky=args.skip_sky)
     out.write_text(calib.to_json(LABELS_SOURCE if labels else sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
@@ -248,9 +248,11 @@ def main() -> None:
         rows.append(f"| {lo:g}-{hi:g} | {int(m.sum())} | {b['true'][m].mean() if m.any() else float('nan'):.3f} | {p:.3f} |")
     seeds = f"{args.seeds[0]}-{args.seeds[-1]}" if args.seeds == list(range(args.seeds[0], args.seeds[-1] + 1)) else args.seeds
     what = (f"every label of the frame as a box at its label's box, confidence {LABEL_CONFIDENCE:g} (`detector.source: labels`)" if labels
-            else f"weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}")
+            else f"weights `{args.weights.name}`, inference width {args.imgsz} px, backend {backend}, "
+                 + ("below the sky" if args.skip_sky else "the whole frame"))
     options = (" --source labels" if labels else f" --conf {args.conf:g}") + f" --box-conf {args.box_conf:g}" + (
-        "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else "")) + (
+        "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else "")
+        + ("" if args.skip_sky == SKIP_SKY else " --skip-sky" if args.skip_sky else " --no-skip-sky")) + (
         " --lateral-per-axis" if args.lateral_per_axis else "")
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every}{options}` "
             f"({what}). Held-out seeds, the paper's sun, {len(b['cls'])} boxes"

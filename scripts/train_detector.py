@@ -6,10 +6,12 @@ the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
         [--imgsz 768] [--val-imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
-        [--lr0 0.01]
+        [--lr0 0.01] [--close-mosaic 10]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
-schedule are fitted to it after the first epoch). Both weights are validated at ``--val-imgsz``,
+schedule are fitted to it after the first epoch; ultralytics closes the mosaic for the last
+``--close-mosaic`` epochs of the fitted count, so its default 10 closes it from the second
+epoch of any round fitted to fewer than 11: R11-R15). Both weights are validated at ``--val-imgsz``,
 the width the detector runs at, whatever width they were trained at (R7, trained at 640,
 gains more at 768 than R8 fine-tuned at 768: docs/detector.md). On a CPU ultralytics sets torch to
 min(8, cores - 1) threads; ``--threads`` sets it. The round's weights and its validation
@@ -78,6 +80,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--lr0", type=float, default=0.01,
                     help="initial SGD learning rate (fine-tuning at 0.01 costs a round its first epochs: R6 0.175 -> 0.135 "
                     "after epoch 1, R7 0.193 -> 0.151)")
+    ap.add_argument("--close-mosaic", type=int, default=10,
+                    help="last epochs trained without the mosaic (ultralytics' close_mosaic; 0: the mosaic throughout)")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
     args = ap.parse_args(argv)
@@ -97,7 +101,7 @@ def main(argv: list[str] | None = None) -> None:
     YOLO(start).train(
         data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
         workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
-        deterministic=True, optimizer="SGD", lr0=args.lr0, patience=1000, verbose=False,
+        deterministic=True, optimizer="SGD", lr0=args.lr0, close_mosaic=args.close_mosaic, patience=1000, verbose=False,
         warmup_epochs=(3.0 if args.start == "scratch" else 0.0) if args.warmup is None else args.warmup,
     )
     minutes = (time.perf_counter() - t0) / 60

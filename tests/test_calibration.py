@@ -52,12 +52,18 @@ def test_calibration_file_belongs_to_its_weights(tmp_path):
     assert load_calibration(w, 640) is None  # the detector's boxes change with its inference width
     calibration_path(w).write_text(replace(calib, imgsz=640).to_json(sha256_of(w)))
     assert load_calibration(w) is None and load_calibration(w, 640).imgsz == 640
+    calibration_path(w).write_text(replace(calib, skip_sky=False).to_json(sha256_of(w)))
+    assert load_calibration(w) is None and load_calibration(w, skip_sky=False) is not None  # the model's input differs
     spec = json.loads(calib.to_json(sha256_of(w)))
-    del spec["imgsz"]  # a file from before the inference width: fitted at 640
+    del spec["imgsz"], spec["skip_sky"]  # a file from before the inference width: fitted at 640, on the whole frame
     calibration_path(w).write_text(json.dumps(spec))
-    assert load_calibration(w) is None and load_calibration(w, 640) is not None
+    assert load_calibration(w, 640) is None and load_calibration(w, 640, skip_sky=False) is not None
+    calibration_path(w).write_text(calib.to_json(sha256_of(w)).replace('"skip_sky": true', '"skip_sky": "yes"'))
+    with pytest.raises(MllaError, match=r"model.calibration.json: not a detector calibration \(TypeError: skip_sky"):
+        load_calibration(w)
+    calibration_path(w).write_text(json.dumps(spec))
     w.write_bytes(b"weights two")
-    assert load_calibration(w, 640) is None
+    assert load_calibration(w, 640, skip_sky=False) is None
     calibration_path(w).write_text('{"source_sha256": "x", "classes": {}}')
     with pytest.raises(MllaError, match=r"model.calibration.json: not a detector calibration"):
         load_calibration(w)

@@ -198,7 +198,8 @@ def test_shipped_weights_find_near_landmarks(paper):
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
     frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
     (R8 navigated worse); R7 with the suppression at IoU 0.5 (detector.yolo_nms_iou) 0.43
-    (104 of 240); R12 0.46 (111 of 240); R14 (shipped since) 0.48 (115 of 240)."""
+    (104 of 240); R12 0.46 (111 of 240); R14 (shipped since) 0.48 (115 of 240), below the sky
+    (detector.yolo_skip_sky, the default since 2026-12-25) 0.49 (117 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found

@@ -74,8 +74,10 @@ not a fix of a flat one behind it).
 A calibration is saved as JSON beside the weights (``NAME.calibration.json``) with the
 SHA-256 of the weights it was fitted for and the inference width the detector ran at
 (``detector.yolo_imgsz``: the boxes, and so their noise and confidences, change with it; a
-file without one was fitted at 640, the only width before it); ``load_calibration``
-returns None for other weights or another width. A file without ``box_noise`` (fitted
+file without one was fitted at 640, the only width before it) and whether it saw the frame
+below the sky only (``detector.yolo_skip_sky``: the model's input changes with it; a file
+without the stamp saw the whole frame); ``load_calibration`` returns None for other
+weights, another width or the other input. A file without ``box_noise`` (fitted
 before it existed) has none: the boxes are then taken for exact; one without
 ``lateral_vertical`` (the default fit, and every file before 2026-12-18) states one lateral
 sigma on both axes. The rendered labels as
@@ -97,7 +99,7 @@ from scipy.special import expit, log_expit, logit
 from scipy.stats import chi2
 
 from mlla_graph import MllaError
-from mlla_graph.detect.yolo import IMGSZ, sha256_of
+from mlla_graph.detect.yolo import IMGSZ, SKIP_SKY, sha256_of
 from mlla_graph.types import LandmarkClass
 
 RANGE_SCALE_M = 10.0
@@ -183,6 +185,7 @@ class DetectorCalibration:
     boxes: BoxNoise | None = None  # None: the boxes are taken for exact
     imgsz: int = IMGSZ  # the inference width the detector was calibrated at [px]
     class_confusion: np.ndarray | None = None  # (classes, classes) P(detected | landmark class), rows the landmark's
+    skip_sky: bool = SKIP_SKY  # whether the detector saw the frame below the sky only (detector.yolo_skip_sky)
 
     def probability(self, cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
         """P(true landmark) per box (module doc); a NaN range counts as RANGE_SCALE_M."""
@@ -191,7 +194,8 @@ class DetectorCalibration:
         return expit(np.einsum("ij,ij->i", X, self.weights[np.asarray(cls, int)]))
 
     def to_json(self, source_sha256: str) -> str:
-        spec: dict = {"source_sha256": source_sha256, "imgsz": self.imgsz, "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
+        spec: dict = {"source_sha256": source_sha256, "imgsz": self.imgsz, "skip_sky": self.skip_sky,
+                      "model": "expit(a + b logit(conf) + c ln(range / 10 m))",
                       "classes": {c.label: {"abc": self.weights[int(c)].tolist(), "n_boxes": int(self.n_boxes[int(c)])}
                                   for c in LandmarkClass}}
         if self.class_confusion is not None:
@@ -219,6 +223,9 @@ class DetectorCalibration:
             n = np.array([r["n_boxes"] for r in rows], dtype=int)
             source = str(spec["source_sha256"])
             imgsz = int(spec.get("imgsz", LEGACY_IMGSZ))
+            skip_sky = spec.get("skip_sky", False)
+            if not isinstance(skip_sky, bool):
+                raise TypeError(f"skip_sky: {skip_sky!r}, not true or false")
             confusion = None
             if "class_confusion" in spec:
                 conf_rows = spec["class_confusion"]["rows"]
@@ -257,7 +264,7 @@ class DetectorCalibration:
         if confusion is not None and not (np.all((confusion > 0) & (confusion <= 1))
                                           and np.allclose(confusion.sum(axis=1), 1.0, atol=1e-6)):
             raise MllaError(f"{path}: class_confusion: each row needs probabilities in (0, 1] that sum to 1")
-        return cls(w, n, boxes, imgsz, confusion), source
+        return cls(w, n, boxes, imgsz, confusion, skip_sky), source
 
 
 def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> DetectorCalibration:
@@ -469,7 +476,7 @@ def run_calibration(ds, cfg) -> DetectorCalibration | None:
         return None
     from mlla_graph.detect.yolo import WEIGHTS
 
-    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS, det.yolo_imgsz)
+    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS, det.yolo_imgsz, det.yolo_skip_sky)
 
 
 def load_labels_calibration(path: Path = LABELS_CALIBRATION) -> DetectorCalibration | None:
@@ -488,11 +495,11 @@ def calibration_path(weights: Path) -> Path:
     return Path(weights).with_suffix(".calibration.json")
 
 
-def load_calibration(weights: Path, imgsz: int = IMGSZ) -> DetectorCalibration | None:
-    """The calibration fitted for ``weights`` run at the inference width ``imgsz`` (module
-    doc), or None."""
+def load_calibration(weights: Path, imgsz: int = IMGSZ, skip_sky: bool = SKIP_SKY) -> DetectorCalibration | None:
+    """The calibration fitted for ``weights`` run at the inference width ``imgsz``, below
+    the sky or not (``skip_sky``; module doc), or None."""
     path = calibration_path(weights)
     if not path.is_file():
         return None
     calib, source = DetectorCalibration.from_json(path.read_text(), path)
-    return calib if source == sha256_of(weights) and calib.imgsz == imgsz else None
+    return calib if source == sha256_of(weights) and calib.imgsz == imgsz and calib.skip_sky == skip_sky else None

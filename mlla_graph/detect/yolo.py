@@ -39,7 +39,7 @@ helps the small boxes: the R7 weights, trained at 640, reach held-out mAP50 0.22
 0.261 at 768, 0.293 at 896 (docs/detector.md). An export is used only at the width it was
 exported for; its height is free (ONNX's dynamic axes).
 
-The sky (``detector.yolo_skip_sky``, off by default: docs/detector.md): the airless sky is black, and nothing the detector
+The sky (``detector.yolo_skip_sky``, on by default: docs/detector.md): the airless sky is black, and nothing the detector
 looks for lies in it. The rows at the top of a frame that hold no pixel brighter than
 ``SKY_GREY`` (fewer than ``SKY_ROW_PX`` of them a row) are sky (``sky_rows``). The model
 runs on its input (the whole frame resized) from a row on the grid of its stride, at least

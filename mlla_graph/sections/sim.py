@@ -231,10 +231,10 @@ class DetectorConfig(Section):
         "upscaled, the small boxes are found more often; its latency: BENCHMARKS.md)",
     )
     yolo_skip_sky: bool = Field(
-        False,
+        True,
         description="YOLO does not run on the rows of black sky above the horizon (a margin of them kept), about 0.4 of "
-        "a rover's frame: the model's cost falls by about as much, its boxes move a little (detect/yolo.py; measured, "
-        "not the default: docs/detector.md; latency: BENCHMARKS.md)",
+        "a rover's frame: the model's cost falls by about as much, its boxes move a little, the navigation is level "
+        "over ten seeds (detect/yolo.py, docs/detector.md; latency: BENCHMARKS.md); false: the whole frame",
     )
     yolo_backend: YoloBackend = Field(
         "auto",
