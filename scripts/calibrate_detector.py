@@ -76,6 +76,8 @@ from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.types import Frame  # noqa: E402
 
 NEAR_M = 30.0
+HEIGHT_BANDS_PX = (0.0, 6.0, 10.0, 20.0, np.inf)  # the label heights the found labels are counted in [px]
+LABEL_KEYS = ("near", "found", "label_cls", "label_h")  # per label of the frames
 PAIR_DT_S = 1.0  # the second rendering of a sampled frame, this much later [s]
 
 BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_hv", "sigma_lat", "size_err", "var_rel")
@@ -102,11 +104,11 @@ def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_c
     frames: class, confidence, range, true (right landmark and class),
     the class of the landmark it names (-1: none);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
-    (a box of its class at IoU >= 0.5); per landmark with a true box at ``box_conf`` or
+    (a box of its class at IoU >= 0.5), its class and its box's height; per landmark with a true box at ``box_conf`` or
     more in a frame and in its second rendering PAIR_DT_S later: the pair's class and
     ``pair_*`` (2, n) errors of both boxes."""
     cfg = Config()
-    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "named", "near", "found", "box_conf", *BOX_KEYS,
+    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "named", *LABEL_KEYS, "box_conf", *BOX_KEYS,
                                            "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS), "map_var")}
     for seed in seeds:
         sim = simulate(cfg, seed)
@@ -157,6 +159,8 @@ def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_c
             labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
             out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
             out["found"].extend(labels_found(labels, frame))
+            out["label_cls"].extend(labels.cls.tolist())
+            out["label_h"].extend((labels.box_px[:, 3] - labels.box_px[:, 1]).tolist())
     b = {k: np.array(v) for k, v in out.items()}
     for key in PAIR_KEYS:  # (n, 2, ...) as (2, n, ...): the earlier boxes, the later
         shape = (len(b["pair_cls"]), 2) + ((2,) if key == "lateral_hv" else ())
@@ -175,7 +179,24 @@ def _kept_boxes(path: Path, stamp: str, ap: argparse.ArgumentParser) -> dict[str
     if "stamp" not in b or str(b.pop("stamp")) != stamp:
         ap.error(f"--boxes {path}: the boxes of another command (seeds, frames, detector or box confidence); "
                  "remove it to render them again")
+    if missing := [k for k in LABEL_KEYS if k not in b]:
+        ap.error(f"--boxes {path}: written before the labels' {', '.join(missing)} were kept; remove it to render them again")
     return b
+
+
+def found_by_height(b: dict[str, np.ndarray]) -> str:
+    """A table of the share of the labels found per class and band of their box's height."""
+    bands = list(zip(HEIGHT_BANDS_PX[:-1], HEIGHT_BANDS_PX[1:]))
+    head = " | ".join(f"{lo:g}-{hi:g} px" if np.isfinite(hi) else f">= {lo:g} px" for lo, hi in bands)
+    rows = []
+    for c, name in enumerate(("rimmed", "flat", "rock")):
+        cells = []
+        for lo, hi in bands:
+            m = (b["label_cls"] == c) & (b["label_h"] >= lo) & (b["label_h"] < hi)
+            cells.append(f"{b['found'][m].mean():.2f} of {int(m.sum())}" if m.any() else "-")
+        rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return (f"| labels found, by the height of their box | {head} |\n|---|" + "---|" * len(bands) + "\n"
+            + "\n".join(rows) + "\n")
 
 
 def main() -> None:
@@ -258,7 +279,8 @@ def main() -> None:
             f"({what}). Held-out seeds, the paper's sun, {len(b['cls'])} boxes"
             + ("" if labels else f" at confidence >= {args.conf:g}")
             + f". Labels within {NEAR_M:g} m found (a box of their class at IoU >= 0.5): "
-            f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}.\n\n"
+            f"**{recall:.3f}** of {int(near.sum())}; all labels: {b['found'].mean():.3f} of {len(near)}, by class and "
+            "the height of their box in the frame (480 rows):\n\n" + found_by_height(b) + "\n"
             f"Calibration (`{out.name}`, per class P = expit(a + b logit(conf) + c ln(range / 10 m))): "
             + "; ".join(f"{c}: a {w[0]:.2f}, b {w[1]:.2f}, c {w[2]:.2f} ({n} boxes)"
                         for c, w, n in zip(("rimmed", "flat", "rock"), calib.weights, calib.n_boxes))

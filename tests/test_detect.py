@@ -398,8 +398,10 @@ def test_stereo_frame_ranges_boxes_and_drops_those_without_depth():
 def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, capsys):
     """scripts/calibrate_detector.py --boxes: the held-out boxes (the labels as boxes, one
     seed, a frame a minute) are written beside the calibration, a second run reads them
-    instead of rendering and fits the same calibration to the bit; boxes of another command
-    (other seeds) or a file that is not one are a one-line error naming it, exit status 2."""
+    instead of rendering and fits the same calibration to the bit; the labels found by the
+    height of their box (each label, as its own box, is found); boxes of another command
+    (other seeds), a file written before the labels' heights were kept or one that is not a
+    file of boxes are a one-line error naming it, exit status 2."""
     import sys
     from pathlib import Path
 
@@ -414,6 +416,8 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
         calibrate_detector.main()
 
     run("--out", str(tmp_path / "a.json"))
+    table = [line for line in capsys.readouterr().out.splitlines() if line.startswith(("| rimmed", "| flat", "| rock"))]
+    assert len(table) >= 3 and all("1.00 of" in line for line in table[:3])  # each label is its own box
     assert boxes.is_file() and not list(tmp_path.glob(".*partial*"))
     with np.load(boxes) as f:
         assert len(f["box_cls"]) >= 50 and f["pair_lateral_hv"].shape[0] == 2 and f["pair_lateral_hv"].shape[2] == 2
@@ -431,6 +435,11 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert f"--boxes {boxes}: {why}" in err
     kept = boxes.read_bytes()
+    with np.load(boxes) as f:
+        np.savez(boxes, **{k: f[k] for k in f.files if k != "label_h"})  # written before the heights were kept
+    with pytest.raises(SystemExit) as exc:
+        run("--out", str(tmp_path / "c.json"))
+    assert exc.value.code == 2 and "written before the labels' label_h were kept" in capsys.readouterr().err
     for broken in (b"not an archive", kept[:200]):  # not one; one cut short
         boxes.write_bytes(broken)
         with pytest.raises(SystemExit) as exc:
