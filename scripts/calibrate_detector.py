@@ -257,7 +257,7 @@ def main() -> None:
     named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
     confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
-                    imgsz=args.imgsz, class_confusion=confusion, skip_sky=args.skip_sky)
+                    imgsz=args.imgsz, class_confusion=confusion, skip_sky=args.skip_sky and not labels)
     out.write_text(calib.to_json(LABELS_SOURCE if labels else sha256_of(args.weights)))
     near = b["near"]
     recall = b["found"][near].mean() if near.any() else float("nan")
