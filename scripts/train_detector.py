@@ -6,7 +6,7 @@ the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
         [--imgsz 768] [--val-imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
-        [--lr0 0.01] [--close-mosaic 10]
+        [--lr0 0.01] [--close-mosaic 10] [--scale 0.5]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
 schedule are fitted to it after the first epoch; ultralytics closes the mosaic for the last
@@ -82,6 +82,9 @@ def main(argv: list[str] | None = None) -> None:
                     "after epoch 1, R7 0.193 -> 0.151)")
     ap.add_argument("--close-mosaic", type=int, default=10,
                     help="last epochs trained without the mosaic (ultralytics' close_mosaic; 0: the mosaic throughout)")
+    ap.add_argument("--scale", type=float, default=0.5,
+                    help="random zoom of the training images, 1 +- scale (ultralytics' scale: at 0.5 a crater 3 px tall "
+                    "shrinks to 1.5)")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
     args = ap.parse_args(argv)
@@ -101,7 +104,7 @@ def main(argv: list[str] | None = None) -> None:
     YOLO(start).train(
         data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
         workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
-        deterministic=True, optimizer="SGD", lr0=args.lr0, close_mosaic=args.close_mosaic, patience=1000, verbose=False,
+        deterministic=True, optimizer="SGD", lr0=args.lr0, close_mosaic=args.close_mosaic, scale=args.scale, patience=1000, verbose=False,
         warmup_epochs=(3.0 if args.start == "scratch" else 0.0) if args.warmup is None else args.warmup,
     )
     minutes = (time.perf_counter() - t0) / 60
