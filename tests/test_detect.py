@@ -171,7 +171,7 @@ def test_the_sky_is_skipped_on_the_strides_grid():
 def test_skipping_the_sky_keeps_the_boxes(paper):
     """The shipped weights on frames of seed 0 every 30 s, at the runs' confidence 0.25, run
     below the sky (the default) and on the whole frame: the share of the whole frame's boxes
-    that a box of their class overlaps at IoU >= 0.7 (0.95 of 108 measured; the frame shifted down
+    that a box of their class overlaps at IoU >= 0.7 (R14 0.95 of 108, R16 0.97 of 117; the frame shifted down
     by a single row keeps 0.71: the network is not shift-invariant, which is why the sky is
     cut on the stride's grid), and the share of the frame's rows the model sees (0.56)."""
     from mlla_graph.detect.yolo import YoloDetector, sky_rows
@@ -198,8 +198,9 @@ def test_shipped_weights_find_near_landmarks(paper):
     of 240), R6 0.40 (95 of 240), R7 0.40 (96 of 240); R7 run at the inference width 768 (the
     frame upscaled 1.2 times) 0.46 (110 of 240), R8 (768) 0.49 (118 of 240); R7 is shipped
     (R8 navigated worse); R7 with the suppression at IoU 0.5 (detector.yolo_nms_iou) 0.43
-    (104 of 240); R12 0.46 (111 of 240); R14 (shipped since) 0.48 (115 of 240), below the sky
-    (detector.yolo_skip_sky, the default since 2026-12-25) 0.49 (117 of 240)."""
+    (104 of 240); R12 0.46 (111 of 240); R14 0.48 (115 of 240), below the sky
+    (detector.yolo_skip_sky, the default since 2026-12-25) 0.49 (117 of 240); R16 (shipped since,
+    below the sky) 0.49 (117 of 240)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.labels import image_labels
     from mlla_graph.sim.rendered import label_ranges, labels_found
