@@ -89,7 +89,7 @@ stereo:  # Stereo range model (paper eq. 2-4, 8; see mlla_graph/stereo.py).
   min_range_m: 1.6  # nearest usable stereo range [m] (paper §3.1.1)
   max_range_m: 150.0  # farthest usable stereo range [m] (paper §3.1.1)
   bearing_cone_deg: 1.0  # full angle of the bearing uncertainty cone, 3-sigma [deg] (paper eq. 8)
-detector:  # The detector: the semantic camera with error injection, YOLO26n on rendered images, or the rendered images'
+detector:  # The detector: the semantic camera with error injection, YOLO26n on rendered images, or the rendered images' labels as boxes.
   source: semantic  # 'semantic': the paper's ground-truth detections with the errors below; 'yolo': YOLO26n on frames rendered under the low sun (render section) at the semantic camera's frame times, each box named by the landmark the renderer's instance buffer shows under it (evaluation only); 'labels': every label of those frames (what the image shows, the YOLO training labels' rule) as a box, the bound of a detector trained on them (sim/rendered.py, docs/detector.md)
   yolo_weights: null  # YOLO weights file (null: the shipped mlla_graph/detect/weights/yolo26n_lunar.pt)
   yolo_confidence: 0.25  # smallest YOLO confidence kept [-] (ultralytics' default)
@@ -152,11 +152,11 @@ mlla:  # The MLLA matcher (paper §3.2-3.5, Alg. 1-3).
   reprojection_gate_px: 20.0  # stage-1 reprojection gate for an exactly known pose and map [px]; the pose and map uncertainty projected to the image widen it (mlla/consistency.py)
   min_pnp_landmarks: 6  # matched landmarks in one frame for a PnP pose fix (paper §3.5)
   map_model: null  # the map model the matcher and the estimators assume (null: the run's own, meta.yaml map_model; the paper's values when the run states none)
-sources:  # Measurement sources shared by the EKF and the graph, each with its own options
+sources:  # Measurement sources shared by the EKF and the graph, each with its own options (as OpenVINS gives each updater its own), so both estimators judge a kind of measurement the same way.
   imu:  # The IMU as the estimators model it: its stated noise, and stretches it did not measure.
     noise_scale: 1.0  # inflation of the run's IMU noise densities in both estimators' process models [-]
     gap_intervals: 4.0  # a sample interval longer than this many median intervals is a gap: the IMU measured nothing there [-]
-    filled_min_samples: 10  # this many or more consecutive samples lying exactly on a straight line in time in all six channels are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a line to 1e-9; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)
+    filled_min_samples: 10  # this many or more consecutive samples on their neighbours' chord in every noisy channel, to a hundredth of the series' own median noise, are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a line; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)
     gap_accel_sigma_mps2: 1.0  # sigma of the unknown specific force error over a gap [m/s^2] (chosen: a car's manoeuvres and road vibration; the process noise of a gap of length T is that of white noise of density sigma * sqrt(T))
     gap_gyro_sigma_radps: 0.2  # sigma of the unknown angular rate error over a gap [rad/s] (chosen: a car turns at up to ~0.5 rad/s)
     max_gap_s: 10.0  # longest gap the estimators bridge with the gap noise [s]; a run with a longer one is refused (the state after it would be a guess)
@@ -172,7 +172,7 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     batch_size: 5  # MLLA fixes accumulated before they enter the graph (paper §3.6.1) [-]; a batch enters with the first keyframe update at which at least this many are pending, so a keyframe's fixes enter together
   pnp:  # PnP pose fixes (paper eq. 16) in the EKF.
     gate_probability: 0.99  # chi-square gate, 6 dof [-] (null: no gate)
-  external:  # External position fixes (GNSS, total station, ...) from the run's fixes.csv: a
+  external:  # External position fixes (GNSS, total station, ...) from the run's fixes.csv: a FixSourceConfig that can re-acquire. They enter the graph when they arrive, each at a keyframe of its own time.
     gate_probability: 0.99  # chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
     gate_in_graph: true  # the graph refuses measurements beyond the gate too (false: only its kernel judges them, as the paper's graph)
     kernel: huber  # robust kernel of the graph factors (paper eq. 15)
@@ -182,7 +182,7 @@ sources:  # Measurement sources shared by the EKF and the graph, each with its o
     sigma_floor_m: 0.0  # the fix's stated covariance has no sigma below this, along any axis [m]
     reacquire_after: 4  # refused measurements in a row that agree with one another (one offset, drift and acceleration explain them; the drift and offset only, for a velocity) make both estimators re-acquire: the EKF inflates its covariance to admit the newest one, the graph takes them in [-] (0: never)
     reacquire_probability: 0.999  # chi-square probability of the agreement test of the refused measurements about the fitted terms, m (n - terms) dof for n measurements of m components [-]
-  wheel:  # A wheel odometer's body velocity from the run's streams/wheel.csv
+  wheel:  # A wheel odometer's body velocity from the run's streams/wheel.csv (estimators/state_sources/wheel.py): a StateSourceConfig.
     gate_probability: 0.99  # chi-square gate on the innovation, as many dof as the measurement has (3 for a position fix): a measurement whose NIS exceeds it is refused by the EKF and kept out of the graph (null: no gate) [-] (paper §3.6.2: 0.99)
     gate_in_graph: true  # the graph refuses measurements beyond the gate too (false: only its kernel judges them, as the paper's graph)
     kernel: huber  # robust kernel of the graph factors (paper eq. 15)

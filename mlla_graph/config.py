@@ -189,8 +189,9 @@ def dump_config(cfg: Config, comments: bool = True) -> str:
         for name, info in type(model).model_fields.items():
             value = getattr(model, name)
             if isinstance(value, BaseModel):
-                doc = (type(value).__doc__ or "").strip().splitlines()
-                lines.append(f"{indent}{name}:" + (f"  # {doc[0]}" if doc else ""))
+                # The docstring's first paragraph, on one line.
+                doc = " ".join((type(value).__doc__ or "").strip().split("\n\n")[0].split())
+                lines.append(f"{indent}{name}:" + (f"  # {doc}" if doc else ""))
                 emit(value, indent + "  ")
                 continue
             text = _yaml_scalar(_jsonable(value))

@@ -3,7 +3,7 @@ finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
-        [--skip-sky | --no-skip-sky] [--lateral-per-axis]
+        [--skip-sky | --no-skip-sky] [--lateral-per-axis] [--backend auto|onnxruntime|onnxruntime-int8|pytorch]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width

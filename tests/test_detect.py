@@ -307,7 +307,7 @@ def test_shipped_int8_model_gives_the_float_models_boxes(paper):
     boxes that an 8-bit box of their class overlaps at IoU >= 0.7, and the other way round
     (on the 84 validation frames: 0.91 at 0.25 and at 0.05; recall and precision the same
     to 0.002, docs/detector.md; on these frames 0.93 / 0.95, with the suppression at IoU 0.5
-    0.93 / 0.93; R12's 0.97 / 0.92; R14's 0.87 / 0.94)."""
+    0.93 / 0.93; R12's 0.97 / 0.92; R14's 0.87 / 0.94; R16's 0.87 / 0.90)."""
     from mlla_graph.detect.yolo import YoloDetector
     from mlla_graph.sim.rendered import box_iou
 

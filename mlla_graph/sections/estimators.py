@@ -113,9 +113,10 @@ class ImuSourceConfig(Section):
     )
     filled_min_samples: int = Field(
         10, ge=3,
-        description="this many or more consecutive samples lying exactly on a straight line in time in all six channels "
-        "are a gap the logger filled by interpolation or hold, not measurements [-] (a real IMU's noise never repeats a "
-        "line to 1e-9; the KITTI drive shipped with GTSAM has a 1.5 s filled stretch at 34 s that hides a stop)",
+        description="this many or more consecutive samples on their neighbours' chord in every noisy channel, to a "
+        "hundredth of the series' own median noise, are a gap the logger filled by interpolation or hold, not "
+        "measurements [-] (a real IMU's noise never repeats a line; the KITTI drive shipped with GTSAM has a 1.5 s "
+        "filled stretch at 34 s that hides a stop)",
     )
     gap_accel_sigma_mps2: float = Field(
         1.0, gt=0,
