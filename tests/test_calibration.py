@@ -325,8 +325,8 @@ def test_the_labels_have_a_calibration_of_their_own(tmp_path):
 def test_partial_view_fit_recovers_the_share_and_the_offset():
     """A quarter of the rimmed craters' boxes show a part of the crater (their size 0.2-0.8
     of it), their centre off it horizontally by 0.45 of the size they miss; the fit finds
-    the share of the boxes beyond two size sigmas short (those of 0.2-0.7: a fifth of all)
-    and the offset; rocks are seen whole."""
+    the share of the rimmed craters' boxes beyond two size sigmas short (every part and 2.3 % of
+    the whole views: 0.25 + 0.75 x 0.023 = 0.267) and the offset; rocks are seen whole."""
     from mlla_graph.detect.calibration import BoxNoise, fit_partial_view
 
     rng = np.random.default_rng(5)
@@ -343,9 +343,8 @@ def test_partial_view_fit_recovers_the_share_and_the_offset():
     boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.zeros(3), lateral=np.full(3, 0.05),
                      size_sigma_rel=np.full(3, 0.05), n_boxes=np.full(3, 100))
     share, offset = fit_partial_view(cls, s_det, e, lateral, boxes)
-    beyond = (cls == 0) & (e < -0.1)  # the parts and the whole views two sigmas short
-    assert share[0] == pytest.approx(beyond.sum() / (cls == 0).sum(), abs=1e-12)
-    assert share[0] == pytest.approx(0.25, abs=0.03)
+    print(f"\nshare {share[0]:.4f}, offset {offset[0]:.4f}")
+    assert share[0] == pytest.approx(0.267, abs=0.015)
     assert offset[0] == pytest.approx(0.45, rel=0.02)
     assert share[1] == offset[1] == 0.0  # no flat craters
     assert share[2] == offset[2] == 0.0

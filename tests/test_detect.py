@@ -187,7 +187,7 @@ def test_skipping_the_sky_keeps_the_boxes(paper):
             best.extend((box_iou([x.bbox_px for x in a], [y.bbox_px for y in b]) * same).max(axis=1))
     kept = np.mean(np.array(best) >= 0.7)
     print(f"\nwhole-frame boxes kept below the sky {kept:.3f} of {len(best)}; rows seen {np.mean(shown):.2f}")
-    assert len(best) >= 80 and kept >= 0.9 and np.mean(shown) < 0.8
+    assert len(best) >= 110 and kept >= 0.95 and np.mean(shown) == pytest.approx(0.56, abs=0.01)
 
 
 def test_shipped_weights_find_near_landmarks(paper):
@@ -214,7 +214,8 @@ def test_shipped_weights_find_near_landmarks(paper):
         hits = labels_found(labels, det.detect(frame.t_s, img.image, img.depth_m))
         near, found = near + int(close.sum()), found + int(hits[close].sum())
     print(f"\n{found} of {near} labels within 30 m found ({found / near:.3f})")
-    assert near >= 200 and found / near >= 0.2
+    # The labels are the renderer's (240 on these frames); the shipped model's 117 less a margin for a new round.
+    assert near == 240 and found >= 110
 
 
 def test_onnx_runtime_backend_matches_pytorch(paper, weights, tmp_path):
@@ -358,7 +359,7 @@ def test_the_labels_as_boxes(paper):
 def test_simulate_with_the_labels_source():
     """A 12 m traverse with the labels as boxes: the semantic frames' times, every box named
     by a landmark of the scene, the run's calibration the labels' own."""
-    from mlla_graph.detect.calibration import run_calibration
+    from mlla_graph.detect.calibration import LABELS_CALIBRATION, DetectorCalibration, run_calibration
 
     cfg = config_from_dict({"trajectory": {"length_m": 12.0}, "camera": {"frame_rate_hz": 1.0},
                             "detector": {"source": "labels"}}, "test")
@@ -369,7 +370,11 @@ def test_simulate_with_the_labels_source():
     ids = {d.true_id for f in ds.frames for d in f.detections}
     assert len(ids) >= 10 and ids <= set(sim.scene.landmarks.id.tolist())
     calib = run_calibration(ds, cfg)
-    assert calib is not None and calib.boxes is not None
+    own = DetectorCalibration.from_json(LABELS_CALIBRATION.read_text(), LABELS_CALIBRATION)[0]
+    assert calib is not None and calib.boxes is not None and own.boxes is not None
+    np.testing.assert_array_equal(calib.boxes.lateral, own.boxes.lateral)
+    np.testing.assert_array_equal(calib.boxes.size_sigma_rel, own.boxes.size_sigma_rel)
+    assert calib.imgsz == own.imgsz and calib.skip_sky == own.skip_sky
 
 
 def test_stereo_frame_ranges_boxes_and_drops_those_without_depth():

@@ -213,7 +213,9 @@ def test_false_detections_do_not_make_it_diverge(paper_results):
     res = run_ekf(ds, cfg, use_mlla=True)
     m = result_metrics(res, ds.groundtruth, ds.groundtruth_nav, DURATION_S)
     assert m["rmse_pos_m"] < 2.0 * paper_results[True][1]["rmse_pos_m"]
-    assert "n_false_fixes_accepted" in m
+    print(f"\naccepted {m['n_fixes_accepted']}, false {m['n_false_fixes_accepted']}")
+    # The false detections are refused: the accepted fixes are no more often false than on clean frames.
+    assert m["n_false_fixes_accepted"] < 0.02 * m["n_fixes_accepted"]
 
 
 def test_cli_ekf_writes_the_outputs(paper, tmp_path):
@@ -224,6 +226,11 @@ def test_cli_ekf_writes_the_outputs(paper, tmp_path):
     for key in ("rmse_pos_m", "rmse_ori_deg", "max_pos_err_m", "final_pos_err_m", "path_length_m", "n_fixes_accepted",
                 "n_fixes_rejected", "n_false_fixes_accepted", "nees_pos_mean", "runtime_s", "realtime_factor"):
         assert key in metrics
+    # The library's run on the same data (its estimates at the 200 frames' times), and no fix offered without MLLA.
+    cut = replace(paper.dataset, frames=paper.dataset.frames[:200])
+    own = result_metrics(run_ekf(cut, Config(), use_mlla=False), cut.groundtruth, cut.groundtruth_nav, DURATION_S)
+    assert metrics["rmse_pos_m"] == pytest.approx(own["rmse_pos_m"], rel=1e-6)
+    assert metrics["n_fixes_accepted"] == metrics["n_fixes_rejected"] == 0
     traj = np.loadtxt(tmp_path / "out" / "trajectory.tum")
     assert traj.shape == (200, 8)
     cov = np.loadtxt(tmp_path / "out" / "covariance.csv", delimiter=",", skiprows=1)

@@ -88,17 +88,26 @@ def test_transition_matches_numerical_perturbation():
 
 
 def test_covariance_stays_symmetric_positive_definite():
+    """10 s near rest in 1 s steps, with the process noise and without: the covariance stays
+    symmetric positive definite, and the noise adds what its random walks give over T = 10 s:
+    sigma_g^2 T to the attitude, sigma_a^2 T to the vertical velocity (the accelerometer bias's
+    walk sigma_ba^2 T^3 / 3 beside it), sigma_a^2 T^3 / 3 to the position."""
     imu = _imu(n=2001)
-    noise = ProcessNoise(1.45e-5, 4.9e-4, 1e-7, 1e-5)
-    s = _state(P=np.eye(DIM) * 1e-4)
-    for k in range(10):
-        t, f, w = imu_segment(imu, s.t_s, s.t_s + 1.0)
-        s = propagate(s, t, f, w, noise, G)
-    assert s.t_s == pytest.approx(10.0)
-    np.testing.assert_array_equal(s.P, s.P.T)
-    assert np.linalg.eigvalsh(s.P).min() > 0
-    # Position uncertainty grows, attitude uncertainty grows with the gyro noise.
-    assert s.P[3, 3] > 1e-4 and s.P[0, 0] > 1e-4
+    sg, sa, sbg, sba = 1.45e-5, 4.9e-4, 1e-7, 1e-5
+    P = []
+    for noise in (ProcessNoise(sg, sa, sbg, sba), ProcessNoise(0.0, 0.0, 0.0, 0.0)):
+        s = _state(P=np.eye(DIM) * 1e-4)
+        for k in range(10):
+            t, f, w = imu_segment(imu, s.t_s, s.t_s + 1.0)
+            s = propagate(s, t, f, w, noise, G)
+        assert s.t_s == pytest.approx(10.0)
+        np.testing.assert_array_equal(s.P, s.P.T)
+        assert np.linalg.eigvalsh(s.P).min() > 0
+        P.append(s.P)
+    added, T = np.diag(P[0] - P[1]), 10.0
+    np.testing.assert_allclose(added[0:3], sg**2 * T, rtol=0.01)
+    assert added[8] == pytest.approx(sa**2 * T + sba**2 * T**3 / 3, rel=0.01)
+    np.testing.assert_allclose(added[3:6], sa**2 * T**3 / 3, rtol=0.05)
 
 
 def test_segment_end_points_interpolated():

@@ -258,11 +258,12 @@ def test_pose_covariance_conversions_round_trip_and_frame():
     np.testing.assert_allclose(att, P_att, atol=1e-14)
     np.testing.assert_allclose(pos, P_pos, atol=1e-14)
     np.testing.assert_allclose(cross, 0.0, atol=1e-14)
-    # R Exp(d_B) = Exp(R d_B) R: a body-frame error d_B is R d_B about the axes of G.
-    d_B = np.array([0.01, -0.02, 0.005])
-    lhs = R @ Rotation.from_rotvec(d_B).as_matrix()
-    rhs = Rotation.from_rotvec(R @ d_B).as_matrix() @ R
-    np.testing.assert_allclose(lhs, rhs, atol=1e-14)
+    # The frame: heading 90 deg (B's x along G's y), so an error about G's x (east) is one about B's -y,
+    # and a position error along G's y (north) is one along B's x.
+    Rz = Rotation.from_euler("z", 90.0, degrees=True).as_matrix()
+    c6 = F.pose_cov_body(Rz, np.diag([1e-4, 0.0, 0.0]), np.diag([0.0, 0.25, 0.0]))
+    np.testing.assert_allclose(c6[:3, :3], np.diag([0.0, 1e-4, 0.0]), atol=1e-18)
+    np.testing.assert_allclose(c6[3:, 3:], np.diag([0.25, 0.0, 0.0]), atol=1e-16)
 
 
 def test_second_order_inputs_match_the_strapdown_increment():
@@ -327,4 +328,4 @@ def test_unobservable_data_raise_a_clear_error():
     late = replace(late, initial=replace(late.initial, state=replace(late.initial.state, t_s=5.0)))
     with pytest.raises(MllaError, match="outside the IMU samples"):
         check_observable(late, cfg)
-    check_observable(_tiny_dataset(np.arange(0, 2.0, 0.005)), cfg)  # fine
+    assert check_observable(_tiny_dataset(np.arange(0, 2.0, 0.005)), cfg) == []  # no gap to bridge

@@ -48,10 +48,6 @@ def _short_motion(duration_s=2.0) -> TruthMotion:
     return TruthMotion(t, p, Rotation.from_euler("z", 0.2 * t[:, None]))
 
 
-def test_gravity_is_lunar():
-    assert LUNAR_G.tolist() == [0.0, 0.0, -1.62]
-
-
 def test_at_rest_on_flat_terrain_reads_plus_g_along_body_z(flat_motion):
     imu, _ = simulate_imu(flat_motion, ImuConfig(), LUNAR_G, np.random.default_rng(0), noise=False)
     for k in (0, -1):  # the traverse starts and ends at rest

@@ -5,7 +5,6 @@
 from __future__ import annotations
 
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -78,7 +77,11 @@ def test_the_label_rule_keeps_what_shows_a_signature():
     assert labels.cls.tolist() == [LandmarkClass.CRATER_RIMMED, LandmarkClass.ROCK]
     np.testing.assert_array_equal(labels.box_px, [[20, 10, 30, 12], [50, 35, 54, 39]])
     assert labels.n_pixels.tolist() == [20, 16] and labels.n_signature.tolist() == [10, 8]
-    assert 2.0 * math.sin(math.radians(10.0)) > 0.34  # the lit wall of id 9 (0.5) is a signature, level ground (0.17) not
+    # A lit wall is a signature above lit_ratio sin(sun elevation) = 0.347: id 9's at 0.34 is not, at 0.35 it is.
+    for lit, kept in ((0.34, [5]), (0.35, [5, 9])):
+        mu0[35:37, 50:54] = lit
+        rule = LabelRule(min_pixels=16, min_signature_px=8, lit_ratio=2.0)
+        assert image_labels(_frame(inst, mu0), lm, 10.0, rule).id.tolist() == kept
     assert len(image_labels(_frame(np.full((4, 4), -1), np.zeros((4, 4))), lm, 10.0)) == 0
     with pytest.raises(ValueError, match=r"instance ids \[11\]"):
         image_labels(_frame(np.full((4, 4), 11), np.zeros((4, 4))), lm, 10.0)

@@ -492,8 +492,12 @@ def test_match_statistics_by_range(scenario):
     all_ = match_statistics(results, scenario.landmarks_map.id)
     near = match_statistics(results, scenario.landmarks_map.id, max_range_m=50.0)
     assert near.n_detections < all_.n_detections
-    assert near.n_mapped + near.n_absent <= near.n_detections
-    assert sum(all_.reasons.values()) + all_.n_matched == all_.n_detections
+    mapped = set(scenario.landmarks_map.id.tolist())
+    shown = [o.detection for r in results for o in r.outcomes if o.detection.range_m <= 50.0 and not o.detection.partial]
+    assert near.n_mapped == sum(d.true_id in mapped for d in shown) and near.n_absent == len(shown) - near.n_mapped
+    print(f"\nwithin 50 m: recall {near.n_correct / near.n_mapped:.4f}, precision {near.n_correct / near.n_matched:.4f}")
+    # From the true pose, within 50 m (RESULTS.md, Matcher accuracy: 97.8-98.5 % and 99.5-99.7 % over seeds 0-4).
+    assert near.n_correct >= 0.95 * near.n_mapped and near.n_correct >= 0.99 * near.n_matched
     # The bins of range_table split the detections without overlap or loss.
     rows = range_table(results, scenario.landmarks_map.id, [0.0, 20.0, 50.0, 100.0, math.inf])
     assert sum(st.n_detections for *_, st in rows) == all_.n_detections

@@ -162,11 +162,10 @@ def test_matcher_pose_fix_is_solved_on_first_read(monkeypatch):
     assert sorted(fix.landmark_ids.tolist()) == sorted(o.landmark_id for o in res.matched)
 
 
-def test_degenerate_points_give_no_fix_or_a_valid_one():
-    """Collinear landmarks leave the pose unobservable: no fix (or, from the prior, a
-    finite one), never an exception."""
+def test_degenerate_points_give_no_fix():
+    """Collinear landmarks leave the pose unobservable: no fix, and no exception."""
     R, p = np.eye(3), np.array([0.0, 0.0, 0.9])
     pts = np.column_stack([np.linspace(10, 60, 6), np.zeros(6), np.zeros(6)])
     uv = CAM.project(CAM.world_to_camera(pts, R, p))
     fix = solve_pose_pnp(0.0, CAM, pts, uv, np.arange(6), COV_MAP, SIGMA_PX, R, p, 0.999)
-    assert fix is None or np.all(np.isfinite(fix.cov))
+    assert fix is None

@@ -143,7 +143,8 @@ def test_estimates_past_the_truth_are_left_out_and_counted(paper):
     r = run_online(ds, config_from_dict({}), "off")
     assert r.trajectory.t_s[-1] == pytest.approx(ds.imu.t_s[-1])  # no keyframe past the IMU
     m = compute_metrics(r, cut)
-    assert m.n_estimates_unscored == 1 and np.isfinite(m.rmse_pos_m) and m.rmse_pos_m < 5.0
+    # The online graph without MLLA and without frames: 1.28 m over the keyframes it can score.
+    assert m.n_estimates_unscored == 1 and m.rmse_pos_m == pytest.approx(1.28, abs=0.05)
 
 
 @pytest.mark.parametrize("name", ESTIMATORS)

@@ -30,9 +30,9 @@ def test_cli_summary_of_the_paper_scenario(paper_run):
     s = summarize(load_dataset(out))
     assert s.path_length_m == pytest.approx(243.07, abs=0.5)  # 241 m horizontal, plus the climb
     assert s.imu_samples == 48801
-    assert 4500 < s.true_craters < 5500 and 1000 < s.true_rocks < 1600
-    assert s.map_craters > 1000 and s.map_rocks > 10
-    assert 50 < s.detections_per_frame < 200
+    # Seed 0's world and map (the crater law's 0.0794 D^-2 over 250 m x 250 m from 1 m: about 4960 craters).
+    assert (s.true_craters, s.true_rocks, s.map_craters, s.map_rocks) == (4993, 1290, 1226, 26)
+    assert s.frames == 1221 and s.detections_per_frame == pytest.approx(113.19, abs=0.05)
     assert s.vo_measurements == 244
 
 
@@ -74,4 +74,4 @@ def test_dead_reckoning_noise_free_imu_over_the_paper_traverse():
     end_error = np.linalg.norm(traj.p_BinG_m[-1] - motion.position(np.array([motion.t_end]))[0])
     horizontal = np.linalg.norm(np.diff(traj.p_BinG_m[:, :2], axis=0), axis=1).sum()
     assert horizontal == pytest.approx(241.0, abs=0.05)
-    assert end_error < 0.05
+    assert end_error < 0.01  # dead reckoning on noise-free samples over the 241 m: 5.3 mm

@@ -134,8 +134,9 @@ def test_search_region_holds_the_exact_sum_and_is_tight(fov_deg, circle):
         excess = (ours & ~exact).mean() * box_area
         print(f"fov {fov_deg} circle {circle}: area excess {excess / (exact.mean() * box_area):.4f}")
         assert excess <= 0.02 * exact.mean() * box_area
-        # Its area agrees with the shapely geometry of the union.
-        assert reg.area_m2 == pytest.approx(reg.polygon.area)
+        # Its stated area is the area of the points it holds (20 000 uniform points: 1-2 % sampling error).
+        many = rng.uniform(lo, hi, (20000, 2))
+        assert reg.area_m2 == pytest.approx(reg.contains_xy(many).mean() * box_area, rel=0.05)
 
 
 def test_wide_sector_is_split_into_convex_pieces():

@@ -191,13 +191,13 @@ def test_the_ekf_re_acquires_the_wheel_after_a_wrong_start(vins_run):
                     sigma_vel_mps=np.full(3, 1e-3))
     cfg = config_from_dict({"ekf": {"use_vo": False}})
     res = run_ekf(replace(ds, initial=wrong, streams={"wheel": wheel}), cfg, use_mlla=False)
-    assert res.health["wheel_n_reacquisitions"] >= 1
+    assert res.health["wheel_n_reacquisitions"] == 2
     assert res.health["wheel_refusing_at_end"] == 0
     v_err = np.linalg.norm(res.trajectory.v_BinG_mps[-1] - ds.groundtruth_nav[-1, 1:4])
-    assert v_err < 0.05
+    assert v_err < 0.015
     never = config_from_dict({"ekf": {"use_vo": False}, "sources": {"wheel": {"reacquire_after": 0}}})
     stuck = run_ekf(replace(ds, initial=wrong, streams={"wheel": wheel}), never, use_mlla=False)
-    assert stuck.health["wheel_accepted"] < 0.5 * len(wheel.t_s)
+    assert stuck.health["wheel_accepted"] < 50 and len(wheel.t_s) > 1000
 
 
 def test_the_graph_with_a_wheel_odometer_drifts_less(vins_run):

@@ -52,7 +52,9 @@ def test_commanded_length_and_duration(motion):
 def test_commanded_speed_profile(motion):
     speed = np.linalg.norm(motion.velocity(np.array([0.0, 1.5, 3.0, 120.0, 241.0, 244.0])), axis=1)
     np.testing.assert_allclose(speed[[0, 5]], 0.0, atol=1e-9)  # starts and stops at rest
-    assert 0.3 < speed[1] < 0.7  # mid-ramp
+    # Mid-ramp the quintic smoothstep gives half the commanded 1 m/s horizontally; the sine terrain's slope adds 1 %.
+    assert np.linalg.norm(motion.velocity(np.array([1.5]))[0, :2]) == pytest.approx(0.5, abs=1e-6)
+    assert speed[1] == pytest.approx(0.5066, abs=1e-3)
     np.testing.assert_allclose(speed[[2, 3, 4]], 1.0, atol=0.03)  # cruise (plus the climb)
     np.testing.assert_allclose(motion.acceleration(np.array([0.0, 244.0])), 0.0, atol=1e-8)
     np.testing.assert_allclose(motion.angular_rate_B(np.array([0.0, 244.0])), 0.0, atol=1e-5)
