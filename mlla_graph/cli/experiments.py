@@ -1,5 +1,5 @@
-"""``mlla montecarlo``, ``mlla sweep`` and ``mlla report``: parse -> config -> library
-(``eval.experiments``, ``eval.report``)."""
+"""``mlla montecarlo``, ``mlla sweep``, ``mlla report`` and ``mlla compare``: parse -> config ->
+library (``eval.experiments``, ``eval.report``, ``eval.compare``)."""
 
 from __future__ import annotations
 
@@ -59,6 +59,12 @@ def _cmd_report(args: argparse.Namespace) -> None:
     print(f"{files.table}, {files.timing}; figures: {', '.join(str(p) for p in files.figures)}")
 
 
+def _cmd_compare(args: argparse.Namespace) -> None:
+    from mlla_graph.eval.compare import paired, paired_table
+
+    print(paired_table(paired(args.a, args.b), ", ".join(args.a), ", ".join(args.b)), end="")
+
+
 def _campaign_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="YAML config file (default: the paper scenario)")
     p.add_argument("--runs", type=int, required=True, help="number of seeds")
@@ -88,3 +94,8 @@ def add_commands(sub) -> None:
     rp.add_argument("dir", help="campaign directory with results.sqlite")
     rp.add_argument("--out", help="directory for the figures (default: DIR)")
     rp.set_defaults(func=_cmd_report)
+
+    cp = sub.add_parser("compare", help="two campaigns paired by seed: B's RMSE less A's, its mean and standard error")
+    cp.add_argument("--a", nargs="+", required=True, metavar="DIR", help="campaign directories of A (the baseline), their runs together")
+    cp.add_argument("--b", nargs="+", required=True, metavar="DIR", help="campaign directories of B, their runs together")
+    cp.set_defaults(func=_cmd_compare)
