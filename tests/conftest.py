@@ -28,11 +28,6 @@ from mlla_graph.sim.scenario import simulate  # noqa: E402
 from mlla_graph.sim.vo import keyframe_times, simulate_vo  # noqa: E402
 
 
-@pytest.fixture
-def paper_config() -> Config:
-    return Config()
-
-
 @pytest.fixture(scope="session")
 def paper():
     """The paper scenario, seed 0 (a Simulation: dataset, scene, motion), shared by the suite."""

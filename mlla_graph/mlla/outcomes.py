@@ -61,10 +61,6 @@ class DetectionOutcome:
     def matched(self) -> bool:
         return self.reason is None
 
-    @property
-    def likelihood(self) -> float:
-        return math.exp(self.log_likelihood)
-
 
 @dataclass(frozen=True, eq=False)
 class FrameMatchResult:

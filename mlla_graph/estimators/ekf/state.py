@@ -50,9 +50,6 @@ class EkfState:
     # with it in a way the filter no longer holds, so they are not added again.
     retired_ids: frozenset[int] = frozenset()
 
-    def landmark_slice(self, i: int) -> slice:
-        return slice(DIM + 3 * i, DIM + 3 * i + 3)
-
 
 def initial_state(init: InitialState, vo_scale_sigma: float = 0.0, vo_heading_sigma_rad: float = 0.0) -> EkfState:
     """Filter start from the run's initial state and its sigmas; the clone is the start
