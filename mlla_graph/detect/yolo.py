@@ -11,8 +11,8 @@ detector does not know the landmark.
 
 One box per landmark and class. The boxes' non-maximum suppression is per class, as
 ultralytics' is, at IoU ``detector.yolo_nms_iou`` (0.5, the IoU of the detection recall and the
-mAP50; ultralytics' default 0.7 left two boxes of one class on one landmark, overlapping at IoU 0.5-0.7, about 290 times a run on R7's
-boxes of the YOLO campaign's seeds 70-74). The second box is no second landmark: the joint
+mAP50; ultralytics' default 0.7 left two boxes of one class on one landmark, overlapping at IoU
+0.5-0.7, about 290 times a run on R7's boxes of the YOLO campaign's seeds 70-74). The second box is no second landmark: the joint
 assignment (``mlla.assignment``, no landmark used twice in a frame) can only give it a
 neighbour, a false fix. Boxes of two classes on one crater (rimmed and flat: the model
 confuses them) both stay: the matcher gates candidates by class, and the box of the

@@ -50,13 +50,17 @@ def _runs(dirs: Sequence[str | Path]) -> dict[tuple[str, float | None, int], Run
     for d in dirs:
         with open_results(d) as store:
             for r in store.records(series=False):
-                key = (r.estimator, r.sweep_value, r.seed)
-                if "rmse_pos_m" not in r.metrics:
+                if "rmse_pos_m" not in r.metrics:  # the CRB's rows
                     continue
+                key = (r.estimator, r.sweep_value, r.seed)
                 if key in out:
                     raise DataError(f"compare: {d} holds {r.estimator} on seed {r.seed} a second time on its side")
                 out[key] = r
     return out
+
+
+def _mean(runs: list[RunRecord], key: str, missing: float) -> float:
+    return float(np.mean([r.metrics.get(key, missing) for r in runs]))
 
 
 def _false_share(runs: list[RunRecord]) -> float:
@@ -86,11 +90,8 @@ def paired(a_dirs: Sequence[str | Path], b_dirs: Sequence[str | Path]) -> list[P
         rows.append(PairedRow(
             est, value, tuple(seeds), float(xa.mean()), float(xb.mean()), float(d.mean()),
             float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else math.nan, int((d < 0).sum()),
-            float(np.mean([r.metrics.get("nees_pos_mean", math.nan) for r in ra])),
-            float(np.mean([r.metrics.get("nees_pos_mean", math.nan) for r in rb])),
-            float(np.mean([r.metrics.get("n_fixes_accepted", 0) for r in ra])),
-            float(np.mean([r.metrics.get("n_fixes_accepted", 0) for r in rb])),
-            _false_share(ra), _false_share(rb),
+            _mean(ra, "nees_pos_mean", math.nan), _mean(rb, "nees_pos_mean", math.nan),
+            _mean(ra, "n_fixes_accepted", 0), _mean(rb, "n_fixes_accepted", 0), _false_share(ra), _false_share(rb),
         ))
     return rows
 
