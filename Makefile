@@ -3,6 +3,8 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+# pytest-xdist workers of `make test` (CI's machine has 2 cores).
+TEST_WORKERS ?= 2
 CV2_HEADLESS := opencv-python-headless==5.1.0.95
 
 .PHONY: setup run test bench montecarlo replay clean
@@ -33,7 +35,7 @@ run: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check mlla_graph
 	$(PY) -m mypy mlla_graph
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --durations=10
 
 bench: $(STAMP)
 	$(PY) scripts/bench_sim.py

@@ -25,6 +25,16 @@ def rendered(rendered_frame_100):
     return rendered_frame_100[3]
 
 
+@pytest.fixture(scope="module")
+def detector_set(tmp_path_factory):
+    """scripts/detector_data.py's set of seed 1 (training, its own sun) and seed 0 (validation),
+    every 700th frame: (its folder, the images per split)."""
+    from detector_data import write_detector_set
+
+    out = tmp_path_factory.mktemp("data")
+    return out, write_detector_set(Config(), {"train": [1], "val": [0]}, 700, out)
+
+
 def test_instance_buffer_names_the_landmark_each_pixel_shows(paper, rendered):
     """Sky: no id, no incidence. Rock pixels: a rock's id, the rock nearer than the terrain
     behind it. Crater pixels: the back-projected ground point lies within the crater's rim
@@ -104,26 +114,26 @@ def test_labels_of_a_rendered_frame_are_near_and_visible(paper, rendered):
     assert len(shown) >= 5 and len(labelled) >= 0.8 * len(shown)
 
 
-def test_write_detector_set(tmp_path):
-    """One training and one validation seed, three frames each: JPEG images with label
+def test_write_detector_set(detector_set):
+    """One training and one validation seed, two frames each: JPEG images with label
     files, the training seed under its own sun, data.yaml naming the classes, and the
     survival counts per range band."""
     import yaml
-    from detector_data import label_lines, seed_range, sun_of, write_detector_set
+    from detector_data import label_lines, seed_range, sun_of
 
     assert seed_range("3-5,9") == [3, 4, 5, 9]
     el, az = sun_of(1001)
     assert 5.0 <= el <= 15.0 and 0.0 <= az < 360.0 and sun_of(1001) == (el, az) != sun_of(1002)
-    counts = write_detector_set(Config(), {"train": [1], "val": [0]}, 500, tmp_path)
-    assert counts == {"train": 3, "val": 3}
+    data, counts = detector_set
+    assert counts == {"train": 2, "val": 2}
     for split in ("train", "val"):
-        images = sorted(p.stem for p in (tmp_path / "images" / split).glob("*.jpg"))
-        assert images == sorted(p.stem for p in (tmp_path / "labels" / split).glob("*.txt")) and len(images) == 3
-    rows = np.loadtxt(tmp_path / "labels" / "val" / "s0_f00000.txt", ndmin=2)
+        images = sorted(p.stem for p in (data / "images" / split).glob("*.jpg"))
+        assert images == sorted(p.stem for p in (data / "labels" / split).glob("*.txt")) and len(images) == 2
+    rows = np.loadtxt(data / "labels" / "val" / "s0_f00000.txt", ndmin=2)
     assert rows.shape[0] >= 3 and rows.shape[1] == 5 and np.all((rows[:, 1:] >= 0) & (rows[:, 1:] <= 1))
     assert set(rows[:, 0]) <= {0, 1, 2}
-    assert yaml.safe_load((tmp_path / "data.yaml").read_text())["names"] == {0: "crater_rimmed", 1: "crater_flat", 2: "rock"}
-    surv = json.loads((tmp_path / "survival.json").read_text())
+    assert yaml.safe_load((data / "data.yaml").read_text())["names"] == {0: "crater_rimmed", 1: "crater_flat", 2: "rock"}
+    surv = json.loads((data / "survival.json").read_text())
     assert len(surv["bands_m"]) == len(surv["semantic"]) == 6 and sum(surv["semantic"]) > 50
     assert all(0 <= k <= n for k, n in zip(surv["labelled"], surv["semantic"])) and surv["labelled"][0] > 0
     from mlla_graph.sim.labels import Labels
@@ -132,19 +142,17 @@ def test_write_detector_set(tmp_path):
     assert label_lines(one, 640, 480) == ["2 0.150000 0.150000 0.100000 0.100000"]
 
 
-def test_a_tiny_training_round(tmp_path, capsys):
+def test_a_tiny_training_round(detector_set, tmp_path, capsys):
     """scripts/train_detector.py end to end on two training and two validation frames at
     160 px for one epoch, validated at 192 px, without shipping: the round's row names its data and epochs, and
     the package's weights and docs are untouched; the row is numbered after the rounds table's last (other tables of
     docs/detector.md name rounds too)."""
-    from detector_data import write_detector_set
     from train_detector import DOC, ROUND_ROW, main
 
     from mlla_graph.detect.yolo import WEIGHTS, sha256_of
 
     before = (sha256_of(WEIGHTS), DOC.read_text())
-    write_detector_set(Config(), {"train": [1], "val": [0]}, 700, tmp_path / "data")
-    main(["--data", str(tmp_path / "data" / "data.yaml"), "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
+    main(["--data", str(detector_set[0] / "data.yaml"), "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
           "--work", str(tmp_path / "work"), "--no-ship", "--threads", "1"])
     row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| R")][-1]
     cells = [c.strip() for c in row.strip("|").split("|")]
