@@ -6,7 +6,7 @@ the rounds table of ``docs/detector.md``.
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
         [--imgsz 768] [--val-imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
-        [--lr0 0.01] [--close-mosaic 10] [--scale 0.5]
+        [--lr0 0.01] [--close-mosaic 10] [--scale 0.5] [--workers 2] [--cache-ram]
 
 ``--hours`` bounds the wall time (ultralytics' ``time``: the epochs and the learning-rate
 schedule are fitted to it after the first epoch; ultralytics closes the mosaic for the last
@@ -15,12 +15,19 @@ epoch of any round fitted to fewer than 11: R11-R15). Both weights are validated
 the width the detector runs at, whatever width they were trained at (R7, trained at 640,
 gains more at 768 than R8 fine-tuned at 768: docs/detector.md). On a CPU ultralytics sets torch to
 min(8, cores - 1) threads; ``--threads`` sets it. The round's weights and its validation
-plots stay in ``--work``.
+plots stay in ``--work``. A data set whose ``path`` is relative is read from beside its
+``data.yaml`` (a packed set on the device machine: ``scripts/device_round.py``).
+
+Nothing of it needs polars (ultralytics reads its results.csv with it at each checkpoint:
+``CsvTrainer`` reads it with the csv module), and on a GPU ultralytics' AMP check, which
+loads yolo26n.pt from the hub, is skipped: AMP stays on, as ultralytics leaves it when the
+check cannot download.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import re
 import shutil
 import sys
@@ -43,6 +50,31 @@ TABLE_HEAD = ("| round | date | from | device | train / val images | epochs | im
               "mAP50-95 | AP50 rimmed / flat / rock | shipped |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
 
 
+def results_columns(path: Path) -> dict[str, list[float]]:
+    """results.csv as {column: the epochs' values}, what ultralytics keeps in a checkpoint's
+    ``train_results`` ({} when it cannot be read, as ultralytics has it)."""
+    try:
+        with path.open(newline="") as f:
+            rows = list(csv.DictReader(f))
+        return {k.strip(): [float(r[k]) for r in rows] for k in (rows[0] if rows else {})}
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def resolved_data(data: Path, work: Path) -> tuple[Path, dict]:
+    """``data`` with its ``path`` made absolute (a relative one lies beside ``data``): the
+    data.yaml to train on (a copy in ``work`` where it was relative) and its spec."""
+    spec = yaml.safe_load(data.read_text())
+    root = Path(spec["path"])
+    if root.is_absolute():
+        return data, spec
+    spec["path"] = str((data.parent / root).resolve())
+    work.mkdir(parents=True, exist_ok=True)
+    out = work / "data.yaml"
+    out.write_text(yaml.safe_dump(spec))
+    return out, spec
+
+
 def validate(weights: Path, data: Path, imgsz: int, device: str, work: Path, name: str):
     from ultralytics import YOLO
 
@@ -61,7 +93,7 @@ def append_round(row: str) -> None:
     DOC.write_text(head + "\n## Rounds\n" + "\n".join(lines) + "\n" + (sep + rest if sep else ""))
 
 
-def main(argv: list[str] | None = None) -> None:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="data.yaml of scripts/detector_data.py")
     ap.add_argument("--hours", type=float, default=None, help="wall-time bound of the training [h]")
@@ -85,32 +117,47 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scale", type=float, default=0.5,
                     help="random zoom of the training images, 1 +- scale (ultralytics' scale: at 0.5 a crater 3 px tall "
                     "shrinks to 1.5)")
+    ap.add_argument("--workers", type=int, default=2, help="data-loading workers on a GPU (on a CPU ultralytics uses none)")
+    ap.add_argument("--cache-ram", action="store_true", help="decode the training images once into memory")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
-    args = ap.parse_args(argv)
+    return ap
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
     work = args.work or Path(tempfile.mkdtemp(prefix="mlla_yolo_"))
     offline_ultralytics(work / "ultralytics")
     import torch
     from ultralytics import YOLO
+    from ultralytics.engine import trainer as engine_trainer
+    from ultralytics.models.yolo.detect import DetectionTrainer
     from ultralytics.utils import torch_utils
 
+    class CsvTrainer(DetectionTrainer):
+        def read_results_csv(self) -> dict[str, list[float]]:
+            return results_columns(Path(self.csv))
+
+    if args.device != "cpu":
+        engine_trainer.check_amp = lambda model: True
     if args.threads:
         torch_utils.NUM_THREADS = args.threads  # ultralytics resets torch's threads to this at training start
         torch.set_num_threads(args.threads)
     start = {"shipped": str(WEIGHTS), "scratch": "yolo26n.yaml"}.get(args.start, args.start)
-    spec = yaml.safe_load(args.data.read_text())
+    data, spec = resolved_data(args.data, work)
     n_img = {s: len(list((Path(spec["path"]) / spec[s]).glob("*.jpg"))) for s in ("train", "val")}
     t0 = time.perf_counter()
     YOLO(start).train(
-        data=str(args.data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch, device=args.device,
-        workers=2, amp=args.device != "cpu", plots=False, project=str(work), name="train", exist_ok=True, seed=0,
+        trainer=CsvTrainer, data=str(data), epochs=args.epochs, time=args.hours, imgsz=args.imgsz, batch=args.batch,
+        device=args.device, workers=args.workers, cache="ram" if args.cache_ram else False, amp=args.device != "cpu",
+        plots=False, project=str(work), name="train", exist_ok=True, seed=0,
         deterministic=True, optimizer="SGD", lr0=args.lr0, close_mosaic=args.close_mosaic, scale=args.scale, patience=1000, verbose=False,
         warmup_epochs=(3.0 if args.start == "scratch" else 0.0) if args.warmup is None else args.warmup,
     )
     minutes = (time.perf_counter() - t0) / 60
     best = work / "train" / "weights" / "best.pt"
-    new = validate(best, args.data, args.val_imgsz, args.device, work, "val_new")
-    old = validate(WEIGHTS, args.data, args.val_imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
+    new = validate(best, data, args.val_imgsz, args.device, work, "val_new")
+    old = validate(WEIGHTS, data, args.val_imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
     epochs = len((work / "train" / "results.csv").read_text().strip().splitlines()) - 1  # a header, then one row an epoch
     ship = not args.no_ship and (old is None or new.box.map50 > old.box.map50)
     if ship:

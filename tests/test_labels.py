@@ -142,17 +142,25 @@ def test_write_detector_set(detector_set):
     assert label_lines(one, 640, 480) == ["2 0.150000 0.150000 0.100000 0.100000"]
 
 
-def test_a_tiny_training_round(detector_set, tmp_path, capsys):
+def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     """scripts/train_detector.py end to end on two training and two validation frames at
     160 px for one epoch, validated at 192 px, without shipping: the round's row names its data and epochs, and
     the package's weights and docs are untouched; the row is numbered after the rounds table's last (other tables of
-    docs/detector.md name rounds too)."""
+    docs/detector.md name rounds too). It trains on the set as scripts/device_round.py packs it for the device
+    machine (grey JPEG, a data.yaml whose path is relative to it) and without polars, which that machine lacks: the
+    checkpoint keeps the epoch's results read with the csv module."""
+    import torch
+    from device_round import pack
     from train_detector import DOC, ROUND_ROW, main
 
     from mlla_graph.detect.yolo import WEIGHTS, sha256_of
 
     before = (sha256_of(WEIGHTS), DOC.read_text())
-    main(["--data", str(detector_set[0] / "data.yaml"), "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
+    packed = pack(detector_set[0] / "data.yaml", tmp_path / "round", 62.0, wheels=False)
+    assert packed["quality"] == 95 and packed["images"] == {"train": 2, "val": 2}
+    monkeypatch.setitem(sys.modules, "polars", None)  # `import polars` fails
+    monkeypatch.chdir(tmp_path)
+    main(["--data", "round/data/data.yaml", "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
           "--work", str(tmp_path / "work"), "--no-ship", "--threads", "1"])
     row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| R")][-1]
     cells = [c.strip() for c in row.strip("|").split("|")]
@@ -160,6 +168,48 @@ def test_a_tiny_training_round(detector_set, tmp_path, capsys):
     assert cells[0] == f"R{rounds + 1}" and before[1].count("\n| R") > rounds
     assert cells[2:7] == ["shipped", "cpu", "2 / 2", "1", "160 (val 192)"]
     assert 0.0 <= float(cells[8]) <= 1.0 and cells[-1].startswith("no")
-    assert (tmp_path / "work" / "train" / "weights" / "best.pt").is_file()
+    best = tmp_path / "work" / "train" / "weights" / "best.pt"
+    assert torch.load(best, weights_only=False)["train_results"]["epoch"] == [1.0]
     assert (tmp_path / "work" / "val_new" / "BoxPR_curve.png").is_file()
     assert (sha256_of(WEIGHTS), DOC.read_text()) == before
+
+
+def test_a_round_packed_for_the_device(detector_set, tmp_path, capsys):
+    """scripts/device_round.py: the images at the highest JPEG quality that fits the budget beside
+    what else travels, the labels as they are; a budget nothing fits, a set without images or a
+    label, or a folder outside the repository: a one-line error, exit status 2, nothing written.
+    The device command's training arguments are train_detector.py's."""
+    import shlex
+    import subprocess
+
+    import cv2
+    from device_round import QUALITIES, device_command, encode_images, main, pack
+    from train_detector import parser
+
+    data = detector_set[0]
+    subprocess.run(["git", "init", "-q", str(tmp_path / "repo")], check=True)  # a repository with nothing in it
+    images = sorted((data / "images").rglob("*.jpg"))
+    labels = sum(p.stat().st_size for p in (data / "labels").rglob("*.txt"))
+    size = {q: sum(map(len, encode_images(images, q))) for q in QUALITIES}
+    assert size[95] > size[85] > size[70]
+    budget = (labels + (size[85] + size[80]) / 2) / 2**20
+    got = pack(data / "data.yaml", tmp_path / "round", budget, wheels=False, root=tmp_path / "repo")
+    assert got["quality"] == 80 and abs(got["travels_mib"] - (labels + size[80]) / 2**20) < 1e-9
+    for name in ("s0_f00000", "s0_f00700"):
+        grey = cv2.imread(str(tmp_path / "round" / "data" / "images" / "val" / f"{name}.jpg"), cv2.IMREAD_UNCHANGED)
+        assert grey.shape == (480, 640)
+        assert (tmp_path / "round" / "data" / "labels" / "val" / f"{name}.txt").read_text() == \
+            (data / "labels" / "val" / f"{name}.txt").read_text()
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "data.yaml").write_text((data / "data.yaml").read_text().replace(str(data.resolve()), str(tmp_path / "bad")))
+    for argv, why in ((["--data", str(data / "data.yaml"), "--budget-mib", "0.001"], "do not fit 0.001 MiB"),
+                      (["--data", str(tmp_path / "bad" / "data.yaml")], "no images in its train split"),
+                      (["--data", str(data / "data.yaml"), "--out", str(tmp_path / "out")], "not inside the repository")):
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, "--no-wheels"] + ([] if "--out" in argv else ["--out", str(Path(__file__).parents[1] / ".round-test")]))
+        assert exc.value.code == 2 and why in capsys.readouterr().err
+    assert not (Path(__file__).parents[1] / ".round-test").exists() and not (tmp_path / "out").exists()
+    command = device_command(".round", 0.12, ".round/start.pt")
+    args = parser().parse_args(shlex.split(command.split("scripts/train_detector.py", 1)[1].split("|", 1)[0]))
+    assert (args.device, args.hours, args.start, args.no_ship) == ("0", 0.12, ".round/start.pt", True)
+    assert str(args.data) == ".round/data/data.yaml" and "--target /tmp/site .round/wheels/*.whl" in command
