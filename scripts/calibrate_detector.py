@@ -3,7 +3,7 @@ finds there:
 
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
-        [--skip-sky | --no-skip-sky] [--lateral-per-axis] [--backend auto|onnxruntime|onnxruntime-int8|pytorch]
+        [--skip-sky | --no-skip-sky] [--lateral-per-axis] [--conf-bands] [--backend auto|onnxruntime|onnxruntime-int8|pytorch]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -33,7 +33,9 @@ frames, detector (with its ``truth_iou``) and box confidence (a change of the fi
 no new boxes).
 ``--lateral-per-axis`` fits the boxes' lateral sigma on each axis across the ray
 (``BoxNoise.lateral_vertical``) instead of one for both (docs/detector.md, "across the ray,
-per axis": measured, not the default).
+per axis": measured, not the default). ``--conf-bands`` fits the box noise's factors per
+confidence band on the true boxes at every confidence (``BoxNoise.conf_scale``,
+``fit_conf_scale``; docs/detector.md, "by confidence": measured, not the default).
 """
 
 from __future__ import annotations
@@ -54,12 +56,14 @@ from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
 from mlla_graph.detect.calibration import (  # noqa: E402
+    CONF_EDGES,
     LABELS_CALIBRATION,
     LABELS_SOURCE,
     calibration_path,
     fit_box_noise,
     fit_calibration,
     fit_class_confusion,
+    fit_conf_scale,
     fit_partial_view,
     fit_shared,
 )
@@ -199,6 +203,21 @@ def found_by_height(b: dict[str, np.ndarray]) -> str:
             + "\n".join(rows) + "\n")
 
 
+def conf_band_table(boxes, b: dict[str, np.ndarray]) -> str:
+    """The box noise's factors per confidence band (none: "")."""
+    if boxes.conf_edges is None or boxes.conf_scale is None:
+        return ""
+    edges = boxes.conf_edges
+    bands = [f"{lo:g}-{hi:g}" for lo, hi in zip(edges[:-1], edges[1:])]
+    band = np.clip(np.searchsorted(edges, b["box_conf"], side="right") - 1, 0, len(bands) - 1)
+    rows = [f"| {name} | " + " | ".join(f"{k[0]:.2f} / {k[1]:.2f} ({int(np.sum((band == i) & (b['box_cls'] == c)))})"
+                                       for i, k in enumerate(boxes.conf_scale[:, c])) + " |"
+            for c, name in enumerate(("rimmed", "flat", "rock"))]
+    return ("\nThe extra range / lateral sigmas' factors per confidence band (`BoxNoise.conf_scale`, `fit_conf_scale`, on the "
+            "true boxes at every confidence; in brackets the boxes of the band):\n\n"
+            f"| class | {' | '.join(bands)} |\n|---|" + "---|" * len(bands) + "\n" + "\n".join(rows) + "\n")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=seed_range, default=seed_range("56-67"),
@@ -221,10 +240,15 @@ def main() -> None:
                                                "this command's (module doc)")
     ap.add_argument("--skip-sky", action=argparse.BooleanOptionalAction, default=SKIP_SKY,
                     help="the detector below the sky or on the whole frame (detector.yolo_skip_sky; default: its default)")
+    ap.add_argument("--conf-bands", action="store_true",
+                    help="the box noise's factors per confidence band, fitted on the true boxes at every confidence "
+                         "(BoxNoise.conf_scale; not for the labels, which have one confidence)")
     ap.add_argument("--lateral-per-axis", action="store_true",
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args()
     labels = args.source == "labels"
+    if labels and args.conf_bands:
+        ap.error("--conf-bands: the labels as boxes have one confidence")
     detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,
                               yolo_imgsz=args.imgsz, yolo_backend=args.backend, yolo_skip_sky=args.skip_sky)
     shipped = LABELS_CALIBRATION if labels else calibration_path(WEIGHTS)
@@ -254,6 +278,10 @@ def main() -> None:
                                                      b["lateral_hv"][used][:, 0], boxes)
     boxes = replace(boxes, shared_range=shared_range, shared_lateral=shared_lateral, partial_share=partial_share,
                     partial_offset=partial_offset)
+    if args.conf_bands:
+        scale = fit_conf_scale(b["box_cls"], b["box_conf"], *(b[k] for k in BOX_KEYS[1:6]), boxes=boxes,
+                               map_var_m2=float(np.max(b["map_var"])))
+        boxes = replace(boxes, conf_edges=np.array(CONF_EDGES), conf_scale=scale)
     named = (b["named"] >= 0) & (b["conf"] >= args.box_conf)
     confusion = fit_class_confusion(b["named"][named], b["cls"][named])
     calib = replace(fit_calibration(b["cls"], b["conf"], b["range"], b["true"]), boxes=boxes,
@@ -274,7 +302,7 @@ def main() -> None:
     options = (" --source labels" if labels else f" --conf {args.conf:g}") + f" --box-conf {args.box_conf:g}" + (
         "" if labels else f" --imgsz {args.imgsz}" + (f" --backend {args.backend}" if args.backend != "auto" else "")
         + ("" if args.skip_sky == SKIP_SKY else " --skip-sky" if args.skip_sky else " --no-skip-sky")) + (
-        " --lateral-per-axis" if args.lateral_per_axis else "")
+        " --lateral-per-axis" if args.lateral_per_axis else "") + (" --conf-bands" if args.conf_bands else "")
     body = (f"Command: `python scripts/calibrate_detector.py --seeds {seeds} --every {args.every}{options}` "
             f"({what}). Held-out seeds, the paper's sun, {len(b['cls'])} boxes"
             + ("" if labels else f" at confidence >= {args.conf:g}")
@@ -303,6 +331,7 @@ def main() -> None:
                             boxes.across(np.arange(3))[1], boxes.size_sigma_rel,
                             np.bincount(b["pair_cls"].astype(int), minlength=3), shared_range, shared_lateral,
                             partial_share, partial_offset)) + "\n"
+            + conf_band_table(boxes, b)
             + f"\nClass confusion at confidence >= {args.box_conf:g} (`class_confusion`, P(detected class | the class of "
             f"the landmark a box names), {int(named.sum())} boxes that name one; rows: the landmark's class):\n\n"
             "| landmark | as rimmed | as flat | as rock |\n|---|---|---|---|\n"

@@ -371,3 +371,88 @@ def test_partial_view_travels_in_the_calibration_file(tmp_path):
         calibration_path(w).write_text(text.replace(a, b, 1))
         with pytest.raises(MllaError, match=r"model.calibration.json: box_noise: each class needs a partial_share in \[0, 1\)"):
             load_calibration(w)
+
+
+def test_confidence_band_factors_are_recovered():
+    """True boxes whose extra range and lateral sigmas are a known factor of the class's
+    BoxNoise in each confidence band (3 at the weakest, 0.5 at the strongest), 1 % gross ones:
+    ``fit_conf_scale`` gives each band's factors; a class with too few boxes in a band takes
+    its kind's (the craters'), a band without boxes stays at 1."""
+    from mlla_graph.detect.calibration import CONF_EDGES, MIN_BOXES, BoxNoise, fit_conf_scale
+
+    rng = np.random.default_rng(5)
+    n = 30000
+    boxes = BoxNoise(range_bias=np.array([0.3, 0.3, -0.2]), range_sigma=np.array([0.15, 0.12, 0.1]),
+                     lateral=np.array([0.2, 0.18, 0.05]), size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 100),
+                     lateral_vertical=np.array([0.03, 0.03, 0.05]))
+    edges = np.array(CONF_EDGES)
+    k_r = np.array([3.0, 2.5, 2.0, 1.5, 1.0, 1.0, 0.8, 0.5])
+    k_lat = np.array([1.5, 1.4, 1.3, 1.1, 1.0, 1.0, 0.9, 0.6])
+    cls = rng.choice([0, 2], n)
+    cls[:5] = 1
+    conf = rng.uniform(0.05, 0.7, n)  # no box in the last band
+    band = np.searchsorted(edges, conf, side="right") - 1
+    s, sigma_r, sigma_lat = rng.uniform(0.5, 6.0, n), rng.uniform(0.02, 0.3, n), rng.uniform(0.01, 0.1, n)
+    extra_r = boxes.range_sigma[cls] * s * k_r[band]
+    extra_lat = np.stack(boxes.across(cls), axis=1) * s[:, None] * k_lat[band][:, None]
+    range_err = boxes.range_bias[cls] * s + rng.normal(size=n) * np.hypot(sigma_r, extra_r)
+    lateral = rng.normal(size=(n, 2)) * np.sqrt(sigma_lat[:, None] ** 2 + extra_lat**2)
+    gross = rng.uniform(size=n) < 0.01
+    range_err[gross] += 30.0 * s[gross]
+    got = fit_conf_scale(cls, conf, s, range_err, sigma_r, lateral, sigma_lat, boxes)
+    assert got.shape == (len(edges) - 1, 3, 2)
+    for c in (0, 2):
+        np.testing.assert_allclose(got[:7, c, 0], k_r[:7], rtol=0.08)
+        np.testing.assert_allclose(got[:7, c, 1], k_lat[:7], rtol=0.08)
+    assert np.all(np.bincount(band[cls == 1], minlength=8) < MIN_BOXES)
+    np.testing.assert_allclose(got[:7, 1], got[:7, 0], rtol=0.1)  # too few flat boxes: the craters' factors
+    np.testing.assert_array_equal(got[7], np.ones((3, 2)))  # no box: 1
+
+
+def test_confidence_bands_travel_and_scale_a_boxs_noise(tmp_path):
+    """A calibration with confidence bands: each box's extra range and lateral sigmas (both
+    axes) are its band's factors of the class's, the bias and the size sigma are not, a
+    confidence beyond the bands takes the nearest band's, without a confidence none; the
+    bands survive the file, and a file whose bands are malformed is a one-line error."""
+    edges, scale = np.array([0.1, 0.25, 1.0]), np.array([[[2.0, 1.5]] * 3, [[0.5, 0.8]] * 3])
+    w, _, boxes, text = _box_noise_file(tmp_path, lateral_vertical=np.full(3, 0.02), conf_edges=edges, conf_scale=scale)
+    back = load_calibration(w).boxes
+    np.testing.assert_array_equal(back.conf_edges, edges)
+    np.testing.assert_array_equal(back.conf_scale, scale)
+    cls, size = np.array([0, 2, 1, 0]), np.full(4, 2.0)
+    bias, sig_r, sig_h, sig_v, var_size = back.terms(cls, size, np.array([0.15, 0.9, 0.01, 1.0]))
+    np.testing.assert_allclose(sig_r, [0.4, 0.1, 0.4, 0.1])
+    np.testing.assert_allclose(sig_h, [0.15, 0.08, 0.15, 0.08])
+    np.testing.assert_allclose(sig_v, [0.06, 0.032, 0.06, 0.032])
+    np.testing.assert_allclose(bias, 0.0)
+    np.testing.assert_allclose(var_size, 0.01)
+    np.testing.assert_allclose(back.terms(cls, size)[1], 0.2)  # no confidence: the class's noise
+    for key, value in (("edges", [0.3, 0.25, 1.0]), ("classes", {"crater_rimmed": {"range": [2.0], "lateral": [1.5, 0.8]}})):
+        spec = json.loads(text)
+        bands = spec["box_noise"]["confidence_bands"]
+        bands[key] = {**bands[key], **value} if isinstance(value, dict) else value  # falling edges; one factor short
+        calibration_path(w).write_text(json.dumps(spec))
+        with pytest.raises(MllaError, match="model.calibration.json: .*confidence_bands"):
+            load_calibration(w)
+
+
+def test_a_weak_box_states_more_noise():
+    """``measurement.detection_observations``: two boxes alike but for their confidence; with
+    confidence bands the weaker states the larger range and lateral sigmas."""
+    from mlla_graph.detect.calibration import BoxNoise
+    from mlla_graph.mlla.measurement import detection_observations
+    from mlla_graph.config import Config
+    from mlla_graph.data.dataset import calibration_from_config
+    from mlla_graph.types import Detection, Frame, LandmarkClass
+
+    camera, stereo = calibration_from_config(Config())[:2]
+    boxes = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.1),
+                     size_sigma_rel=np.full(3, 0.1), n_boxes=np.full(3, 20), conf_edges=np.array([0.0, 0.5, 1.0]),
+                     conf_scale=np.array([[[3.0, 2.0]] * 3, [[1.0, 1.0]] * 3]))
+    det = tuple(Detection(cls=LandmarkClass.CRATER_RIMMED, bbox_px=(300.0, 250.0, 340.0, 262.0), confidence=c, range_m=20.0,
+                          size_m=2.0, partial=False) for c in (0.3, 0.9))
+    obs = detection_observations(Frame(t_s=0.0, detections=det).columns, camera, stereo, boxes)[0]
+    assert obs.sigma_range_m[0] > 1.5 * obs.sigma_range_m[1] and obs.sigma_lateral_m[0] > 1.5 * obs.sigma_lateral_m[1]
+    plain = detection_observations(Frame(t_s=0.0, detections=det).columns, camera, stereo,
+                                   replace(boxes, conf_edges=None, conf_scale=None))[0]
+    np.testing.assert_allclose(plain.sigma_range_m, obs.sigma_range_m[1])

@@ -407,7 +407,8 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
     instead of rendering and fits the same calibration to the bit; the labels found by the
     height of their box (each label, as its own box, is found); boxes of another command
     (other seeds), a file written before the labels' heights were kept or one that is not a
-    file of boxes are a one-line error naming it, exit status 2."""
+    file of boxes are a one-line error naming it, exit status 2, and so are confidence bands
+    of the labels (one confidence)."""
     import sys
     from pathlib import Path
 
@@ -440,6 +441,9 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
         assert exc.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()[-1]
         assert f"--boxes {boxes}: {why}" in err
+    with pytest.raises(SystemExit) as exc:
+        run("--out", str(tmp_path / "c.json"), "--conf-bands")
+    assert exc.value.code == 2 and "--conf-bands: the labels as boxes have one confidence" in capsys.readouterr().err
     kept = boxes.read_bytes()
     with np.load(boxes) as f:
         np.savez(boxes, **{k: f[k] for k in f.files if k != "label_h"})  # written before the heights were kept

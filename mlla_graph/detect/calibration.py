@@ -36,6 +36,12 @@ held-out seed.) A class with fewer than ``MIN_BOXES`` true
 boxes takes the fit of its kind (the craters, rimmed and flat, share their geometry), else
 of all classes together.
 
+A weak box is a loose one: on R16's held-out boxes a crater box at confidence 0.05-0.1
+scatters in range 1.5 times what the fit of the boxes at 0.25 and above states, one at
+0.5-0.7 0.8 times; a rock box's lateral error 1.9 and 0.8 times. ``conf_scale`` states, per
+confidence band (``CONF_EDGES``) and class, the factor of the extra range sigma and of the
+extra lateral ones, fitted on the true boxes at every confidence (``fit_conf_scale``).
+
 A box's error is not white: the same landmark seen a second later, from nearly the same
 place, is boxed the same way, and its error repeats. An estimator that took each
 sighting's error as independent would average it down over a landmark's sightings, which
@@ -114,6 +120,8 @@ _BOX_FIELDS = ("range_bias", "range_sigma", "lateral", "size_sigma_rel")
 _SHARED_FIELDS = ("shared_range", "shared_lateral")
 _VERTICAL_FIELD = "lateral_vertical"
 _PARTIAL_FIELDS = ("partial_share", "partial_offset")
+CONF_EDGES = (0.05, 0.1, 0.15, 0.2, 0.25, 0.35, 0.5, 0.7, 1.0)  # the confidence bands of BoxNoise.conf_scale
+CONF_SCALE_MIN, CONF_SCALE_MAX = 0.1, 10.0  # the factors' bounds
 PARTIAL_SIGMAS = 2.0  # a true box is "in part" when its size falls this many size sigmas short of its landmark's
 LABELS_CALIBRATION = Path(__file__).resolve().parent / "weights" / "labels.calibration.json"
 LABELS_SOURCE = "labels"  # the source stamp of the labels' calibration (no weights to checksum)
@@ -140,6 +148,8 @@ class BoxNoise:
     lateral_vertical: np.ndarray | None = None  # (classes,) extra sigma across the ray vertically / s; None: lateral
     partial_share: np.ndarray | None = None  # (classes,) P(a true box shows only part of its landmark); None: 0
     partial_offset: np.ndarray | None = None  # (classes,) such a box's horizontal offset sigma / the size it misses
+    conf_edges: np.ndarray | None = None  # (bands + 1,) the confidence bands of conf_scale; None: one noise at any confidence
+    conf_scale: np.ndarray | None = None  # (bands, classes, 2) the extra range / lateral sigmas' factor in each band
 
     def across(self, cls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per box of class values ``cls`` (n,): the extra sigmas / s across the ray,
@@ -147,16 +157,29 @@ class BoxNoise:
         cls = np.asarray(cls, int)
         return self.lateral[cls], (self.lateral if self.lateral_vertical is None else self.lateral_vertical)[cls]
 
-    def terms(self, cls: np.ndarray, size_m: np.ndarray
+    def scale(self, cls: np.ndarray, conf: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """Per box of class values ``cls`` and confidences ``conf`` (n,): the factors of its
+        extra range and lateral sigmas (``conf_scale`` of its band; 1 without bands or
+        confidences). A confidence outside the bands takes the nearest band's."""
+        if self.conf_edges is None or self.conf_scale is None or conf is None:
+            return 1.0, 1.0
+        band = np.clip(np.searchsorted(self.conf_edges, np.asarray(conf, float), side="right") - 1, 0,
+                       len(self.conf_edges) - 2)
+        k = self.conf_scale[band, np.asarray(cls, int)]
+        return k[:, 0], k[:, 1]
+
+    def terms(self, cls: np.ndarray, size_m: np.ndarray, conf: np.ndarray | None = None
               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
-        """Per box of class values ``cls`` and sizes ``size_m`` (n,): the range bias [m], the
-        extra range sigma and the extra sigmas across the ray horizontally and vertically [m]
-        (the vertical None where ``lateral_vertical`` is: the horizontal on both axes) and the
-        extra relative size variance."""
+        """Per box of class values ``cls``, sizes ``size_m`` and confidences ``conf`` (n,; None:
+        no confidence bands): the range bias [m], the extra range sigma and the extra sigmas
+        across the ray horizontally and vertically [m] (the vertical None where
+        ``lateral_vertical`` is: the horizontal on both axes) and the extra relative size
+        variance."""
         cls = np.asarray(cls, int)
-        vertical = None if self.lateral_vertical is None else self.lateral_vertical[cls] * size_m
-        return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m, self.lateral[cls] * size_m, vertical,
-                self.size_sigma_rel[cls] ** 2)
+        k_r, k_lat = self.scale(cls, conf)
+        vertical = None if self.lateral_vertical is None else self.lateral_vertical[cls] * size_m * k_lat
+        return (self.range_bias[cls] * size_m, self.range_sigma[cls] * size_m * k_r, self.lateral[cls] * size_m * k_lat,
+                vertical, self.size_sigma_rel[cls] ** 2)
 
     def partial_view(self) -> tuple[np.ndarray, np.ndarray] | None:
         """(``partial_share``, ``partial_offset``) per class value, None where no class's
@@ -212,6 +235,12 @@ class DetectorCalibration:
                           **{f: float(getattr(b, f)[int(c)]) for f in (*_SHARED_FIELDS, _VERTICAL_FIELD, *_PARTIAL_FIELDS)
                              if getattr(b, f) is not None}}
                 for c in LandmarkClass}}
+            if b.conf_edges is not None and b.conf_scale is not None:
+                spec["box_noise"]["confidence_bands"] = {
+                    "model": "the extra range / lateral sigmas times a factor of the box's confidence band",
+                    "edges": b.conf_edges.tolist(),
+                    "classes": {c.label: {"range": b.conf_scale[:, int(c), 0].tolist(), "lateral": b.conf_scale[:, int(c), 1].tolist()}
+                                for c in LandmarkClass}}
         return json.dumps(spec, indent=1) + "\n"
 
     @classmethod
@@ -243,7 +272,7 @@ class DetectorCalibration:
                             if _VERTICAL_FIELD in box_rows[0] else None)
                 boxes = BoxNoise(**{f: np.array([r[f] for r in box_rows], dtype=float) for f in _BOX_FIELDS},
                                  n_boxes=np.array([r["n_boxes"] for r in box_rows], dtype=int), lateral_vertical=vertical,
-                                 **shared, **partial)
+                                 **shared, **partial, **_conf_bands(spec["box_noise"].get("confidence_bands")))
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as err:
             raise MllaError(f"{path}: not a detector calibration ({type(err).__name__}: {err})") from None
         if w.shape != (len(LandmarkClass), 3) or not np.all(np.isfinite(w)):
@@ -257,6 +286,9 @@ class DetectorCalibration:
                 np.all((boxes.partial_share >= 0) & (boxes.partial_share < 1))
                 and np.all(np.isfinite(boxes.partial_offset) & (boxes.partial_offset >= 0))):
             raise MllaError(f"{path}: box_noise: each class needs a partial_share in [0, 1) and a finite partial_offset >= 0")
+        if boxes is not None and boxes.conf_edges is not None and boxes.conf_scale is not None and not (
+                np.all(np.diff(boxes.conf_edges) > 0) and np.all(np.isfinite(boxes.conf_scale) & (boxes.conf_scale > 0))):
+            raise MllaError(f"{path}: box_noise: confidence_bands need rising edges and positive finite factors")
         for f in _SHARED_FIELDS:
             v = None if boxes is None else getattr(boxes, f)
             if v is not None and not np.all((v >= 0) & (v <= SHARE_MAX)):
@@ -265,6 +297,17 @@ class DetectorCalibration:
                                           and np.allclose(confusion.sum(axis=1), 1.0, atol=1e-6)):
             raise MllaError(f"{path}: class_confusion: each row needs probabilities in (0, 1] that sum to 1")
         return cls(w, n, boxes, imgsz, confusion, skip_sky), source
+
+
+def _conf_bands(spec: dict | None) -> dict[str, np.ndarray]:
+    """``BoxNoise``'s confidence bands from a calibration file's "confidence_bands" (None: none)."""
+    if spec is None:
+        return {}
+    edges = np.array(spec["edges"], dtype=float)
+    rows = [[spec["classes"][c.label]["range"], spec["classes"][c.label]["lateral"]] for c in LandmarkClass]
+    if edges.ndim != 1 or any(len(f) != len(edges) - 1 for row in rows for f in row):
+        raise ValueError(f"confidence_bands: {len(edges)} edges need {len(edges) - 1} factors per class")
+    return {"conf_edges": edges, "conf_scale": np.array(rows, dtype=float).transpose(2, 0, 1)}  # (bands, classes, 2)
 
 
 def fit_calibration(cls: np.ndarray, conf: np.ndarray, range_m: np.ndarray, is_true: np.ndarray) -> DetectorCalibration:
@@ -426,6 +469,49 @@ def fit_shared(cls, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral
         for k, (a, b) in enumerate(((z_r[0, m, None], z_r[1, m, None]), (z_lat[0, m], z_lat[1, m]))):
             out[k, int(c)] = float(np.clip(np.sum(a * b) / math.sqrt(np.sum(a**2) * np.sum(b**2)), 0.0, SHARE_MAX))
     return out[0], out[1]
+
+
+def fit_conf_scale(cls, conf, size_m, range_err_m, sigma_range_m, lateral_m, sigma_lateral_m, boxes: BoxNoise,
+                   map_var_m2: float = 0.0, edges: tuple[float, ...] = CONF_EDGES) -> np.ndarray:
+    """``BoxNoise.conf_scale`` (bands, classes, 2) on the confidence bands ``edges`` (module
+    doc) from true boxes at any confidence, the arguments as ``fit_box_noise``'s with each
+    box's confidence ``conf``: per band and class (its kind's or all boxes of the band where
+    it has fewer than ``MIN_BOXES``, 1 where the band has none), the maximum-likelihood
+    factors of ``boxes``' extra range sigma and of its lateral ones, on the band's boxes
+    inside the 99.9 % gates of the scaled noise and the map error (refitted until they settle)."""
+    cls, conf, s = np.asarray(cls, int), np.asarray(conf, float), np.asarray(size_m, float)
+    e_r = np.asarray(range_err_m, float) - boxes.range_bias[cls] * s
+    lat = np.asarray(lateral_m, float).reshape(-1, 2)
+    v_r = np.asarray(sigma_range_m, float) ** 2, (boxes.range_sigma[cls] * s) ** 2
+    v_lat = (np.repeat(np.asarray(sigma_lateral_m, float)[:, None] ** 2, 2, axis=1),
+             (np.stack(boxes.across(cls), axis=1) * s[:, None]) ** 2)
+    ok = np.isfinite(e_r) & np.all(np.isfinite(lat), axis=1) & (s > 0)
+    gates = chi2.ppf(_BOX_GATE, 1), chi2.ppf(_BOX_GATE, 2)
+
+    def factor(e2, v0, v1, rows):  # the ML factor k of v0 + k^2 v1 on rows
+        def nll(x):
+            v = v0[rows] + math.exp(2.0 * x[0]) * v1[rows]
+            return 0.5 * np.sum(e2[rows] / v + np.log(v))
+        return float(np.clip(math.exp(_sigma_fit(nll, 1)[0]), CONF_SCALE_MIN, CONF_SCALE_MAX))
+
+    out = np.ones((len(edges) - 1, len(LandmarkClass), 2))
+    for band, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        in_band = ok & (conf >= lo) & ((conf < hi) if band < len(edges) - 2 else (conf <= hi))
+        for c in LandmarkClass:
+            rows = _rows_for(c, cls, in_band)[0]
+            if rows.sum() < MIN_BOXES:
+                continue
+            k = out[band, int(c)]
+            for _ in range(_BOX_FIT_ROUNDS):
+                z_r = e_r**2 / (v_r[0] + k[0] ** 2 * v_r[1] + map_var_m2)
+                z_lat = np.sum(lat**2 / (v_lat[0] + k[1] ** 2 * v_lat[1] + map_var_m2), axis=1)
+                inlier = rows & (z_r <= gates[0]) & (z_lat <= gates[1])
+                new = (factor(e_r**2, v_r[0], v_r[1], inlier),
+                       factor(lat**2, v_lat[0], v_lat[1], np.repeat(inlier[:, None], 2, axis=1)))
+                if np.allclose(new, k, rtol=1e-4):
+                    break
+                k[:] = new
+    return out
 
 
 def fit_partial_view(cls, size_m, size_err_rel, lateral_h_m, boxes: BoxNoise) -> tuple[np.ndarray, np.ndarray]:

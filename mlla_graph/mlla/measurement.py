@@ -140,7 +140,8 @@ def detection_observations(
     obs = stereo_observations(camera.box_centre_px(cols.bbox_px), cols.range_m, camera, stereo)
     if boxes is None:
         return obs, 0.0, None
-    bias, sigma_r, sigma_lat, sigma_vert, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m)
+    bias, sigma_r, sigma_lat, sigma_vert, var_rel = boxes.terms(cols.cls, cols.size_m * obs.range_m / cols.range_m,
+                                                         cols.confidence)
     obs = with_box_noise(obs, bias, sigma_r, sigma_lat, stereo.min_range_m, sigma_vert)
     share = boxes.share(cols.cls)
     if share is None:
