@@ -12,14 +12,18 @@ are copied as they are. The device machine has torch, OpenCV, numpy, scipy, matp
 PyYAML, not ultralytics or pydantic: their wheels (DEVICE_WHEELS, pinned by
 requirements.lock) are fetched for its Python 3.12 from the package registry. The command
 (printed, and written to ``OUT/command.sh``) installs them, trains with
-``scripts/train_detector.py --device 0`` for ``--hours`` and copies the round's best.pt, its
-results.csv, the validation figures and the round's row into the tool's $OUT; the weights
-ship by the campaign rule (docs/detector.md), as a CPU round's do.
+``scripts/train_detector.py --device 0`` for ``--hours`` (``TRAINING``: R16's recipe, 640 px,
+validated at 768, ``--lr0 0.002 --close-mosaic 0``, batch 32, 12 loaders, images cached in
+memory) and copies the round's best.pt, its results.csv, the validation figures and its log
+(the round's row at its end) into the tool's $OUT; the weights ship by the campaign rule
+(docs/detector.md), as a CPU round's do. ``--out`` must be a folder git ignores inside the
+repository, new or an earlier pack.
 """
 
 from __future__ import annotations
 
 import argparse
+import shlex
 import shutil
 import subprocess
 import sys
@@ -35,9 +39,12 @@ from benchlib import ROOT  # noqa: E402
 from mlla_graph import MllaError  # noqa: E402
 from mlla_graph.data.atomic import atomic_directory  # noqa: E402
 
-DEVICE_WHEELS = ("ultralytics", "ultralytics-thop", "pydantic", "pydantic_core", "annotated-types", "typing-inspection")
+DEVICE_WHEELS = ("ultralytics", "ultralytics-thop", "pydantic", "pydantic_core", "annotated-types", "typing-inspection",
+                 "typing_extensions")  # the last: pydantic needs a newer one than the device may have
 QUALITIES = (95, 90, 85, 80, 75, 70)
 MIB = 2**20
+# The device round's training: R16's recipe (docs/detector.md) at a GPU's batch, its 16 cores loading the images.
+TRAINING = "--batch 32 --workers 12 --cache-ram --imgsz 640 --val-imgsz 768 --lr0 0.002 --close-mosaic 0"
 
 
 def travelling_bytes(root: Path = ROOT) -> int:
@@ -75,7 +82,10 @@ def encode_images(images: list[Path], quality: int) -> list[bytes]:
         grey = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
         if grey is None:
             raise MllaError(f"{path}: not an image")
-        out.append(cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes())
+        ok, jpeg = cv2.imencode(".jpg", grey, [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if not ok:
+            raise MllaError(f"{path}: cannot be encoded as JPEG")
+        out.append(jpeg.tobytes())
     return out
 
 
@@ -83,7 +93,8 @@ def read_set(data: Path) -> tuple[dict, dict[str, list[Path]]]:
     """A data.yaml's spec and its images per split ('train', 'val'; none: MllaError)."""
     try:
         spec = yaml.safe_load(data.read_text())
-        root = Path(spec["path"]) if Path(spec["path"]).is_absolute() else data.parent / spec["path"]
+        path = Path(spec.get("path") or ".")  # none: the yaml's folder, as ultralytics has it
+        root = path if path.is_absolute() else data.parent / path
         images = {s: sorted((root / spec[s]).glob("*.jpg")) for s in ("train", "val")}
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise MllaError(f"{data}: not a data.yaml of scripts/detector_data.py ({exc})") from None
@@ -103,10 +114,22 @@ def labels_of(images: list[Path], split: str) -> list[Path]:
     return labels
 
 
+def check_out(out: Path, root: Path) -> None:
+    """``out`` may be packed into: inside the repository ``root`` but not it, ignored by git
+    (so it travels by ``carry`` alone and nothing tracked is replaced), and new or an earlier
+    pack (it holds command.sh); else MllaError."""
+    if out == root or not out.is_relative_to(root):
+        raise MllaError(f"--out {out}: not a folder inside the repository ({root}), so it cannot travel")
+    if subprocess.run(["git", "check-ignore", "-q", str(out)], cwd=root).returncode != 0:
+        raise MllaError(f"--out {out}: not ignored by git (.gitignore has /.round/)")
+    if out.exists() and not (out / "command.sh").is_file():
+        raise MllaError(f"--out {out}: exists and is no earlier pack (no command.sh), so it is not replaced")
+
+
 def pack(data: Path, out: Path, budget_mib: float, wheels: bool = True, start: Path | None = None,
-         root: Path = ROOT) -> dict:
+         root: Path = ROOT, command: str = "") -> dict:
     """Write the round's folder ``out`` (module doc), with the checkpoint ``start`` as
-    start.pt; returns what it holds: the images' quality and per split, and the MiB of the
+    start.pt and ``command`` as command.sh; returns what it holds: the images' quality and per split, and the MiB of the
     images and of all that travels."""
     spec, images = read_set(data)
     labels = {s: labels_of(paths, s) for s, paths in images.items()}
@@ -115,6 +138,7 @@ def pack(data: Path, out: Path, budget_mib: float, wheels: bool = True, start: P
             fetch_wheels(tmp / "wheels")
         if start is not None:
             shutil.copyfile(start, tmp / "start.pt")
+        (tmp / "command.sh").write_text(command + "\n")
         fixed = (travelling_bytes(root) + sum(p.stat().st_size for p in tmp.rglob("*") if p.is_file())
                  + sum(p.stat().st_size for split in labels.values() for p in split))
         for quality in QUALITIES:
@@ -137,41 +161,44 @@ def pack(data: Path, out: Path, budget_mib: float, wheels: bool = True, start: P
             "images": {s: len(p) for s, p in images.items()}}
 
 
-def device_command(out: str, hours: float, start: str) -> str:
-    """The device tool's command for a round packed in ``out`` (relative to the repository)."""
-    work = "/tmp/round"
-    return (f"python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site {out}/wheels/*.whl"
-            f" && export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 YOLO_OFFLINE=1"
-            f" && python3 scripts/train_detector.py --data {out}/data/data.yaml --device 0 --hours {hours:g} --batch 32"
-            f" --workers 12 --cache-ram --imgsz 640 --val-imgsz 768 --lr0 0.002 --close-mosaic 0 --from {start} --no-ship"
-            f" --work {work} | tee $OUT/round.log;"
+def device_command(out: str, hours: float, start: str, wheels: bool = True) -> str:
+    """The device tool's command for a round packed in ``out`` (relative to the repository):
+    the training's options as ``TRAINING`` has them (without ``wheels``: ultralytics and
+    pydantic must be there already)."""
+    work, q = "/tmp/round", shlex.quote
+    install = (f"python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site {q(out)}/wheels/*.whl && "
+               if wheels else "")
+    return (f"set -o pipefail; {install}export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 YOLO_OFFLINE=1"
+            f" && python3 scripts/train_detector.py --data {q(out + '/data/data.yaml')} --device 0 --hours {hours:g}"
+            f" {TRAINING} --from {q(start)} --no-ship --work {work} 2>&1 | tee \"$OUT/round.log\";"
             f" cp {work}/train/weights/best.pt {work}/train/results.csv {work}/val_new/BoxPR_curve.png"
-            f" {work}/val_new/confusion_matrix_normalized.png $OUT/")
+            f" {work}/val_new/confusion_matrix_normalized.png \"$OUT/\"")
 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", type=Path, required=True, help="data.yaml of scripts/detector_data.py")
-    ap.add_argument("--out", type=Path, default=ROOT / ".round", help="the round's folder, inside the repository")
+    ap.add_argument("--out", type=Path, default=ROOT / ".round", help="the round's folder: inside the repository, ignored "
+                    "by git, new or an earlier pack")
     ap.add_argument("--budget-mib", type=float, default=62.0, help="all that travels, the repository's files included")
     ap.add_argument("--hours", type=float, default=0.12, help="the training's wall time on the device [h]")
-    ap.add_argument("--from", dest="start", default="shipped", help="shipped | a checkpoint to start from (packed as start.pt)")
-    ap.add_argument("--no-wheels", action="store_true", help="the data set alone (the wheels need the package registry)")
+    ap.add_argument("--from", dest="start", default="shipped",
+                    help="shipped | scratch | a checkpoint to start from (packed as start.pt)")
+    ap.add_argument("--no-wheels", action="store_true",
+                    help="no wheels (they need the package registry): the command then expects ultralytics and pydantic there")
     args = ap.parse_args(argv)
     try:
         out = args.out.resolve()
-        if not out.is_relative_to(ROOT):
-            raise MllaError(f"--out {args.out}: not inside the repository ({ROOT}), so it cannot travel")
-        start = None if args.start == "shipped" else Path(args.start)
+        check_out(out, ROOT)
+        start = None if args.start in ("shipped", "scratch") else Path(args.start)
         if start is not None and not start.is_file():
             raise MllaError(f"--from {start}: no such checkpoint")
-        got = pack(args.data, out, args.budget_mib, wheels=not args.no_wheels, start=start)
+        rel = str(out.relative_to(ROOT))
+        command = device_command(rel, args.hours, args.start if start is None else f"{rel}/start.pt", wheels=not args.no_wheels)
+        got = pack(args.data, out, args.budget_mib, wheels=not args.no_wheels, start=start, root=ROOT, command=command)
     except MllaError as exc:
         print(f"device_round.py: {exc}", file=sys.stderr)
         sys.exit(2)
-    rel = str(out.relative_to(ROOT))
-    command = device_command(rel, args.hours, "shipped" if start is None else f"{rel}/start.pt")
-    (out / "command.sh").write_text(command + "\n")
     print(f"{out}: {got['images']['train']} training and {got['images']['val']} validation images at JPEG quality "
           f"{got['quality']} ({got['images_mib']:.1f} MiB); {got['travels_mib']:.1f} MiB travel in all")
     print(f"carry: [\"{out.relative_to(ROOT)}\"]\ncommand: {command}")

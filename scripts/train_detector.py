@@ -62,10 +62,10 @@ def results_columns(path: Path) -> dict[str, list[float]]:
 
 
 def resolved_data(data: Path, work: Path) -> tuple[Path, dict]:
-    """``data`` with its ``path`` made absolute (a relative one lies beside ``data``): the
+    """``data`` with its ``path`` made absolute (a relative one or none: beside ``data``): the
     data.yaml to train on (a copy in ``work`` where it was relative) and its spec."""
     spec = yaml.safe_load(data.read_text())
-    root = Path(spec["path"])
+    root = Path(spec.get("path") or ".")  # none: the yaml's folder, as ultralytics has it
     if root.is_absolute():
         return data, spec
     spec["path"] = str((data.parent / root).resolve())
@@ -118,7 +118,7 @@ def parser() -> argparse.ArgumentParser:
                     help="random zoom of the training images, 1 +- scale (ultralytics' scale: at 0.5 a crater 3 px tall "
                     "shrinks to 1.5)")
     ap.add_argument("--workers", type=int, default=2, help="data-loading workers on a GPU (on a CPU ultralytics uses none)")
-    ap.add_argument("--cache-ram", action="store_true", help="decode the training images once into memory")
+    ap.add_argument("--cache-ram", action="store_true", help="decode the training and validation images once into memory")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
     ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
     return ap

@@ -377,7 +377,7 @@ def test_confidence_band_factors_are_recovered():
     """True boxes whose extra range and lateral sigmas are a known factor of the class's
     BoxNoise in each confidence band (3 at the weakest, 0.5 at the strongest), 1 % gross ones:
     ``fit_conf_scale`` gives each band's factors; a class with too few boxes in a band takes
-    its kind's (the craters'), a band without boxes stays at 1."""
+    its kind's (the craters'), a band whose boxes all fall outside the gates stays at 1."""
     from mlla_graph.detect.calibration import CONF_EDGES, MIN_BOXES, BoxNoise, fit_conf_scale
 
     rng = np.random.default_rng(5)
@@ -390,7 +390,7 @@ def test_confidence_band_factors_are_recovered():
     k_lat = np.array([1.5, 1.4, 1.3, 1.1, 1.0, 1.0, 0.9, 0.6])
     cls = rng.choice([0, 2], n)
     cls[:5] = 1
-    conf = rng.uniform(0.05, 0.7, n)  # no box in the last band
+    conf = rng.uniform(0.05, 0.7, n)
     band = np.searchsorted(edges, conf, side="right") - 1
     s, sigma_r, sigma_lat = rng.uniform(0.5, 6.0, n), rng.uniform(0.02, 0.3, n), rng.uniform(0.01, 0.1, n)
     extra_r = boxes.range_sigma[cls] * s * k_r[band]
@@ -399,6 +399,7 @@ def test_confidence_band_factors_are_recovered():
     lateral = rng.normal(size=(n, 2)) * np.sqrt(sigma_lat[:, None] ** 2 + extra_lat**2)
     gross = rng.uniform(size=n) < 0.01
     range_err[gross] += 30.0 * s[gross]
+    conf[-50:], cls[-50:], range_err[-50:] = 0.8, 0, 50.0 * s[-50:]  # the last band: gross boxes alone
     got = fit_conf_scale(cls, conf, s, range_err, sigma_r, lateral, sigma_lat, boxes)
     assert got.shape == (len(edges) - 1, 3, 2)
     for c in (0, 2):
@@ -406,14 +407,15 @@ def test_confidence_band_factors_are_recovered():
         np.testing.assert_allclose(got[:7, c, 1], k_lat[:7], rtol=0.08)
     assert np.all(np.bincount(band[cls == 1], minlength=8) < MIN_BOXES)
     np.testing.assert_allclose(got[:7, 1], got[:7, 0], rtol=0.1)  # too few flat boxes: the craters' factors
-    np.testing.assert_array_equal(got[7], np.ones((3, 2)))  # no box: 1
+    np.testing.assert_array_equal(got[7], np.ones((3, 2)))  # none inside the gates: 1
 
 
 def test_confidence_bands_travel_and_scale_a_boxs_noise(tmp_path):
     """A calibration with confidence bands: each box's extra range and lateral sigmas (both
     axes) are its band's factors of the class's, the bias and the size sigma are not, a
-    confidence beyond the bands takes the nearest band's, without a confidence none; the
-    bands survive the file, and a file whose bands are malformed is a one-line error."""
+    confidence beyond the bands takes the nearest band's, without a (finite) confidence none;
+    the bands survive the file, and a file whose bands are malformed (falling edges, a factor
+    short, a single edge) is a one-line error."""
     edges, scale = np.array([0.1, 0.25, 1.0]), np.array([[[2.0, 1.5]] * 3, [[0.5, 0.8]] * 3])
     w, _, boxes, text = _box_noise_file(tmp_path, lateral_vertical=np.full(3, 0.02), conf_edges=edges, conf_scale=scale)
     back = load_calibration(w).boxes
@@ -427,10 +429,14 @@ def test_confidence_bands_travel_and_scale_a_boxs_noise(tmp_path):
     np.testing.assert_allclose(bias, 0.0)
     np.testing.assert_allclose(var_size, 0.01)
     np.testing.assert_allclose(back.terms(cls, size)[1], 0.2)  # no confidence: the class's noise
-    for key, value in (("edges", [0.3, 0.25, 1.0]), ("classes", {"crater_rimmed": {"range": [2.0], "lateral": [1.5, 0.8]}})):
+    np.testing.assert_allclose(back.scale(np.array([0, 0]), np.array([np.nan, 0.15]))[0], [1.0, 2.0])  # NaN: 1
+    for key, value in (("edges", [0.3, 0.25, 1.0]), ("classes", {"crater_rimmed": {"range": [2.0], "lateral": [1.5, 0.8]}}),
+                       ("edges", [0.5])):
         spec = json.loads(text)
         bands = spec["box_noise"]["confidence_bands"]
-        bands[key] = {**bands[key], **value} if isinstance(value, dict) else value  # falling edges; one factor short
+        bands[key] = {**bands[key], **value} if isinstance(value, dict) else value  # falling edges; one factor short; no band
+        if key == "edges" and len(value) == 1:
+            bands["classes"] = {c: {"range": [], "lateral": []} for c in bands["classes"]}
         calibration_path(w).write_text(json.dumps(spec))
         with pytest.raises(MllaError, match="model.calibration.json: .*confidence_bands"):
             load_calibration(w)

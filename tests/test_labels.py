@@ -149,6 +149,8 @@ def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     docs/detector.md name rounds too). It trains on the set as scripts/device_round.py packs it for the device
     machine (grey JPEG, a data.yaml whose path is relative to it) and without polars, which that machine lacks: the
     checkpoint keeps the epoch's results read with the csv module."""
+    import subprocess
+
     import torch
     from device_round import pack
     from train_detector import DOC, ROUND_ROW, main
@@ -156,7 +158,8 @@ def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     from mlla_graph.detect.yolo import WEIGHTS, sha256_of
 
     before = (sha256_of(WEIGHTS), DOC.read_text())
-    packed = pack(detector_set[0] / "data.yaml", tmp_path / "round", 62.0, wheels=False)
+    subprocess.run(["git", "init", "-q", str(tmp_path / "repo")], check=True)  # nothing else travels
+    packed = pack(detector_set[0] / "data.yaml", tmp_path / "round", 62.0, wheels=False, root=tmp_path / "repo")
     assert packed["quality"] == 95 and packed["images"] == {"train": 2, "val": 2}
     monkeypatch.setitem(sys.modules, "polars", None)  # `import polars` fails
     monkeypatch.chdir(tmp_path)
@@ -174,42 +177,60 @@ def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     assert (sha256_of(WEIGHTS), DOC.read_text()) == before
 
 
-def test_a_round_packed_for_the_device(detector_set, tmp_path, capsys):
+def test_a_round_packed_for_the_device(detector_set, tmp_path, capsys, monkeypatch):
     """scripts/device_round.py: the images at the highest JPEG quality that fits the budget beside
     what else travels, the labels as they are; a budget nothing fits, a set without images or a
-    label, or a folder outside the repository: a one-line error, exit status 2, nothing written.
-    The device command's training arguments are train_detector.py's."""
+    label, or a folder outside the repository, the repository itself, one git does not ignore or
+    one that holds something else: a one-line error, exit status 2, nothing written. The device
+    command's training arguments are train_detector.py's; without wheels it installs none."""
     import shlex
     import subprocess
 
     import cv2
+    import device_round
     from device_round import QUALITIES, device_command, encode_images, main, pack
     from train_detector import parser
 
-    data = detector_set[0]
-    subprocess.run(["git", "init", "-q", str(tmp_path / "repo")], check=True)  # a repository with nothing in it
+    data, repo = detector_set[0], tmp_path / "repo"
+    subprocess.run(["git", "init", "-q", str(repo)], check=True)  # a repository with only its .gitignore
+    (repo / ".gitignore").write_text("/.round/\n.*.partial-*\n")  # as the repository's
     images = sorted((data / "images").rglob("*.jpg"))
     labels = sum(p.stat().st_size for p in (data / "labels").rglob("*.txt"))
     size = {q: sum(map(len, encode_images(images, q))) for q in QUALITIES}
     assert size[95] > size[85] > size[70]
-    budget = (labels + (size[85] + size[80]) / 2) / 2**20
-    got = pack(data / "data.yaml", tmp_path / "round", budget, wheels=False, root=tmp_path / "repo")
-    assert got["quality"] == 80 and abs(got["travels_mib"] - (labels + size[80]) / 2**20) < 1e-9
+    budget = (labels + 23 + (size[85] + size[80]) / 2) / 2**20  # 23: the .gitignore and an empty command.sh
+    got = pack(data / "data.yaml", repo / ".round", budget, wheels=False, root=repo)
+    assert got["quality"] == 80 and abs(got["travels_mib"] - (labels + 23 + size[80]) / 2**20) < 1e-9
     for name in ("s0_f00000", "s0_f00700"):
-        grey = cv2.imread(str(tmp_path / "round" / "data" / "images" / "val" / f"{name}.jpg"), cv2.IMREAD_UNCHANGED)
+        grey = cv2.imread(str(repo / ".round" / "data" / "images" / "val" / f"{name}.jpg"), cv2.IMREAD_UNCHANGED)
         assert grey.shape == (480, 640)
-        assert (tmp_path / "round" / "data" / "labels" / "val" / f"{name}.txt").read_text() == \
+        assert (repo / ".round" / "data" / "labels" / "val" / f"{name}.txt").read_text() == \
             (data / "labels" / "val" / f"{name}.txt").read_text()
-    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "images" / "train").mkdir(parents=True)
     (tmp_path / "bad" / "data.yaml").write_text((data / "data.yaml").read_text().replace(str(data.resolve()), str(tmp_path / "bad")))
-    for argv, why in ((["--data", str(data / "data.yaml"), "--budget-mib", "0.001"], "do not fit 0.001 MiB"),
-                      (["--data", str(tmp_path / "bad" / "data.yaml")], "no images in its train split"),
-                      (["--data", str(data / "data.yaml"), "--out", str(tmp_path / "out")], "not inside the repository")):
+    unlabelled = tmp_path / "unlabelled"
+    subprocess.run(["cp", "-r", str(data), str(unlabelled)], check=True)
+    (unlabelled / "data.yaml").write_text((data / "data.yaml").read_text().replace(str(data.resolve()), str(unlabelled)))
+    (unlabelled / "labels" / "val" / "s0_f00700.txt").unlink()
+    (repo / "tracked").mkdir()
+    (repo / ".round" / "command.sh").unlink()  # the pack above (its command.sh, empty) no longer one
+    monkeypatch.setattr(device_round, "ROOT", repo)
+    yaml_ = str(data / "data.yaml")
+    for argv, why in ((["--data", yaml_, "--out", str(repo / ".round" / "a"), "--budget-mib", "0.001"], "do not fit 0.001 MiB"),
+                      (["--data", str(tmp_path / "bad" / "data.yaml"), "--out", str(repo / ".round" / "a")],
+                       "no images in its train split"),
+                      (["--data", str(unlabelled / "data.yaml"), "--out", str(repo / ".round" / "a")], "s0_f00700.txt: no label file"),
+                      (["--data", yaml_, "--out", str(tmp_path / "out")], "not a folder inside the repository"),
+                      (["--data", yaml_, "--out", str(repo)], "not a folder inside the repository"),
+                      (["--data", yaml_, "--out", str(repo / "tracked")], "not ignored by git"),
+                      (["--data", yaml_, "--out", str(repo / ".round")], "exists and is no earlier pack")):
         with pytest.raises(SystemExit) as exc:
-            main([*argv, "--no-wheels"] + ([] if "--out" in argv else ["--out", str(Path(__file__).parents[1] / ".round-test")]))
+            main([*argv, "--no-wheels"])
         assert exc.value.code == 2 and why in capsys.readouterr().err
-    assert not (Path(__file__).parents[1] / ".round-test").exists() and not (tmp_path / "out").exists()
+        assert not (repo / ".round" / "a").exists() and not (tmp_path / "out").exists()
+    assert (repo / ".round" / "data" / "data.yaml").is_file() and (repo / "tracked").is_dir()  # nothing replaced
     command = device_command(".round", 0.12, ".round/start.pt")
-    args = parser().parse_args(shlex.split(command.split("scripts/train_detector.py", 1)[1].split("|", 1)[0]))
-    assert (args.device, args.hours, args.start, args.no_ship) == ("0", 0.12, ".round/start.pt", True)
+    args = parser().parse_args(shlex.split(command.split("scripts/train_detector.py", 1)[1].split(" 2>&1 |", 1)[0]))
+    assert (args.device, args.hours, args.start, args.no_ship, args.cache_ram) == ("0", 0.12, ".round/start.pt", True, True)
     assert str(args.data) == ".round/data/data.yaml" and "--target /tmp/site .round/wheels/*.whl" in command
+    assert command.startswith("set -o pipefail;") and "pip install" not in device_command(".round", 0.12, "shipped", wheels=False)

@@ -36,9 +36,9 @@ held-out seed.) A class with fewer than ``MIN_BOXES`` true
 boxes takes the fit of its kind (the craters, rimmed and flat, share their geometry), else
 of all classes together.
 
-A weak box is a loose one: on R16's held-out boxes a crater box at confidence 0.05-0.1
-scatters in range 1.5 times what the fit of the boxes at 0.25 and above states, one at
-0.5-0.7 0.8 times; a rock box's lateral error 1.9 and 0.8 times. ``conf_scale`` states, per
+A weak box is a loose one: on R16's held-out boxes a rimmed crater's box at confidence
+0.05-0.1 scatters in range 1.46 times what the fit of the boxes at 0.25 and above states,
+one at 0.7 and above 0.74 times; a rock box's horizontal error 1.89 and 0.60 times. ``conf_scale`` states, per
 confidence band (``CONF_EDGES``) and class, the factor of the extra range sigma and of the
 extra lateral ones, fitted on the true boxes at every confidence (``fit_conf_scale``).
 
@@ -160,12 +160,13 @@ class BoxNoise:
     def scale(self, cls: np.ndarray, conf: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         """Per box of class values ``cls`` and confidences ``conf`` (n,): the factors of its
         extra range and lateral sigmas (``conf_scale`` of its band; 1 without bands or
-        confidences). A confidence outside the bands takes the nearest band's."""
+        confidences, or a confidence that is not finite). A confidence outside the bands takes
+        the nearest band's."""
         if self.conf_edges is None or self.conf_scale is None or conf is None:
             return 1.0, 1.0
-        band = np.clip(np.searchsorted(self.conf_edges, np.asarray(conf, float), side="right") - 1, 0,
-                       len(self.conf_edges) - 2)
-        k = self.conf_scale[band, np.asarray(cls, int)]
+        conf = np.asarray(conf, float)
+        band = np.clip(np.searchsorted(self.conf_edges, conf, side="right") - 1, 0, len(self.conf_edges) - 2)
+        k = np.where(np.isfinite(conf)[:, None], self.conf_scale[band, np.asarray(cls, int)], 1.0)
         return k[:, 0], k[:, 1]
 
     def terms(self, cls: np.ndarray, size_m: np.ndarray, conf: np.ndarray | None = None
@@ -305,7 +306,7 @@ def _conf_bands(spec: dict | None) -> dict[str, np.ndarray]:
         return {}
     edges = np.array(spec["edges"], dtype=float)
     rows = [[spec["classes"][c.label]["range"], spec["classes"][c.label]["lateral"]] for c in LandmarkClass]
-    if edges.ndim != 1 or any(len(f) != len(edges) - 1 for row in rows for f in row):
+    if edges.ndim != 1 or len(edges) < 2 or any(len(f) != len(edges) - 1 for row in rows for f in row):
         raise ValueError(f"confidence_bands: {len(edges)} edges need {len(edges) - 1} factors per class")
     return {"conf_edges": edges, "conf_scale": np.array(rows, dtype=float).transpose(2, 0, 1)}  # (bands, classes, 2)
 
@@ -476,9 +477,10 @@ def fit_conf_scale(cls, conf, size_m, range_err_m, sigma_range_m, lateral_m, sig
     """``BoxNoise.conf_scale`` (bands, classes, 2) on the confidence bands ``edges`` (module
     doc) from true boxes at any confidence, the arguments as ``fit_box_noise``'s with each
     box's confidence ``conf``: per band and class (its kind's or all boxes of the band where
-    it has fewer than ``MIN_BOXES``, 1 where the band has none), the maximum-likelihood
+    it has fewer than ``MIN_BOXES``; 1 where even those are fewer), the maximum-likelihood
     factors of ``boxes``' extra range sigma and of its lateral ones, on the band's boxes
-    inside the 99.9 % gates of the scaled noise and the map error (refitted until they settle)."""
+    inside the 99.9 % gates of the scaled noise and the map error (refitted until they
+    settle; a round that leaves fewer than ``MIN_BOXES`` inside keeps the factors it had)."""
     cls, conf, s = np.asarray(cls, int), np.asarray(conf, float), np.asarray(size_m, float)
     e_r = np.asarray(range_err_m, float) - boxes.range_bias[cls] * s
     lat = np.asarray(lateral_m, float).reshape(-1, 2)
@@ -506,6 +508,8 @@ def fit_conf_scale(cls, conf, size_m, range_err_m, sigma_range_m, lateral_m, sig
                 z_r = e_r**2 / (v_r[0] + k[0] ** 2 * v_r[1] + map_var_m2)
                 z_lat = np.sum(lat**2 / (v_lat[0] + k[1] ** 2 * v_lat[1] + map_var_m2), axis=1)
                 inlier = rows & (z_r <= gates[0]) & (z_lat <= gates[1])
+                if inlier.sum() < MIN_BOXES:  # too few left to fit: the factors as they stand
+                    break
                 new = (factor(e_r**2, v_r[0], v_r[1], inlier),
                        factor(lat**2, v_lat[0], v_lat[1], np.repeat(inlier[:, None], 2, axis=1)))
                 if np.allclose(new, k, rtol=1e-4):
