@@ -172,6 +172,16 @@ def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_c
     return b
 
 
+def boxes_stamp(args: argparse.Namespace, detector: DetectorConfig) -> str:
+    """What held-out boxes of this command are the boxes of: seeds, frames, box confidence,
+    source and truth IoU, for YOLO its weights, confidence, width, backend and input."""
+    return json.dumps({"seeds": args.seeds, "every": args.every, "box_conf": args.box_conf, "source": args.source,
+                       "truth_iou": detector.truth_iou,
+                       **({} if args.source == "labels" else {
+                           "weights": sha256_of(args.weights), "conf": args.conf, "imgsz": args.imgsz, "backend": args.backend,
+                           **({"skip_sky": True} if args.skip_sky else {})})}, sort_keys=True)
+
+
 def _kept_boxes(path: Path, stamp: str, ap: argparse.ArgumentParser) -> dict[str, np.ndarray]:
     """The held-out boxes kept in ``path`` (``--boxes``) when they are the boxes of this
     command (``stamp``); an error otherwise."""
@@ -257,11 +267,7 @@ def main() -> None:
         ap.error(f"--out {out}: the shipped weights' calibration, not {args.weights}'s")
     if not out.parent.is_dir():
         ap.error(f"--out {out}: no such folder")
-    stamp = json.dumps({"seeds": args.seeds, "every": args.every, "box_conf": args.box_conf, "source": args.source,
-                        "truth_iou": detector.truth_iou,
-                        **({} if labels else {"weights": sha256_of(args.weights), "conf": args.conf, "imgsz": args.imgsz,
-                                              "backend": args.backend, **({"skip_sky": True} if args.skip_sky else {})})},
-                       sort_keys=True)
+    stamp = boxes_stamp(args, detector)
     b = _kept_boxes(args.boxes, stamp, ap) if args.boxes is not None and args.boxes.is_file() else None
     if b is None:
         b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)

@@ -408,7 +408,9 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
     height of their box (each label, as its own box, is found); boxes of another command
     (other seeds), a file written before the labels' heights were kept or one that is not a
     file of boxes are a one-line error naming it, exit status 2, and so are confidence bands
-    of the labels (one confidence)."""
+    of the labels (one confidence); the same boxes kept as YOLO's are refitted with
+    confidence bands (``--conf-bands``: the one band that holds them fitted as ``fit_conf_scale``
+    fits them, the others 1)."""
     import sys
     from pathlib import Path
 
@@ -444,6 +446,29 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
     with pytest.raises(SystemExit) as exc:
         run("--out", str(tmp_path / "c.json"), "--conf-bands")
     assert exc.value.code == 2 and "--conf-bands: the labels as boxes have one confidence" in capsys.readouterr().err
+    import argparse
+
+    from mlla_graph.detect.yolo import IMGSZ, SKIP_SKY, WEIGHTS
+    from mlla_graph.sections.sim import DetectorConfig
+
+    as_yolo = argparse.Namespace(seeds=[56], every=60, box_conf=0.25, source="yolo", weights=WEIGHTS, conf=0.05, imgsz=IMGSZ,
+                                 backend="auto", skip_sky=SKIP_SKY)
+    with np.load(boxes) as f:  # the same boxes, kept as the shipped YOLO's (each at confidence 0.99, so in one band)
+        np.savez(tmp_path / "yolo.npz", **{k: f[k] for k in f.files if k != "stamp"},
+                 stamp=np.array(calibrate_detector.boxes_stamp(as_yolo, DetectorConfig())))
+    monkeypatch.setattr(sys, "argv", ["calibrate_detector.py", "--seeds", "56", "--every", "60", "--boxes",
+                                      str(tmp_path / "yolo.npz"), "--conf-bands", "--out", str(tmp_path / "y.json")])
+    calibrate_detector.main()
+    assert "factors per confidence band" in capsys.readouterr().out
+    from mlla_graph.detect.calibration import DetectorCalibration, fit_conf_scale
+
+    fitted = DetectorCalibration.from_json((tmp_path / "y.json").read_text(), tmp_path / "y.json")[0].boxes
+    assert fitted.conf_edges[-2:].tolist() == [0.7, 1.0] and np.all(fitted.conf_scale[:-1] == 1.0)
+    with np.load(tmp_path / "yolo.npz") as f:
+        again = fit_conf_scale(f["box_cls"], f["box_conf"], f["size"], f["range_err"], f["sigma_r"], f["lateral_hv"],
+                               f["sigma_lat"], fitted, float(np.max(f["map_var"])))
+    np.testing.assert_array_equal(fitted.conf_scale, again)  # the script's fit on the kept boxes
+    assert np.any(again[-1] != 1.0)
     kept = boxes.read_bytes()
     with np.load(boxes) as f:
         np.savez(boxes, **{k: f[k] for k in f.files if k != "label_h"})  # written before the heights were kept
