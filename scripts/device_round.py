@@ -170,7 +170,7 @@ def device_command(out: str, hours: float, start: str, wheels: bool = True) -> s
                if wheels else "")
     return (f"set -o pipefail; {install}export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1 YOLO_OFFLINE=1"
             f" && python3 scripts/train_detector.py --data {q(out + '/data/data.yaml')} --device 0 --hours {hours:g}"
-            f" {TRAINING} --from {q(start)} --no-ship --work {work} 2>&1 | tee \"$OUT/round.log\";"
+            f" {TRAINING} --from {q(start)} --no-row --work {work} 2>&1 | tee \"$OUT/round.log\";"
             f" cp {work}/train/weights/best.pt {work}/train/results.csv {work}/val_new/BoxPR_curve.png"
             f" {work}/val_new/confusion_matrix_normalized.png \"$OUT/\"")
 

@@ -1,8 +1,11 @@
 """One training round of the YOLO26n crater / rock detector, offline: fine-tune the shipped
 weights (``--from scratch``: ``yolo26n.yaml``, nothing can be downloaded) on a data set of
 ``scripts/detector_data.py``, validate the new and the shipped weights on its validation
-split (held-out seeds), ship the new ones when their mAP50 is higher, and append a row to
-the rounds table of ``docs/detector.md``.
+split (held-out seeds), and append a row to the rounds table of ``docs/detector.md``. The
+new weights stay in ``--work``: they ship by the campaign rule (docs/detector.md), with
+their ONNX export and their calibration, never by a higher mAP50 alone (R8-R11, R13 and
+R18 had one and navigated worse; weights copied without their export and calibration
+would run without either, the boxes then taken for exact).
 
     .venv/bin/python scripts/train_detector.py --data DIR/data.yaml [--hours 1.4 | --epochs N]
         [--imgsz 768] [--val-imgsz 768] [--batch 8] [--device cpu] [--threads 1] [--work DIR] [--from shipped|scratch|PATH] [--warmup E]
@@ -29,7 +32,6 @@ from __future__ import annotations
 import argparse
 import csv
 import re
-import shutil
 import sys
 import tempfile
 import time
@@ -120,7 +122,8 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=2, help="data-loading workers on a GPU (on a CPU ultralytics uses none)")
     ap.add_argument("--cache-ram", action="store_true", help="decode the training and validation images once into memory")
     ap.add_argument("--work", type=Path, default=None, help="work directory (default: a temporary one)")
-    ap.add_argument("--no-ship", action="store_true", help="never copy the weights into the package (tests)")
+    ap.add_argument("--no-row", action="store_true", help="print the round's row only, not into docs/detector.md (tests, "
+                    "the device machine's copy)")
     return ap
 
 
@@ -159,17 +162,13 @@ def main(argv: list[str] | None = None) -> None:
     new = validate(best, data, args.val_imgsz, args.device, work, "val_new")
     old = validate(WEIGHTS, data, args.val_imgsz, args.device, work, "val_shipped") if WEIGHTS.exists() else None
     epochs = len((work / "train" / "results.csv").read_text().strip().splitlines()) - 1  # a header, then one row an epoch
-    ship = not args.no_ship and (old is None or new.box.map50 > old.box.map50)
-    if ship:
-        WEIGHTS.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(best, WEIGHTS)
     n_round = len(ROUND_ROW.findall(DOC.read_text())) + 1 if DOC.exists() else 1
     per_class = " / ".join(f"{v:.3f}" for v in new.box.ap50)
-    shipped = ("yes" if ship else "no") + (f" (before: {old.box.map50:.3f})" if old else "")
+    shipped = "no: the campaign rule decides" + (f" (the shipped weights: {old.box.map50:.3f})" if old else "")
     sizes = f"{args.imgsz}" + (f" (val {args.val_imgsz})" if args.val_imgsz != args.imgsz else "")
     row = (f"| R{n_round} | {date.today()} | {args.start} | {args.device} | {n_img['train']} / {n_img['val']} | {epochs} | "
            f"{sizes} | {minutes:.0f} | {new.box.map50:.3f} | {new.box.map:.3f} | {per_class} | {shipped} |")
-    if not args.no_ship:
+    if not args.no_row:
         append_round(row)
     print(row)
     print(f"work: {work}")

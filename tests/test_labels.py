@@ -144,14 +144,15 @@ def test_write_detector_set(detector_set):
 
 def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     """scripts/train_detector.py end to end on two training and two validation frames at
-    160 px for one epoch, validated at 192 px, without shipping: the round's row names its data and epochs, and
-    the package's weights and docs are untouched; the row is numbered after the rounds table's last (other tables of
-    docs/detector.md name rounds too). It trains on the set as scripts/device_round.py packs it for the device
+    160 px for one epoch, validated at 192 px: the round's row names its data and epochs and goes under the rounds
+    table of the doc (a copy of docs/detector.md here), numbered after its last row (other tables name rounds too),
+    the campaign rule to decide its shipping; the package's weights are untouched. It trains on the set as scripts/device_round.py packs it for the device
     machine (grey JPEG, a data.yaml whose path is relative to it) and without polars, which that machine lacks: the
     checkpoint keeps the epoch's results read with the csv module."""
     import subprocess
 
     import torch
+    import train_detector
     from device_round import pack
     from train_detector import DOC, ROUND_ROW, main
 
@@ -163,14 +164,19 @@ def test_a_tiny_training_round(detector_set, tmp_path, capsys, monkeypatch):
     assert packed["quality"] == 95 and packed["images"] == {"train": 2, "val": 2}
     monkeypatch.setitem(sys.modules, "polars", None)  # `import polars` fails
     monkeypatch.chdir(tmp_path)
+    doc = tmp_path / "detector.md"
+    doc.write_text(before[1])
+    monkeypatch.setattr(train_detector, "DOC", doc)
     main(["--data", "round/data/data.yaml", "--epochs", "1", "--imgsz", "160", "--val-imgsz", "192", "--batch", "2",
-          "--work", str(tmp_path / "work"), "--no-ship", "--threads", "1"])
+          "--work", str(tmp_path / "work"), "--threads", "1"])
     row = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| R")][-1]
     cells = [c.strip() for c in row.strip("|").split("|")]
     rounds = len(ROUND_ROW.findall(before[1]))
     assert cells[0] == f"R{rounds + 1}" and before[1].count("\n| R") > rounds
     assert cells[2:7] == ["shipped", "cpu", "2 / 2", "1", "160 (val 192)"]
-    assert 0.0 <= float(cells[8]) <= 1.0 and cells[-1].startswith("no")
+    assert 0.0 <= float(cells[8]) <= 1.0 and cells[-1].startswith("no: the campaign rule decides (the shipped weights: 0.")
+    table = doc.read_text().split("\n## Rounds\n", 1)[1].split("\n## ", 1)[0]
+    assert table.rstrip().splitlines()[-1] == row and doc.read_text().count(row) == 1
     best = tmp_path / "work" / "train" / "weights" / "best.pt"
     assert torch.load(best, weights_only=False)["train_results"]["epoch"] == [1.0]
     assert (tmp_path / "work" / "val_new" / "BoxPR_curve.png").is_file()
@@ -231,6 +237,6 @@ def test_a_round_packed_for_the_device(detector_set, tmp_path, capsys, monkeypat
     assert (repo / ".round" / "data" / "data.yaml").is_file() and (repo / "tracked").is_dir()  # nothing replaced
     command = device_command(".round", 0.12, ".round/start.pt")
     args = parser().parse_args(shlex.split(command.split("scripts/train_detector.py", 1)[1].split(" 2>&1 |", 1)[0]))
-    assert (args.device, args.hours, args.start, args.no_ship, args.cache_ram) == ("0", 0.12, ".round/start.pt", True, True)
+    assert (args.device, args.hours, args.start, args.no_row, args.cache_ram) == ("0", 0.12, ".round/start.pt", True, True)
     assert str(args.data) == ".round/data/data.yaml" and "--target /tmp/site .round/wheels/*.whl" in command
     assert command.startswith("set -o pipefail;") and "pip install" not in device_command(".round", 0.12, "shipped", wheels=False)
