@@ -60,6 +60,7 @@ from mlla_graph.detect.calibration import (  # noqa: E402
     LABELS_CALIBRATION,
     LABELS_SOURCE,
     calibration_path,
+    conf_band,
     fit_box_noise,
     fit_calibration,
     fit_class_confusion,
@@ -219,7 +220,7 @@ def conf_band_table(boxes, b: dict[str, np.ndarray]) -> str:
         return ""
     edges = boxes.conf_edges
     bands = [f"{lo:g}-{hi:g}" for lo, hi in zip(edges[:-1], edges[1:])]
-    band = np.clip(np.searchsorted(edges, b["box_conf"], side="right") - 1, 0, len(bands) - 1)
+    band = conf_band(edges, b["box_conf"])
     rows = [f"| {name} | " + " | ".join(f"{k[0]:.2f} / {k[1]:.2f} ({int(np.sum((band == i) & (b['box_cls'] == c)))})"
                                        for i, k in enumerate(boxes.conf_scale[:, c])) + " |"
             for c, name in enumerate(("rimmed", "flat", "rock"))]

@@ -35,6 +35,7 @@ import yaml
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from benchlib import ROOT  # noqa: E402
+from train_detector import data_root  # noqa: E402
 
 from mlla_graph import MllaError  # noqa: E402
 from mlla_graph.data.atomic import atomic_directory  # noqa: E402
@@ -93,8 +94,7 @@ def read_set(data: Path) -> tuple[dict, dict[str, list[Path]]]:
     """A data.yaml's spec and its images per split ('train', 'val'; none: MllaError)."""
     try:
         spec = yaml.safe_load(data.read_text())
-        path = Path(spec.get("path") or ".")  # none: the yaml's folder, as ultralytics has it
-        root = path if path.is_absolute() else data.parent / path
+        root = data_root(data, spec)
         images = {s: sorted((root / spec[s]).glob("*.jpg")) for s in ("train", "val")}
     except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise MllaError(f"{data}: not a data.yaml of scripts/detector_data.py ({exc})") from None

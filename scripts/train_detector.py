@@ -63,14 +63,20 @@ def results_columns(path: Path) -> dict[str, list[float]]:
         return {}
 
 
+def data_root(data: Path, spec: dict) -> Path:
+    """The folder of the data set a data.yaml ``data`` (read as ``spec``) names: its ``path``,
+    a relative one beside ``data``, none the yaml's folder (as ultralytics has it)."""
+    root = Path(spec.get("path") or ".")
+    return root if root.is_absolute() else (data.parent / root).resolve()
+
+
 def resolved_data(data: Path, work: Path) -> tuple[Path, dict]:
-    """``data`` with its ``path`` made absolute (a relative one or none: beside ``data``): the
-    data.yaml to train on (a copy in ``work`` where it was relative) and its spec."""
+    """``data`` with its ``path`` made absolute (``data_root``): the data.yaml to train on (a
+    copy in ``work`` where it was not) and its spec."""
     spec = yaml.safe_load(data.read_text())
-    root = Path(spec.get("path") or ".")  # none: the yaml's folder, as ultralytics has it
-    if root.is_absolute():
+    if Path(spec.get("path") or ".").is_absolute():
         return data, spec
-    spec["path"] = str((data.parent / root).resolve())
+    spec["path"] = str(data_root(data, spec))
     work.mkdir(parents=True, exist_ok=True)
     out = work / "data.yaml"
     out.write_text(yaml.safe_dump(spec))

@@ -127,6 +127,12 @@ LABELS_CALIBRATION = Path(__file__).resolve().parent / "weights" / "labels.calib
 LABELS_SOURCE = "labels"  # the source stamp of the labels' calibration (no weights to checksum)
 
 
+def conf_band(edges: np.ndarray | tuple[float, ...], conf: np.ndarray) -> np.ndarray:
+    """The band of ``edges`` each confidence lies in (``BoxNoise.conf_scale``'s; beyond the
+    edges the nearest band)."""
+    return np.clip(np.searchsorted(edges, np.asarray(conf, float), side="right") - 1, 0, len(edges) - 2)
+
+
 def _features(conf: np.ndarray, range_m: np.ndarray) -> np.ndarray:
     c = np.clip(np.asarray(conf, float), _EPS, 1.0 - _EPS)
     r = np.clip(np.asarray(range_m, float), 0.5, None)
@@ -159,14 +165,12 @@ class BoxNoise:
 
     def scale(self, cls: np.ndarray, conf: np.ndarray | None) -> tuple[np.ndarray | float, np.ndarray | float]:
         """Per box of class values ``cls`` and confidences ``conf`` (n,): the factors of its
-        extra range and lateral sigmas (``conf_scale`` of its band; 1 without bands or
-        confidences, or a confidence that is not finite). A confidence outside the bands takes
-        the nearest band's."""
+        extra range and lateral sigmas (``conf_scale`` of its band, ``conf_band``; 1 without
+        bands or confidences, or for a confidence that is not finite)."""
         if self.conf_edges is None or self.conf_scale is None or conf is None:
             return 1.0, 1.0
         conf = np.asarray(conf, float)
-        band = np.clip(np.searchsorted(self.conf_edges, conf, side="right") - 1, 0, len(self.conf_edges) - 2)
-        k = np.where(np.isfinite(conf)[:, None], self.conf_scale[band, np.asarray(cls, int)], 1.0)
+        k = np.where(np.isfinite(conf)[:, None], self.conf_scale[conf_band(self.conf_edges, conf), np.asarray(cls, int)], 1.0)
         return k[:, 0], k[:, 1]
 
     def terms(self, cls: np.ndarray, size_m: np.ndarray, conf: np.ndarray | None = None
@@ -497,8 +501,9 @@ def fit_conf_scale(cls, conf, size_m, range_err_m, sigma_range_m, lateral_m, sig
         return float(np.clip(math.exp(_sigma_fit(nll, 1)[0]), CONF_SCALE_MIN, CONF_SCALE_MAX))
 
     out = np.ones((len(edges) - 1, len(LandmarkClass), 2))
-    for band, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
-        in_band = ok & (conf >= lo) & ((conf < hi) if band < len(edges) - 2 else (conf <= hi))
+    bands = conf_band(edges, conf)
+    for band in range(len(edges) - 1):
+        in_band = ok & (bands == band)
         for c in LandmarkClass:
             rows = _rows_for(c, cls, in_band)[0]
             if rows.sum() < MIN_BOXES:
