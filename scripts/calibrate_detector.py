@@ -229,7 +229,8 @@ def conf_band_table(boxes, b: dict[str, np.ndarray]) -> str:
             f"| class | {' | '.join(bands)} |\n|---|" + "---|" * len(bands) + "\n" + "\n".join(rows) + "\n")
 
 
-def main() -> None:
+def main(argv: list[str] | None = None) -> str:
+    """The command of the module doc on ``argv``; returns the section it prints."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--seeds", type=seed_range, default=seed_range("56-67"),
                     help="held-out seeds (never trained on; the YOLO campaign runs 70-79): the data set's validation "
@@ -256,7 +257,7 @@ def main() -> None:
                          "(BoxNoise.conf_scale; not for the labels, which have one confidence)")
     ap.add_argument("--lateral-per-axis", action="store_true",
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
-    args = ap.parse_args()
+    args = ap.parse_args(argv)
     labels = args.source == "labels"
     if labels and args.conf_bands:
         ap.error("--conf-bands: the labels as boxes have one confidence")
@@ -347,6 +348,7 @@ def main() -> None:
     print(body)
     if out.resolve() == shipped:  # docs/detector.md describes the shipped calibrations
         replace_section("Held-out frames" + (": every label as a box" if labels else ""), body, ROOT / "docs" / "detector.md")
+    return body
 
 
 if __name__ == "__main__":
