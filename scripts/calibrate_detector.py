@@ -55,18 +55,13 @@ from benchlib import ROOT, replace_section  # noqa: E402
 from detector_data import seed_range  # noqa: E402
 
 from mlla_graph.config import Config  # noqa: E402
+from mlla_graph.detect.box_noise import CONF_EDGES, conf_band, fit_box_noise, fit_conf_scale, fit_partial_view, fit_shared  # noqa: E402
 from mlla_graph.detect.calibration import (  # noqa: E402
-    CONF_EDGES,
     LABELS_CALIBRATION,
     LABELS_SOURCE,
     calibration_path,
-    conf_band,
-    fit_box_noise,
     fit_calibration,
     fit_class_confusion,
-    fit_conf_scale,
-    fit_partial_view,
-    fit_shared,
 )
 from mlla_graph.detect.yolo import BACKENDS, IMGSZ, SKIP_SKY, WEIGHTS, chosen_model, sha256_of  # noqa: E402
 from mlla_graph.geometry import quat_to_matrix  # noqa: E402
@@ -91,7 +86,7 @@ PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_hv", "sigma_lat")
 
 def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_CinG: np.ndarray) -> dict[str, np.ndarray]:
     """The true boxes' errors against their landmarks' true positions (module doc), for
-    ``detect.calibration.fit_box_noise``; ``rows``: each box's landmark row."""
+    ``detect.box_noise.fit_box_noise``; ``rows``: each box's landmark row."""
     cols = frame.columns
     obs = stereo_observations(matcher.camera.box_centre_px(cols.bbox_px), cols.range_m, matcher.camera, matcher.stereo)
     p_true_C = (matcher.landmarks_map.position_m[rows] - p_CinG) @ R_CtoG

@@ -14,12 +14,7 @@ import pytest
 from scipy.special import expit, logit
 
 from mlla_graph import MllaError
-from mlla_graph.detect.calibration import (
-    DetectorCalibration,
-    calibration_path,
-    fit_calibration,
-    load_calibration,
-)
+from mlla_graph.detect.calibration import DetectorCalibration, calibration_path, fit_calibration, load_calibration
 from mlla_graph.detect.yolo import sha256_of
 
 
@@ -113,7 +108,7 @@ def test_box_noise_fit_recovers_a_known_model_despite_gross_outliers():
     """Per class the range bias and sigma, the lateral sigma (one for both axes, or per
     axis: a crater's box slides along its rim, 0.2 s across, 0.03 s up and down; a rock's
     the same both ways) and the size sigma."""
-    from mlla_graph.detect.calibration import MIN_BOXES, fit_box_noise
+    from mlla_graph.detect.box_noise import MIN_BOXES, fit_box_noise
 
     rng = np.random.default_rng(12)
     n = 3000
@@ -146,7 +141,7 @@ def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
     leave the tail out, though the matcher would take those boxes: its gate holds the map
     error too. Gates widened by the map error's variance keep them, and the lateral sigma
     is the whole sample's (0.143 s rms)."""
-    from mlla_graph.detect.calibration import fit_box_noise
+    from mlla_graph.detect.box_noise import fit_box_noise
 
     rng = np.random.default_rng(13)
     n = 2000
@@ -165,7 +160,7 @@ def test_box_noise_gates_widened_by_the_map_error_keep_the_heavy_tail():
 
 
 def test_box_noise_travels_in_the_calibration_file(tmp_path):
-    from mlla_graph.detect.calibration import BoxNoise
+    from mlla_graph.detect.box_noise import BoxNoise
 
     w = tmp_path / "model.pt"
     w.write_bytes(b"weights")
@@ -200,7 +195,7 @@ def test_shared_box_noise_fit_recovers_the_common_share():
     """Pairs of one landmark's boxes whose whitened range and lateral errors are correlated
     by a known share (rho_range, rho_lateral per class), 2 % gross ones: ``fit_shared``
     gives each class's shares; a class with too few pairs takes its kind's (the craters')."""
-    from mlla_graph.detect.calibration import MIN_BOXES, SHARE_MAX, BoxNoise, fit_shared
+    from mlla_graph.detect.box_noise import MIN_BOXES, SHARE_MAX, BoxNoise, fit_shared
 
     rng = np.random.default_rng(21)
     n = 4000
@@ -237,7 +232,7 @@ def test_shared_box_noise_fit_recovers_the_common_share():
 def _box_noise_file(tmp_path, **fields):
     """Weights ``model.pt`` and their calibration file with a BoxNoise of ``fields`` beside
     a plain one: (weights path, confidence weights, the BoxNoise, the file's text)."""
-    from mlla_graph.detect.calibration import BoxNoise
+    from mlla_graph.detect.box_noise import BoxNoise
 
     w = tmp_path / "model.pt"
     w.write_bytes(b"weights")
@@ -327,7 +322,7 @@ def test_partial_view_fit_recovers_the_share_and_the_offset():
     of it), their centre off it horizontally by 0.45 of the size they miss; the fit finds
     the share of the rimmed craters' boxes beyond two size sigmas short (every part and 2.3 % of
     the whole views: 0.25 + 0.75 x 0.023 = 0.267) and the offset; rocks are seen whole."""
-    from mlla_graph.detect.calibration import BoxNoise, fit_partial_view
+    from mlla_graph.detect.box_noise import BoxNoise, fit_partial_view
 
     rng = np.random.default_rng(5)
     n = 4000
@@ -378,7 +373,7 @@ def test_confidence_band_factors_are_recovered():
     BoxNoise in each confidence band (3 at the weakest, 0.5 at the strongest), 1 % gross ones:
     ``fit_conf_scale`` gives each band's factors; a class with too few boxes in a band takes
     its kind's (the craters'), a band whose boxes all fall outside the gates stays at 1."""
-    from mlla_graph.detect.calibration import CONF_EDGES, MIN_BOXES, BoxNoise, fit_conf_scale
+    from mlla_graph.detect.box_noise import CONF_EDGES, MIN_BOXES, BoxNoise, fit_conf_scale
 
     rng = np.random.default_rng(5)
     n = 30000
@@ -445,10 +440,10 @@ def test_confidence_bands_travel_and_scale_a_boxs_noise(tmp_path):
 def test_a_weak_box_states_more_noise():
     """``measurement.detection_observations``: two boxes alike but for their confidence; with
     confidence bands the weaker states the larger range and lateral sigmas."""
-    from mlla_graph.detect.calibration import BoxNoise
-    from mlla_graph.mlla.measurement import detection_observations
     from mlla_graph.config import Config
     from mlla_graph.data.dataset import calibration_from_config
+    from mlla_graph.detect.box_noise import BoxNoise
+    from mlla_graph.mlla.measurement import detection_observations
     from mlla_graph.types import Detection, Frame, LandmarkClass
 
     camera, stereo = calibration_from_config(Config())[:2]

@@ -460,7 +460,8 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
                                       str(tmp_path / "yolo.npz"), "--conf-bands", "--out", str(tmp_path / "y.json")])
     calibrate_detector.main()
     assert "factors per confidence band" in capsys.readouterr().out
-    from mlla_graph.detect.calibration import DetectorCalibration, fit_conf_scale
+    from mlla_graph.detect.box_noise import fit_conf_scale
+    from mlla_graph.detect.calibration import DetectorCalibration
 
     fitted = DetectorCalibration.from_json((tmp_path / "y.json").read_text(), tmp_path / "y.json")[0].boxes
     assert fitted.conf_edges[-2:].tolist() == [0.7, 1.0] and np.all(fitted.conf_scale[:-1] == 1.0)

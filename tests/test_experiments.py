@@ -218,7 +218,8 @@ def test_crb_takes_the_box_noise_and_its_shared_part(paper, tmp_path):
     known, while the landmark's position carries the offset once."""
     from dataclasses import replace as dc_replace
 
-    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+    from mlla_graph.detect.box_noise import BoxNoise
+    from mlla_graph.detect.calibration import DetectorCalibration
     from mlla_graph.eval.crb import position_crb
 
     noise = BoxNoise(range_bias=np.zeros(3), range_sigma=np.full(3, 0.1), lateral=np.full(3, 0.1),

@@ -585,12 +585,13 @@ def test_a_weak_box_needs_a_clearer_likelihood_ratio():
 
 
 def test_box_noise_moves_the_range_by_its_bias_and_widens_the_covariance():
-    """A detector's boxes (detect.calibration.BoxNoise): the measured body -> landmark vector
+    """A detector's boxes (detect.box_noise.BoxNoise): the measured body -> landmark vector
     shortens by the range bias along the bearing, and its covariance grows by the extra
     range and lateral sigmas, all in units of the box's size, exactly; the share of them a
     landmark's sightings have in common is stated apart; without box noise the calibration
     changes nothing of the measurement."""
-    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+    from mlla_graph.detect.box_noise import BoxNoise
+    from mlla_graph.detect.calibration import DetectorCalibration
 
     cfg = Config()
     cam = PinholeCamera.from_config(cfg.camera)
@@ -710,13 +711,14 @@ def test_a_confused_class_makes_a_match_ambiguous_never_a_match():
 
 def test_a_crater_seen_in_part_makes_a_match_ambiguous():
     """A 2 m box 0.7 m off a 2.6 m flat crater (id 1), a flat crater of 8 m 3 m beside it
-    (id 2), whose part the box could show (detect.calibration.BoxNoise.partial_view: its
+    (id 2), whose part the box could show (detect.box_noise.BoxNoise.partial_view: its
     centre 0.45 of the missed 6 m off horizontally). With whole views only the 8 m crater
     fails the size gate and the box matches id 1 beyond any alternative; with partial views
     the 8 m crater caps the likelihood ratio (ambiguous at ambiguity_ratio 100, matched at
     3), less the farther it is (20 m: no cap); a rock's box is seen whole. (The unmapped
     test, which weighs ambiguity_ratio too, is off.)"""
-    from mlla_graph.detect.calibration import BoxNoise, DetectorCalibration
+    from mlla_graph.detect.box_noise import BoxNoise
+    from mlla_graph.detect.calibration import DetectorCalibration
 
     cfg = Config()
     R, p = np.eye(3), np.array([0.0, -1.25, 0.875])

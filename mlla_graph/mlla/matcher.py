@@ -3,7 +3,7 @@
 Per frame, from the pose estimate and its covariance (``Matcher.match_frame``):
 
 0. the detections as stereo observations (``measurement``); a trained detector's boxes
-   with the noise its calibration states (``detect.calibration.BoxNoise``: the range's
+   with the noise its calibration states (``detect.box_noise.BoxNoise``: the range's
    bias, extra range, lateral and size sigmas, in units of the box's size), the part of
    it that a landmark's sightings share stated apart in the measurements
    (``LandmarkMeasurement.cov_shared_G_m2``) for the estimators' landmark variables;

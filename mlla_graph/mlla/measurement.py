@@ -15,7 +15,7 @@ taken in the ray-aligned frame: ``sigma_r^2 v v^T + sigma_lat^2 (I - v v^T)`` wi
 (eq. 8). On the optical axis (``v = e_z``) it is exactly the paper's matrix; off axis it
 stays honest, which the paper's axis-aligned form is not at the image corners. A trained
 detector's boxes scatter otherwise across the ray horizontally than vertically
-(``detect.calibration.BoxNoise``): their observations carry a vertical sigma of their own
+(``detect.box_noise.BoxNoise``): their observations carry a vertical sigma of their own
 (``StereoObservations.sigma_vertical_m``), and the lateral term becomes
 ``sigma_h^2 h h^T + sigma_v^2 u u^T`` on the axes across the ray (``across_axes``: ``h``
 horizontal, normal to the camera's y axis, ``u = v x h``).
@@ -47,7 +47,7 @@ from mlla_graph.stereo import StereoModel
 from mlla_graph.types import DetectionColumns, PositionFix
 
 if TYPE_CHECKING:
-    from mlla_graph.detect.calibration import BoxNoise
+    from mlla_graph.detect.box_noise import BoxNoise
 
 
 @dataclass(frozen=True, eq=False)
@@ -155,7 +155,7 @@ def with_box_noise(
     obs: StereoObservations, range_bias_m: np.ndarray, sigma_range_m: np.ndarray, sigma_lateral_m: np.ndarray,
     min_range_m: float, sigma_vertical_m: np.ndarray | None = None,
 ) -> StereoObservations:
-    """The observations of a detector's boxes (``detect.calibration.BoxNoise``): each range
+    """The observations of a detector's boxes (``detect.box_noise.BoxNoise``): each range
     less its bias ``range_bias_m`` (n,) [m], and the extra range and lateral sigmas (n,) [m]
     added in quadrature, the lateral horizontally and ``sigma_vertical_m`` (n,) vertically
     (None: the lateral on both axes); a range that falls below ``min_range_m`` is no range."""
@@ -200,7 +200,7 @@ class LandmarkMeasurement:
     where one is wanted: ``position_fixes`` (a frame's, in one batch) or ``position_fix``.
     ``cov_shared_G_m2`` is the part of the measurement covariance that the landmark's
     other sightings share (a trained detector's systematic box error,
-    ``detect.calibration.BoxNoise.share``): an estimator that carries the landmark as a
+    ``detect.box_noise.BoxNoise.share``): an estimator that carries the landmark as a
     variable adds it to the landmark's prior with Sigma_map and takes the rest as the
     sighting's noise; a position fix carries all of it.
     """

@@ -1,7 +1,7 @@
 """Partial views (step 4 of ``matcher``, beyond the paper): a box may show a part of its
 crater. A crater at a grazing angle whose near wall and floor the image does not show is
 boxed on what it does show, a box smaller than the crater and off its centre across the
-ray (``detect.calibration.BoxNoise.partial_share``, ``partial_offset``). Each near crater
+ray (``detect.box_noise.BoxNoise.partial_share``, ``partial_offset``). Each near crater
 larger than a box is then an alternative of the box's match, as the box of a part of it;
 like a confused class (``assignment.class_alternatives``) it can make a match ambiguous,
 never be one.
