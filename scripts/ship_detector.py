@@ -1,30 +1,33 @@
 """Ship a training round's weights by the campaign rule of docs/detector.md, in two steps:
 
-    .venv/bin/python scripts/ship_detector.py stage --weights RUN/best.pt --out CAND [--val DIR] [--boxes FILE.npz]
-        [--force]
+    .venv/bin/python scripts/ship_detector.py stage --weights RUN/best.pt --out CAND --val RUN/val_new
+        [--boxes FILE.npz] [--force]
     (the two YOLO campaigns it prints, about 20 minutes on the 2 cores)
-    .venv/bin/python scripts/ship_detector.py ship --candidate CAND --a SHIPPED_70 SHIPPED_75 --b CAND_70 CAND_75
+    .venv/bin/python scripts/ship_detector.py ship --candidate CAND --a SHIPPED_70 SHIPPED_75 --b CAND_c70 CAND_c75
 
-``stage`` writes the candidate folder, which appears only complete: the weights without their
-optimizer's state (``NAME.pt``: ultralytics' ``strip_optimizer``; a finished round's best.pt
-already is, and is copied as it is), their ONNX export and its 8-bit copy
-(``export_detector.py``), their calibration on the held-out seeds below the sky
-(``calibrate_detector.py``; ``--boxes`` keeps its held-out boxes for a second stage of the
-same weights, ``calibration.md`` its section of docs/detector.md), ``campaign.yaml`` (the
-YOLO campaign, configs/paper_yolo.yaml, with ``detector.yolo_weights`` the candidate's) and,
-with ``--val``, the validation figures of ``train_detector.py``'s ``val_new``; then it prints
-the campaigns' commands.
+``stage`` writes the candidate folder, which appears only complete (``--force`` replaces one):
+the weights without their optimizer's state (``NAME.pt``: ultralytics' ``strip_optimizer``; a
+finished round's best.pt already is, and is copied as it is), their ONNX export and its 8-bit
+copy (``export_detector.py``), their calibration on the held-out seeds below the sky
+(``calibrate_detector.py``; ``--boxes`` keeps its held-out boxes for a second stage of the same
+weights file: of a stripped checkpoint, since stripping writes another file each time;
+``calibration.md``, its section of docs/detector.md), ``campaign.yaml`` (the YOLO campaign,
+configs/paper_yolo.yaml, with ``detector.yolo_weights`` the candidate's) and the validation
+figures of ``--val``; then it prints the campaigns' commands (their results beside the
+folder, not in it).
 
-``ship`` pairs the campaigns seed by seed (``mlla compare``) and copies the candidate into
-the package only when the rule holds: every estimator's mean paired RMSE difference B - A at
-or below 0 over at least ``--min-seeds`` seeds (ten: five seeds resolve about 0.03 m), A's
-campaigns run with the shipped weights and B's with the candidate's, their configurations
-otherwise the same, and the candidate's exports and calibration stamped with its weights. It
-exits 1 when the rule does not hold, 2 on bad input, the package untouched either way. The
-files are written beside the shipped ones under hidden names and then renamed into place one
-after the other, so that the weights, exports and calibration change together; the figures
-and docs/detector.md's "Held-out frames" follow. The rounds table's row and the section on the
-shipped weights are the round's account, written by hand.
+``ship`` copies the candidate into the package only when the rule holds: ekf+mlla's and
+graph+mlla-absolute's mean paired RMSE difference B - A (``mlla compare``) at or below 0, each
+over at least ``--min-seeds`` seeds (ten: five seeds resolve about 0.03 m); every campaign
+the YOLO campaign beyond its weights; A's runs having read the shipped weights, exported model
+and calibration as they are now, B's the candidate's, by the SHA-256 each campaign records
+(``eval.store``'s ``inputs_json``: a campaign of before a ship, or of other bytes in the same
+file, does not count); and the candidate's exports and calibration stamped with its weights.
+It exits 1 when the rule does not hold, 2 on bad input, the package untouched either way. The
+package's weights folder is written whole beside it and swapped in by two renames, so that the
+weights, exports and calibration change together; then the figures and docs/detector.md's
+"Held-out frames". The rounds table's row and the section on the shipped weights are the
+round's account, written by hand.
 """
 
 from __future__ import annotations
@@ -42,8 +45,9 @@ import yaml  # noqa: E402
 from benchlib import ROOT, replace_section  # noqa: E402
 
 from mlla_graph import MllaError  # noqa: E402
+from mlla_graph.config import config_from_dict, config_to_dict, load_config  # noqa: E402
 from mlla_graph.data.atomic import atomic_directory  # noqa: E402
-from mlla_graph.detect.calibration import calibration_path  # noqa: E402
+from mlla_graph.detect.calibration import calibration_path, detector_files  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, sha256_of  # noqa: E402
 from mlla_graph.eval.compare import PairedRow, paired, paired_table  # noqa: E402
 from mlla_graph.eval.store import open_results  # noqa: E402
@@ -52,8 +56,9 @@ CAMPAIGN = ROOT / "configs" / "paper_yolo.yaml"
 FIGURES = {"BoxPR_curve.png": "shipped_pr_curve.png", "confusion_matrix_normalized.png": "shipped_confusion_matrix.png"}
 SECTION = "Held-out frames"
 MIN_SEEDS = 10
+RULE_ESTIMATORS = ("ekf+mlla", "graph+mlla-absolute")
 # The campaign of docs/detector.md's rule, per half of the ten seeds.
-CAMPAIGN_ARGS = "--runs 5 --estimators ekf+mlla graph+mlla-absolute --no-crb --workers 2"
+CAMPAIGN_ARGS = f"--runs 5 --estimators {' '.join(RULE_ESTIMATORS)} --no-crb --workers 2"
 
 
 def shipped_files(weights: Path) -> list[Path]:
@@ -89,36 +94,40 @@ def campaign_overlay(weights: Path) -> str:
             + yaml.safe_dump(overlay, sort_keys=False))
 
 
-def stage(src: Path, out: Path, val: Path | None, boxes: Path | None, force: bool) -> None:
+def stage(src: Path, out: Path, val: Path, boxes: Path | None, force: bool) -> None:
     """The candidate folder of the module doc."""
     from calibrate_detector import main as calibrate
     from export_detector import export, int8_images, quantize
 
     if not src.is_file():
         raise MllaError(f"--weights {src}: no such file")
-    figures = [val / name for name in FIGURES] if val is not None else []
-    missing = [str(f) for f in figures if not f.is_file()]
+    missing = [name for name in FIGURES if not (val / name).is_file()]
     if missing:
         raise MllaError(f"--val {val}: no {', '.join(missing)}")
+    if boxes is not None and (boxes.is_dir() or not boxes.parent.is_dir()):
+        raise MllaError(f"--boxes {boxes}: not a file in an existing folder")
     with atomic_directory(out, force=force) as tmp:
         weights = tmp / WEIGHTS.name
         stripped(src, weights)
         quantize(export(weights), int8_images())
         argv = ["--weights", str(weights)] + (["--boxes", str(boxes)] if boxes is not None else [])
-        (tmp / "calibration.md").write_text(calibrate(argv))
-        for f in figures:
-            shutil.copyfile(f, tmp / f.name)
+        try:
+            (tmp / "calibration.md").write_text(calibrate(argv))
+        except SystemExit as exc:  # its own argument errors, printed above
+            raise MllaError(f"calibrate_detector.py {' '.join(argv)}: refused (exit {exc.code})") from None
+        for name in FIGURES:
+            shutil.copyfile(val / name, tmp / name)
         (tmp / "campaign.yaml").write_text(campaign_overlay(out / WEIGHTS.name))  # the path it will have
-    runs = [f"mlla montecarlo --config {out}/campaign.yaml {CAMPAIGN_ARGS} --first-seed {s} --out {out}/c{s}" for s in (70, 75)]
+    runs = [f"mlla montecarlo --config {out}/campaign.yaml {CAMPAIGN_ARGS} --first-seed {s} --out {out}_c{s}" for s in (70, 75)]
     print(f"{out}: the candidate; its campaigns (the shipped weights' with configs/paper_yolo.yaml):\n  "
           + "\n  ".join(runs) + f"\nthen: python scripts/ship_detector.py ship --candidate {out} --a SHIPPED_70 "
-          f"SHIPPED_75 --b {out}/c70 {out}/c75")
+          f"SHIPPED_75 --b {out}_c70 {out}_c75")
 
 
 def check_candidate(cand: Path) -> Path:
     """The candidate's weights, when its exports and calibration are stamped with them."""
     weights = cand / WEIGHTS.name
-    files = shipped_files(weights) + [cand / "calibration.md"]
+    files = shipped_files(weights) + [cand / "calibration.md"] + [cand / name for name in FIGURES]
     missing = [f.name for f in files if not f.is_file()]
     if missing:
         raise MllaError(f"--candidate {cand}: no {', '.join(missing)} (write it with `ship_detector.py stage`)")
@@ -129,72 +138,95 @@ def check_candidate(cand: Path) -> Path:
         except (ValueError, KeyError, TypeError):
             raise MllaError(f"{stamp}: no source_sha256") from None
         if source != sha:
-            raise MllaError(f"{stamp}: stamped for other weights ({source[:12]}), not {weights.name} ({sha[:12]})")
+            raise MllaError(f"{stamp}: stamped for other weights ({str(source)[:12]}), not {weights.name} ({sha[:12]})")
     return weights
 
 
-def campaign_weights(dirs: list[Path], package: Path) -> tuple[list[Path], dict]:
-    """The weights each campaign ran (no ``detector.yolo_weights``: the shipped ``package``)
-    and their configuration without them (one for all, else MllaError)."""
-    ran, rest = [], None
-    for d in dirs:
-        with open_results(d) as store:
-            cfg = json.loads(store.meta.config_json)
-        det = cfg["detector"]
-        if det["source"] != "yolo":
-            raise MllaError(f"{d}: a campaign of detector.source {det['source']}, not yolo")
-        named = det.pop("yolo_weights")
-        ran.append(Path(named) if named else package)
-        if rest is not None and cfg != rest:
-            keys = sorted(set(cfg) ^ set(rest) | {s for s in set(cfg) & set(rest) if cfg[s] != rest[s]})
-            raise MllaError(f"{d}: configured otherwise than {dirs[0]} beyond the weights (in {', '.join(keys)})")
-        rest = cfg
-    return ran, rest or {}
+def check_campaign(d: Path, weights: Path, whose: str) -> None:
+    """MllaError unless the campaign in ``d`` is the YOLO campaign (configs/paper_yolo.yaml
+    beyond ``detector.yolo_weights``) and its runs read the files of ``weights`` as they are
+    now: the weights, the exported model and the calibration beside them, by SHA-256."""
+    with open_results(d) as store:
+        meta = store.meta
+    if meta.sweep_param:
+        raise MllaError(f"{d}: a sweep of {meta.sweep_param}, not the YOLO campaign")
+    if meta.inputs_json is None:
+        raise MllaError(f"{d}: written before campaigns recorded the files their runs read; rerun it")
+    try:
+        spec = json.loads(meta.config_json)
+        spec["detector"]["yolo_weights"] = None
+    except (ValueError, KeyError, TypeError):
+        raise MllaError(f"{d}: its config_json names no detector") from None
+    cfg, campaign = config_from_dict(spec, str(d)), load_config(CAMPAIGN)
+    if cfg != campaign:
+        sections = sorted(k for k, v in config_to_dict(cfg).items() if config_to_dict(campaign)[k] != v)
+        raise MllaError(f"{d}: not the YOLO campaign ({CAMPAIGN.name}) beyond the weights: its {', '.join(sections)} differ")
+    as_run = cfg.model_copy(update={"detector": cfg.detector.model_copy(update={"yolo_weights": str(weights)})})
+    recorded, now = json.loads(meta.inputs_json), detector_files(as_run)
+    if recorded != now:
+        other = ", ".join(k for k in sorted(set(recorded) | set(now)) if recorded.get(k) != now.get(k))
+        raise MllaError(f"{d}: its runs read other files than {whose} ({weights}): {other}")
 
 
 def verdict(rows: list[PairedRow], min_seeds: int) -> str | None:
-    """Why the rule does not hold, or None."""
+    """Why the rule does not hold over ``rows``, or None."""
+    missing = [e for e in RULE_ESTIMATORS if e not in {r.estimator for r in rows}]
+    if missing:
+        return f"no {', '.join(missing)} on both sides (the rule judges {' and '.join(RULE_ESTIMATORS)})"
     for r in rows:
         if len(r.seeds) < min_seeds:
             return f"{r.estimator}: {len(r.seeds)} paired seeds, the rule needs {min_seeds}"
-        if r.diff_mean > 0:
+        if not r.diff_mean <= 0:  # NaN too
             return (f"{r.estimator}: {r.diff_mean:+.3f} +- {r.diff_se:.3f} m against the shipped weights "
                     f"(better in {r.n_better} of {len(r.seeds)})")
     return None
 
 
-def ship(cand: Path, a: list[Path], b: list[Path], min_seeds: int, package: Path = WEIGHTS,
+def replace_folder(folder: Path, files: list[tuple[Path, Path]]) -> None:
+    """``folder`` with the ``(source, name in folder)`` files put in: written whole beside it
+    and swapped in by two renames (between them, for an instant, no folder: the detector
+    fails loudly rather than running weights with another's calibration)."""
+    new, old = folder.with_name(f".{folder.name}.shipping"), folder.with_name(f".{folder.name}.shipped")
+    for f in (new, old):
+        if f.exists():
+            raise MllaError(f"{f}: left by an interrupted ship; look, then remove it")
+    try:
+        shutil.copytree(folder, new)
+        for src, dst in files:
+            shutil.copyfile(src, new / dst.name)
+    except BaseException:
+        shutil.rmtree(new, ignore_errors=True)
+        raise
+    os.rename(folder, old)
+    os.rename(new, folder)
+    shutil.rmtree(old)
+
+
+def ship(cand: Path, a: list[Path], b: list[Path], min_seeds: int = MIN_SEEDS, package: Path = WEIGHTS,
          doc: Path = ROOT / "docs" / "detector.md") -> int:
     """The ``ship`` step of the module doc; 0 when shipped, 1 when the rule does not hold."""
+    if min_seeds < MIN_SEEDS:
+        raise MllaError(f"--min-seeds {min_seeds}: the rule needs at least {MIN_SEEDS}")
     weights = check_candidate(cand)
-    ran_a, config_a = campaign_weights(a, package)
-    ran_b, config_b = campaign_weights(b, package)
-    if config_a != config_b:
-        raise MllaError(f"{b[0]}: configured otherwise than {a[0]} beyond the weights")
-    shipped_sha = sha256_of(package)
-    for d, w in zip(a, ran_a):
-        if not w.is_file() or sha256_of(w) != shipped_sha:
-            raise MllaError(f"{d}: ran {w}, not the shipped weights ({package})")
-    for d, w in zip(b, ran_b):
-        if w.resolve() != weights.resolve():
-            raise MllaError(f"{d}: ran {w}, not the candidate's {weights}")
+    for d in a:
+        check_campaign(d, package, "the shipped weights")
+    for d in b:
+        check_campaign(d, weights, "the candidate's")
+    figures = doc.parent / "detector"
+    if not doc.is_file() or not figures.is_dir():
+        raise MllaError(f"{doc}: no such document beside a folder {figures.name}/")
     rows = paired(a, b)
     print(paired_table(rows, ", ".join(map(str, a)), ", ".join(map(str, b))), end="")
     why = verdict(rows, min_seeds)
     if why is not None:
         print(f"not shipped: {why}")
         return 1
-    pairs = list(zip(shipped_files(weights), shipped_files(package)))
-    for src, dst in pairs:
-        shutil.copyfile(src, dst.with_name(f".{dst.name}.shipping"))
-    for _, dst in pairs:  # the slow copies are done: the set changes in a moment
-        os.replace(dst.with_name(f".{dst.name}.shipping"), dst)
+    replace_folder(package.parent, list(zip(shipped_files(weights), shipped_files(package))))
     for name, shipped_name in FIGURES.items():
-        if (cand / name).is_file():
-            shutil.copyfile(cand / name, doc.parent / "detector" / shipped_name)
+        shutil.copyfile(cand / name, figures / shipped_name)
     replace_section(SECTION, (cand / "calibration.md").read_text(), doc)
     print(f"shipped {weights} ({sha256_of(package)[:12]}) with its exports and calibration into {package.parent}; "
-          f"{doc.name}'s \"{SECTION}\" replaced; its rounds row and shipped-weights section are for you to write")
+          f"{doc.name}'s \"{SECTION}\" and figures replaced; its rounds row and shipped-weights section are for you to write")
     return 0
 
 
@@ -204,14 +236,15 @@ def main(argv: list[str] | None = None) -> None:
     st = sub.add_parser("stage", help="the candidate folder: weights, exports, calibration, campaign overlay")
     st.add_argument("--weights", type=Path, required=True, help="the round's checkpoint (its best.pt)")
     st.add_argument("--out", type=Path, required=True, help="the candidate folder")
-    st.add_argument("--val", type=Path, help="train_detector.py's val_new folder: its PR curve and confusion matrix")
+    st.add_argument("--val", type=Path, required=True,
+                    help="train_detector.py's val_new folder (or a device round's $OUT): its PR curve and confusion matrix")
     st.add_argument("--boxes", type=Path, help="calibrate_detector.py's --boxes: the held-out boxes kept")
     st.add_argument("--force", action="store_true", help="replace an existing --out")
     sh = sub.add_parser("ship", help="into the package, when the campaigns say so")
     sh.add_argument("--candidate", type=Path, required=True)
     sh.add_argument("--a", type=Path, nargs="+", required=True, help="the shipped weights' campaigns")
     sh.add_argument("--b", type=Path, nargs="+", required=True, help="the candidate's campaigns")
-    sh.add_argument("--min-seeds", type=int, default=MIN_SEEDS)
+    sh.add_argument("--min-seeds", type=int, default=MIN_SEEDS, help=f"paired seeds the rule needs (at least {MIN_SEEDS})")
     args = ap.parse_args(argv)
     try:
         if args.step == "stage":

@@ -1,4 +1,4 @@
-"""A detector's calibration (detect/calibration.py): the logistic fit recovers a known model,
+"""A detector's calibration (detect/calibration.py, detect/box_noise.py): the logistic fit recovers a known model,
 a class without boxes keeps P = confidence, the box-noise fit recovers a known model
 despite gross outliers and keeps the heavy tail the matcher takes, the share of it a
 landmark's sightings have in common is recovered from pairs, and the JSON file is tied

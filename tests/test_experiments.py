@@ -85,7 +85,7 @@ def test_sigkill_midway_then_rerun_keeps_finished_rows(campaign, short_yaml, tmp
            "--workers", "1", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "mlla_graph.cli.main", *cmd], stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env=os.environ.copy())
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 600  # a wait, not a speed goal: the first task takes 14-34 s beside another worker
     while _count(db) == 0 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     proc.send_signal(signal.SIGKILL)
@@ -268,6 +268,48 @@ def test_different_config_in_an_existing_directory(short_yaml, tmp_path):
     open_campaign(tmp_path, CampaignMeta(canonical_json(other), config_hash(other), None)).close()
     res = mlla("montecarlo", "--config", str(short_yaml), "--runs", "1", "--out", str(tmp_path))
     assert_one_line_error(res, "results.sqlite", "another config")
+
+
+def test_a_campaign_names_the_files_its_runs_read(tmp_path):
+    """The same YOLO config with other weights, or another calibration, in the same files is
+    another campaign; a database of before the files were recorded takes only a campaign that
+    reads none; the semantic camera's reads none."""
+    import shutil
+
+    from mlla_graph.detect.calibration import calibration_path, detector_files
+    from mlla_graph.detect.yolo import WEIGHTS, sha256_of
+    from mlla_graph.eval.experiments import inputs_json
+
+    for f in (WEIGHTS, WEIGHTS.with_suffix(".onnx"), WEIGHTS.with_suffix(".onnx.json"), calibration_path(WEIGHTS)):
+        shutil.copyfile(f, tmp_path / f.name)
+    w = tmp_path / WEIGHTS.name
+    cfg = config_from_dict({"detector": {"source": "yolo", "yolo_weights": str(w)}})
+    assert detector_files(cfg) == {"detector_weights": sha256_of(WEIGHTS), "detector_model": sha256_of(w.with_suffix(".onnx")),
+                                   "detector_calibration": sha256_of(calibration_path(WEIGHTS))}
+    assert detector_files(Config()) == {}
+    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json(cfg))
+    open_campaign(tmp_path / "c", meta).close()
+    open_campaign(tmp_path / "c", meta).close()  # the same files: resumed
+    with open_results(tmp_path / "c") as store:
+        assert store.meta.inputs_json == inputs_json(cfg)
+    calibration_path(w).write_text(calibration_path(w).read_text().replace('"imgsz": 768', '"imgsz": 640'))
+    moved = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json(cfg))
+    with pytest.raises(ConfigError, match="c/results.sqlite: holds runs of other detector_calibration; use another"):
+        open_campaign(tmp_path / "c", moved)
+    legacy = tmp_path / "legacy"
+    open_campaign(legacy, moved).close()
+    with sqlite3.connect(legacy / "results.sqlite") as conn:
+        conn.execute("DELETE FROM meta WHERE key = 'inputs_json'")
+    with pytest.raises(ConfigError, match="legacy/results.sqlite: was written before campaigns recorded the files"):
+        open_campaign(legacy, moved)
+    semantic = Config()
+    old = CampaignMeta(canonical_json(semantic), config_hash(semantic), None, inputs_json(semantic))
+    open_campaign(tmp_path / "old", old).close()
+    with sqlite3.connect(tmp_path / "old" / "results.sqlite") as conn:
+        conn.execute("DELETE FROM meta WHERE key = 'inputs_json'")
+    open_campaign(tmp_path / "old", old).close()
+    with open_results(tmp_path / "old") as store:
+        assert store.meta.inputs_json is None
 
 
 def test_corrupt_database(short_yaml, tmp_path):

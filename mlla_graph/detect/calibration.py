@@ -44,7 +44,8 @@ from scipy.special import expit, log_expit, logit
 
 from mlla_graph import MllaError
 from mlla_graph.detect.box_noise import BoxNoise
-from mlla_graph.detect.yolo import IMGSZ, SKIP_SKY, sha256_of
+from mlla_graph.detect.yolo import IMGSZ, SKIP_SKY, chosen_model, configured_weights, sha256_of
+from mlla_graph.sections.sim import DetectorConfig
 from mlla_graph.types import LandmarkClass
 
 RANGE_SCALE_M = 10.0
@@ -151,27 +152,55 @@ def fit_class_confusion(landmark_cls: np.ndarray, detected_cls: np.ndarray) -> n
     return counts / counts.sum(axis=1, keepdims=True)
 
 
-def run_calibration(ds, cfg) -> DetectorCalibration | None:
-    """The calibration ``cfg.mlla.detector_calibration`` names for a run (a ``Dataset``):
-    "auto": the one beside the YOLO weights when the run's detections are YOLO's (its
-    config's ``detector.source``), ``LABELS_CALIBRATION`` when they are the rendered labels,
-    a path: that file (for any weights), None: none."""
-    choice = cfg.mlla.detector_calibration
+def calibration_file(det: DetectorConfig | None, choice: str | None) -> Path | None:
+    """The file ``mlla.detector_calibration`` (``choice``) names for detections of ``det``
+    (None: a run without a detector config): "auto": the one beside the YOLO weights when
+    they are YOLO's, ``LABELS_CALIBRATION`` when they are the rendered labels, else none; a
+    path: that file (for any weights); None: none."""
     if choice is None:
         return None
     if choice != "auto":
-        path = Path(choice)
+        return Path(choice)
+    if det is not None and det.source == "labels":
+        return LABELS_CALIBRATION
+    if det is None or det.source != "yolo":
+        return None
+    return calibration_path(configured_weights(det))
+
+
+def run_calibration(ds, cfg) -> DetectorCalibration | None:
+    """The calibration of ``calibration_file`` for a run (a ``Dataset``, its config's
+    ``detector``) under ``cfg.mlla.detector_calibration``; "auto" takes the file only when
+    it was fitted for these weights, width and input (``load_calibration``)."""
+    choice = cfg.mlla.detector_calibration
+    det = getattr(getattr(ds, "config", None), "detector", None)
+    path = calibration_file(det, choice)
+    if path is None:
+        return None
+    if choice != "auto":
         if not path.is_file():
             raise MllaError(f"mlla.detector_calibration: {path}: no such file")
         return DetectorCalibration.from_json(path.read_text(), path)[0]
-    det = getattr(getattr(ds, "config", None), "detector", None)
-    if det is not None and det.source == "labels":
-        return load_labels_calibration()
-    if det is None or det.source != "yolo":
-        return None
-    from mlla_graph.detect.yolo import WEIGHTS
+    assert det is not None  # "auto" names a file only for a detector's detections
+    if det.source == "labels":
+        return load_labels_calibration(path)
+    return load_calibration(configured_weights(det), det.yolo_imgsz, det.yolo_skip_sky)
 
-    return load_calibration(Path(det.yolo_weights) if det.yolo_weights else WEIGHTS, det.yolo_imgsz, det.yolo_skip_sky)
+
+def detector_files(cfg) -> dict[str, str]:
+    """The SHA-256 of each file a simulated run of ``cfg`` reads beside its config: for
+    YOLO its weights and the exported model its backend runs (``chosen_model``), and the
+    calibration file the matcher takes (``calibration_file``), those that exist; {} for the
+    semantic camera without a calibration. A campaign records them (``eval.store``)."""
+    det = cfg.detector
+    files: dict[str, Path | None] = {}
+    if det.source == "yolo":
+        weights = configured_weights(det)
+        files["detector_weights"] = weights
+        if weights.is_file():
+            files["detector_model"] = chosen_model(weights, det.yolo_imgsz, det.yolo_backend)[0]
+    files["detector_calibration"] = calibration_file(det, cfg.mlla.detector_calibration)
+    return {k: sha256_of(f) for k, f in files.items() if f is not None and f.is_file()}
 
 
 def load_labels_calibration(path: Path = LABELS_CALIBRATION) -> DetectorCalibration | None:

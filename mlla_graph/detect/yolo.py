@@ -91,6 +91,11 @@ def sha256_of(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+def configured_weights(det: DetectorConfig) -> Path:
+    """The weights ``detector.yolo_weights`` names (None: the shipped ``WEIGHTS``)."""
+    return Path(det.yolo_weights) if det.yolo_weights else WEIGHTS
+
+
 def exported_model(weights: Path, width_px: int, int8: bool = False) -> Path | None:
     """The ONNX model exported from ``weights`` for images ``width_px`` wide, of any height
     (``NAME.onnx``; ``int8``: its 8-bit quantized copy ``NAME.int8.onnx``; module doc), or

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 from mlla_graph import ConfigError, MllaError, __version__
 from mlla_graph.config import Config, config_from_dict, config_to_dict
+from mlla_graph.detect.calibration import detector_files
 from mlla_graph.eval.montecarlo import ESTIMATORS, run_estimators
 from mlla_graph.eval.store import CampaignMeta, ResultStore, RunRecord, open_campaign
 
@@ -43,6 +44,12 @@ def canonical_json(cfg: Config) -> str:
 
 def config_hash(cfg: Config) -> str:
     return hashlib.sha256(canonical_json(cfg).encode()).hexdigest()
+
+
+def inputs_json(cfg: Config) -> str:
+    """The files a campaign of ``cfg`` reads beside its config, by SHA-256, as canonical JSON
+    (``detect.calibration.detector_files``; ``eval.store``'s ``inputs_json``)."""
+    return json.dumps(detector_files(cfg), sort_keys=True, separators=(",", ":"))
 
 
 def check_estimators(names: Sequence[str]) -> tuple[str, ...]:
@@ -190,7 +197,7 @@ def run_campaign(
     (e.g. a tqdm bar's factory) gets the count of finished tasks and returns an object with
     ``update()`` and ``close()``."""
     estimators = check_estimators(estimators)
-    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None if sweep is None else sweep[0])
+    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None if sweep is None else sweep[0], inputs_json(cfg))
     points = sweep_points(cfg, sweep)  # refuses a bad key or value before the database exists
     with open_campaign(out_dir, meta) as store:
         tasks = plan(points, seeds, estimators, store.finished(), crb)

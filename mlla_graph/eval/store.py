@@ -4,8 +4,13 @@ Tables:
 
 * ``meta (key, value)``: ``schema`` (this module's ``SCHEMA``), ``config_hash`` (sha256 of the
   canonical JSON of the campaign's base config), ``config_json`` (that JSON) and
-  ``sweep_param`` (the swept dotted config key, '' for a plain Monte Carlo). A campaign
-  writes only into a database of the same config hash and sweep key.
+  ``sweep_param`` (the swept dotted config key, '' for a plain Monte Carlo), and
+  ``inputs_json``: the SHA-256 of each file the runs read beside the config (a detector's
+  weights, exported model and calibration, ``detect.calibration.detector_files``; canonical
+  JSON), absent from a database written before 2026-12-25. A campaign writes only into a
+  database of the same config hash, sweep key and input files (into one without
+  ``inputs_json`` only when it reads no such file): the same config with other weights in
+  the same file is another campaign.
 * ``runs``: one row per finished (seed, estimator, sweep value): ``id``, ``seed``,
   ``estimator``, ``sweep_value`` (NULL without a sweep), ``config_hash`` (of the run's
   effective config: the base with the sweep value applied), ``version``
@@ -46,12 +51,14 @@ CREATE TABLE IF NOT EXISTS series (
 
 @dataclass(frozen=True)
 class CampaignMeta:
-    """What identifies a campaign: its base config (canonical JSON and its sha256) and the
-    swept key (None: a plain Monte Carlo)."""
+    """What identifies a campaign: its base config (canonical JSON and its sha256), the
+    swept key (None: a plain Monte Carlo) and the files its runs read beside the config
+    (module doc; None: a database that does not say)."""
 
     config_json: str
     config_hash: str
     sweep_param: str | None
+    inputs_json: str | None = "{}"
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,7 +176,7 @@ def _read_meta(path: Path, conn: sqlite3.Connection) -> dict[str, str]:
 
 
 def _campaign_meta(meta: dict[str, str]) -> CampaignMeta:
-    return CampaignMeta(meta["config_json"], meta["config_hash"], meta["sweep_param"] or None)
+    return CampaignMeta(meta["config_json"], meta["config_hash"], meta["sweep_param"] or None, meta.get("inputs_json"))
 
 
 def open_results(out_dir: str | Path) -> ResultStore:
@@ -197,10 +204,11 @@ def open_campaign(out_dir: str | Path, meta: CampaignMeta) -> ResultStore:
     conn = _connect_checked(path)
     try:
         conn.executescript(_DDL)
+        new = conn.execute("SELECT count(*) FROM meta").fetchone()[0] == 0
         conn.executemany(
             "INSERT OR IGNORE INTO meta (key, value) VALUES (?, ?)",
             [("schema", SCHEMA), ("config_hash", meta.config_hash), ("config_json", meta.config_json),
-             ("sweep_param", meta.sweep_param or "")],
+             ("sweep_param", meta.sweep_param or "")] + ([("inputs_json", meta.inputs_json or "{}")] if new else []),
         )
     except sqlite3.DatabaseError as err:
         conn.close()
@@ -216,4 +224,11 @@ def open_campaign(out_dir: str | Path, meta: CampaignMeta) -> ResultStore:
         what = f"a sweep of '{stored.sweep_param}'" if stored.sweep_param else "a plain Monte Carlo"
         conn.close()
         raise ConfigError(f"{path}: holds {what}; use another --out directory")
+    if (stored.inputs_json or "{}") != (meta.inputs_json or "{}"):
+        conn.close()
+        theirs = {} if stored.inputs_json is None else json.loads(stored.inputs_json)
+        ours = json.loads(meta.inputs_json or "{}")
+        what = ("was written before campaigns recorded the files their runs read" if stored.inputs_json is None else
+                "holds runs of other " + ", ".join(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)))
+        raise ConfigError(f"{path}: {what}; use another --out directory")
     return ResultStore(path, conn, stored)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -27,7 +26,7 @@ from numpy.typing import ArrayLike
 from mlla_graph.camera import PinholeCamera
 from mlla_graph.config import Config
 from mlla_graph.detect.stereo_boxes import stereo_frame
-from mlla_graph.detect.yolo import WEIGHTS, YoloDetector
+from mlla_graph.detect.yolo import YoloDetector, configured_weights
 from mlla_graph.sections.sim import DetectorConfig
 from mlla_graph.sim.labels import LabelRule, Labels, image_labels
 from mlla_graph.sim.render import RenderedFrame, Renderer
@@ -95,7 +94,7 @@ def frame_detector(d: DetectorConfig, camera: PinholeCamera, landmarks: Landmark
         return labelled
     if d.source != "yolo":
         raise ValueError(f"detector.source {d.source!r} renders no images")
-    detector = YoloDetector(camera, Path(d.yolo_weights) if d.yolo_weights else WEIGHTS, d.yolo_confidence,
+    detector = YoloDetector(camera, configured_weights(d), d.yolo_confidence,
                             backend=d.yolo_backend, imgsz=d.yolo_imgsz, nms_iou=d.yolo_nms_iou,
                             skip_sky=d.yolo_skip_sky)
 
