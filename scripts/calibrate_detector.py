@@ -4,6 +4,7 @@ finds there:
     .venv/bin/python scripts/calibrate_detector.py [--seeds 56-67] [--every 20] [--weights PATH] [--conf 0.05]
         [--box-conf 0.25] [--imgsz 768] [--source yolo|labels] [--out PATH] [--boxes FILE.npz]
         [--skip-sky | --no-skip-sky] [--lateral-per-axis] [--conf-bands] [--backend auto|onnxruntime|onnxruntime-int8|pytorch]
+        [--workers N]
 
 Renders every ``every``-th frame of each seed's paper traverse under the configuration's
 sun, runs the detector (``--source yolo``: ``YoloDetector`` at confidence ``conf`` and the inference width
@@ -45,7 +46,10 @@ import json
 import os
 import sys
 import zipfile
+from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -82,6 +86,8 @@ PAIR_DT_S = 1.0  # the second rendering of a sampled frame, this much later [s]
 
 BOX_KEYS = ("box_cls", "size", "range_err", "sigma_r", "lateral_hv", "sigma_lat", "size_err", "var_rel")
 PAIR_KEYS = ("size", "range_err", "sigma_r", "lateral_hv", "sigma_lat")
+HELD_OUT_KEYS = ("cls", "conf", "range", "true", "named", *LABEL_KEYS, "box_conf", *BOX_KEYS, "pair_cls",
+                 *(f"pair_{k}" for k in PAIR_KEYS), "map_var")  # held_out_boxes' arrays
 
 
 def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_CinG: np.ndarray) -> dict[str, np.ndarray]:
@@ -99,73 +105,84 @@ def _box_errors(frame, matcher: Matcher, rows: list[int], R_CtoG: np.ndarray, p_
             "size_err": s_det / matcher.apparent_size(np.array(rows), p_CinG) - 1.0, "var_rel": var_rel}
 
 
-def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_conf: float) -> dict[str, np.ndarray]:
+def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_conf: float,
+                   workers: int = 1) -> dict[str, np.ndarray]:
     """Per box of ``detector`` (its source, weights, confidence, width and backend) on the
     frames: class, confidence, range, true (right landmark and class),
     the class of the landmark it names (-1: none);
     per true box its errors (``_box_errors``); per label: within NEAR_M of the camera, found
     (a box of its class at IoU >= 0.5), its class and its box's height; per landmark with a true box at ``box_conf`` or
     more in a frame and in its second rendering PAIR_DT_S later: the pair's class and
-    ``pair_*`` (2, n) errors of both boxes."""
-    cfg = Config()
-    out: dict[str, list] = {k: [] for k in ("cls", "conf", "range", "true", "named", *LABEL_KEYS, "box_conf", *BOX_KEYS,
-                                           "pair_cls", *(f"pair_{k}" for k in PAIR_KEYS), "map_var")}
-    for seed in seeds:
-        sim = simulate(cfg, seed)
-        ds, rng = sim.dataset, spawn_streams(seed)["render"]
-        renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
-        detect = frame_detector(detector, ds.camera, lm, cfg.render.sun_elevation_deg)
-        truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
-        out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
-        row_of = {int(i): k for k, i in enumerate(lm.id)}
-        gt = ds.groundtruth
-
-        def true_boxes(k: int):
-            """Frame k rendered at the true pose: its image, detections, which are true, and
-            the true boxes' errors (None without one)."""
-            j = int(np.argmin(np.abs(gt.t_s - ds.frames[k].t_s)))
-            R_BtoG = quat_to_matrix(gt.q_BtoG[j])
-            img = renderer.render(R_BtoG, gt.p_BinG_m[j], rng)
-            frame = detect(ds.frames[k].t_s, img, ds.stereo.measure_depth_map(img.depth_m, rng))
-            true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
-            if not any(true):
-                return img, frame, true, None, None
-            kept = Frame(frame.t_s, tuple(d for d, t in zip(frame.detections, true) if t))
-            R_CtoG, p_CinG = ds.camera.pose_in_G(R_BtoG, gt.p_BinG_m[j])
-            return img, frame, true, kept, _box_errors(kept, truth, [row_of[d.true_id] for d in kept.detections], R_CtoG, p_CinG)
-
-        t_frames = np.array([f.t_s for f in ds.frames])
-        for k in range(0, len(ds.frames), every):
-            img, frame, true, kept, errors = true_boxes(k)
-            for d, t in zip(frame.detections, true):
-                out["cls"].append(int(d.cls))
-                out["conf"].append(d.confidence)
-                out["range"].append(d.range_m)
-                out["true"].append(t)
-                out["named"].append(int(lm.cls[row_of[d.true_id]]) if d.true_id >= 0 else -1)
-            if kept is not None:
-                for key in BOX_KEYS:
-                    out[key].extend(errors[key].tolist())
-                out["box_conf"].extend(d.confidence for d in kept.detections)
-                k2 = int(np.argmin(np.abs(t_frames - (t_frames[k] + PAIR_DT_S))))
-                kept2, errors2 = true_boxes(k2)[3:] if k2 != k else (None, None)
-                if kept2 is not None and errors2 is not None:
-                    at = {d.true_id: i for i, d in enumerate(kept2.detections) if d.confidence >= box_conf}
-                    for i, d in enumerate(kept.detections):
-                        if d.confidence >= box_conf and d.true_id in at:
-                            out["pair_cls"].append(int(d.cls))
-                            for key in PAIR_KEYS:
-                                out[f"pair_{key}"].append((errors[key][i], errors2[key][at[d.true_id]]))
-            labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
-            out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
-            out["found"].extend(labels_found(labels, frame))
-            out["label_cls"].extend(labels.cls.tolist())
-            out["label_h"].extend((labels.box_px[:, 3] - labels.box_px[:, 1]).tolist())
+    ``pair_*`` (2, n) errors of both boxes. The seeds are rendered in ``workers`` processes
+    and joined in their order: the same arrays for any number."""
+    out: dict[str, list] = {k: [] for k in HELD_OUT_KEYS}
+    task = partial(_seed_boxes, every=every, detector=detector, box_conf=box_conf)
+    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+        for part in (pool.map(task, seeds) if pool is not None else map(task, seeds)):
+            for k, v in part.items():
+                out[k].extend(v)
     b = {k: np.array(v) for k, v in out.items()}
     for key in PAIR_KEYS:  # (n, 2, ...) as (2, n, ...): the earlier boxes, the later
         shape = (len(b["pair_cls"]), 2) + ((2,) if key == "lateral_hv" else ())
         b[f"pair_{key}"] = np.moveaxis(b[f"pair_{key}"].reshape(shape), 1, 0)
     return b
+
+
+def _seed_boxes(seed: int, every: int, detector: DetectorConfig, box_conf: float) -> dict[str, list]:
+    """``held_out_boxes``' lists of one seed's frames."""
+    cfg = Config()
+    out: dict[str, list] = {k: [] for k in HELD_OUT_KEYS}
+    sim = simulate(cfg, seed)
+    ds, rng = sim.dataset, spawn_streams(seed)["render"]
+    renderer, lm = Renderer(sim.scene, ds.camera, cfg.render, rng), sim.scene.landmarks
+    detect = frame_detector(detector, ds.camera, lm, cfg.render.sun_elevation_deg)
+    truth = Matcher(lm, cfg, camera=ds.camera, stereo=ds.stereo)  # the true landmarks, the matcher's size model
+    out["map_var"].append(float(np.trace(Matcher.for_run(ds, cfg).cov_map)) / 3.0)  # the run's map error per axis
+    row_of = {int(i): k for k, i in enumerate(lm.id)}
+    gt = ds.groundtruth
+
+    def true_boxes(k: int):
+        """Frame k rendered at the true pose: its image, detections, which are true, and
+        the true boxes' errors (None without one)."""
+        j = int(np.argmin(np.abs(gt.t_s - ds.frames[k].t_s)))
+        R_BtoG = quat_to_matrix(gt.q_BtoG[j])
+        img = renderer.render(R_BtoG, gt.p_BinG_m[j], rng)
+        frame = detect(ds.frames[k].t_s, img, ds.stereo.measure_depth_map(img.depth_m, rng))
+        true = [d.true_id >= 0 and int(lm.cls[row_of[d.true_id]]) == int(d.cls) for d in frame.detections]
+        if not any(true):
+            return img, frame, true, None, None
+        kept = Frame(frame.t_s, tuple(d for d, t in zip(frame.detections, true) if t))
+        R_CtoG, p_CinG = ds.camera.pose_in_G(R_BtoG, gt.p_BinG_m[j])
+        return img, frame, true, kept, _box_errors(kept, truth, [row_of[d.true_id] for d in kept.detections], R_CtoG, p_CinG)
+
+    t_frames = np.array([f.t_s for f in ds.frames])
+    for k in range(0, len(ds.frames), every):
+        img, frame, true, kept, errors = true_boxes(k)
+        for d, t in zip(frame.detections, true):
+            out["cls"].append(int(d.cls))
+            out["conf"].append(d.confidence)
+            out["range"].append(d.range_m)
+            out["true"].append(t)
+            out["named"].append(int(lm.cls[row_of[d.true_id]]) if d.true_id >= 0 else -1)
+        if kept is not None:
+            for key in BOX_KEYS:
+                out[key].extend(errors[key].tolist())
+            out["box_conf"].extend(d.confidence for d in kept.detections)
+            k2 = int(np.argmin(np.abs(t_frames - (t_frames[k] + PAIR_DT_S))))
+            kept2, errors2 = true_boxes(k2)[3:] if k2 != k else (None, None)
+            if kept2 is not None and errors2 is not None:
+                at = {d.true_id: i for i, d in enumerate(kept2.detections) if d.confidence >= box_conf}
+                for i, d in enumerate(kept.detections):
+                    if d.confidence >= box_conf and d.true_id in at:
+                        out["pair_cls"].append(int(d.cls))
+                        for key in PAIR_KEYS:
+                            out[f"pair_{key}"].append((errors[key][i], errors2[key][at[d.true_id]]))
+        labels = image_labels(img, lm, cfg.render.sun_elevation_deg)
+        out["near"].extend(label_ranges(labels, lm, img.p_CinG_m) < NEAR_M)
+        out["found"].extend(labels_found(labels, frame))
+        out["label_cls"].extend(labels.cls.tolist())
+        out["label_h"].extend((labels.box_px[:, 3] - labels.box_px[:, 1]).tolist())
+    return out
 
 
 def boxes_stamp(args: argparse.Namespace, detector: DetectorConfig) -> str:
@@ -250,6 +267,7 @@ def main(argv: list[str] | None = None) -> str:
     ap.add_argument("--conf-bands", action="store_true",
                     help="the box noise's factors per confidence band, fitted on the true boxes at every confidence "
                          "(BoxNoise.conf_scale; not for the labels, which have one confidence)")
+    ap.add_argument("--workers", type=int, default=1, help="processes rendering the seeds (the same boxes for any number)")
     ap.add_argument("--lateral-per-axis", action="store_true",
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args(argv)
@@ -267,7 +285,7 @@ def main(argv: list[str] | None = None) -> str:
     stamp = boxes_stamp(args, detector)
     b = _kept_boxes(args.boxes, stamp, ap) if args.boxes is not None and args.boxes.is_file() else None
     if b is None:
-        b = held_out_boxes(args.seeds, args.every, detector, args.box_conf)
+        b = held_out_boxes(args.seeds, args.every, detector, args.box_conf, args.workers)
         if args.boxes is not None:
             tmp = args.boxes.with_name(f".{args.boxes.name}.partial.npz")  # complete or absent
             np.savez_compressed(tmp, stamp=np.array(stamp), **b)

@@ -1,7 +1,7 @@
 """Ship a training round's weights by the campaign rule of docs/detector.md, in two steps:
 
     .venv/bin/python scripts/ship_detector.py stage --weights RUN/best.pt --out CAND --val RUN/val_new
-        [--boxes FILE.npz] [--force]
+        [--boxes FILE.npz] [--workers 2] [--force]
     (the two YOLO campaigns it prints, about 20 minutes on the 2 cores)
     .venv/bin/python scripts/ship_detector.py ship --candidate CAND --a SHIPPED_70 SHIPPED_75 --b CAND_c70 CAND_c75
 
@@ -94,7 +94,7 @@ def campaign_overlay(weights: Path) -> str:
             + yaml.safe_dump(overlay, sort_keys=False))
 
 
-def stage(src: Path, out: Path, val: Path, boxes: Path | None, force: bool) -> None:
+def stage(src: Path, out: Path, val: Path, boxes: Path | None, force: bool, workers: int = 1) -> None:
     """The candidate folder of the module doc."""
     from calibrate_detector import main as calibrate
     from export_detector import export, int8_images, quantize
@@ -110,7 +110,7 @@ def stage(src: Path, out: Path, val: Path, boxes: Path | None, force: bool) -> N
         weights = tmp / WEIGHTS.name
         stripped(src, weights)
         quantize(export(weights), int8_images())
-        argv = ["--weights", str(weights)] + (["--boxes", str(boxes)] if boxes is not None else [])
+        argv = ["--weights", str(weights), "--workers", str(workers)] + (["--boxes", str(boxes)] if boxes is not None else [])
         try:
             (tmp / "calibration.md").write_text(calibrate(argv))
         except SystemExit as exc:  # its own argument errors, printed above
@@ -240,6 +240,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="train_detector.py's val_new folder (or a device round's $OUT): its PR curve and confusion matrix")
     st.add_argument("--boxes", type=Path, help="calibrate_detector.py's --boxes: the held-out boxes kept")
     st.add_argument("--force", action="store_true", help="replace an existing --out")
+    st.add_argument("--workers", type=int, default=1, help="calibrate_detector.py's processes rendering the held-out seeds")
     sh = sub.add_parser("ship", help="into the package, when the campaigns say so")
     sh.add_argument("--candidate", type=Path, required=True)
     sh.add_argument("--a", type=Path, nargs="+", required=True, help="the shipped weights' campaigns")
@@ -248,7 +249,7 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     try:
         if args.step == "stage":
-            stage(args.weights, args.out, args.val, args.boxes, args.force)
+            stage(args.weights, args.out, args.val, args.boxes, args.force, args.workers)
         else:
             sys.exit(ship(args.candidate, args.a, args.b, args.min_seeds))
     except MllaError as exc:

@@ -482,3 +482,35 @@ def test_calibrate_detector_keeps_its_boxes_for_a_refit(tmp_path, monkeypatch, c
             run("--out", str(tmp_path / "c.json"))
         assert exc.value.code == 2 and "not a file of held-out boxes" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
+
+
+def _seed_lists(seed, every, detector, box_conf):
+    """A stand-in of calibrate_detector._seed_boxes: lists that name their seed and process
+    (module level: the pool pickles it by name)."""
+    import os
+
+    from calibrate_detector import HELD_OUT_KEYS
+
+    out = {k: [] for k in HELD_OUT_KEYS}
+    out["cls"], out["conf"], out["map_var"] = [seed] * (seed - 50), [os.getpid()] * (seed - 50), [float(seed)]
+    return out
+
+
+def test_held_out_boxes_from_two_processes_join_in_the_seeds_order(monkeypatch):
+    """scripts/calibrate_detector.py --workers: the seeds' lists (here stand-ins that name
+    their seed and process) join in the seeds' order whatever process made them. (Each
+    seed's boxes depend on its seed alone, its own random streams: on seeds 56-57 at every
+    200th frame, the labels as boxes, two processes gave the 588 boxes of one, every array
+    equal.)"""
+    import os
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+    import calibrate_detector
+
+    monkeypatch.setattr(calibrate_detector, "_seed_boxes", _seed_lists)
+    b = calibrate_detector.held_out_boxes([57, 53, 56], 60, None, 0.25, workers=2)
+    assert b["cls"].tolist() == [57] * 7 + [53] * 3 + [56] * 6 and b["map_var"].tolist() == [57.0, 53.0, 56.0]
+    assert os.getpid() not in set(b["conf"].tolist())  # made in the pool's processes
+    assert b["pair_size"].shape == (2, 0)
