@@ -50,6 +50,7 @@ from concurrent.futures import ProcessPoolExecutor
 from contextlib import nullcontext
 from dataclasses import replace
 from functools import partial
+from multiprocessing import get_context
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -117,7 +118,8 @@ def held_out_boxes(seeds: list[int], every: int, detector: DetectorConfig, box_c
     and joined in their order: the same arrays for any number."""
     out: dict[str, list] = {k: [] for k in HELD_OUT_KEYS}
     task = partial(_seed_boxes, every=every, detector=detector, box_conf=box_conf)
-    with ProcessPoolExecutor(workers) if workers > 1 else nullcontext() as pool:
+    # forkserver: the parent may have started OpenMP / OpenCV threads (ship_detector.py stage exports first)
+    with ProcessPoolExecutor(workers, mp_context=get_context("forkserver")) if workers > 1 else nullcontext() as pool:
         for part in (pool.map(task, seeds) if pool is not None else map(task, seeds)):
             for k, v in part.items():
                 out[k].extend(v)
@@ -272,6 +274,8 @@ def main(argv: list[str] | None = None) -> str:
                     help="a lateral box sigma horizontally and one vertically across the ray (default: one for both)")
     args = ap.parse_args(argv)
     labels = args.source == "labels"
+    if args.workers < 1:
+        ap.error(f"--workers {args.workers}: at least 1")
     if labels and args.conf_bands:
         ap.error("--conf-bands: the labels as boxes have one confidence")
     detector = DetectorConfig(source=args.source, yolo_weights=str(args.weights), yolo_confidence=args.conf,

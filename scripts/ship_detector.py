@@ -23,10 +23,11 @@ the YOLO campaign beyond its weights; A's runs having read the shipped weights, 
 and calibration as they are now, B's the candidate's, by the SHA-256 each campaign records
 (``eval.store``'s ``inputs_json``: a campaign of before a ship, or of other bytes in the same
 file, does not count); and the candidate's exports and calibration stamped with its weights.
-It exits 1 when the rule does not hold, 2 on bad input, the package untouched either way. The
-package's weights folder is written whole beside it and swapped in by two renames, so that the
-weights, exports and calibration change together; then the figures and docs/detector.md's
-"Held-out frames". The rounds table's row and the section on the shipped weights are the
+It exits 1 when the rule does not hold, 2 on bad input or a file it cannot read or write,
+the package untouched in both cases up to the swap: the package's weights folder is written
+whole beside it and swapped in by two renames, so that the weights, exports and calibration
+change together; the figures and docs/detector.md's "Held-out frames" follow it (checked
+writable before it). The rounds table's row and the section on the shipped weights are the
 round's account, written by hand.
 """
 
@@ -50,7 +51,7 @@ from mlla_graph.data.atomic import atomic_directory  # noqa: E402
 from mlla_graph.detect.calibration import calibration_path, detector_files  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, sha256_of  # noqa: E402
 from mlla_graph.eval.compare import PairedRow, paired, paired_table  # noqa: E402
-from mlla_graph.eval.store import open_results  # noqa: E402
+from mlla_graph.eval.store import inputs_of, open_results  # noqa: E402
 
 CAMPAIGN = ROOT / "configs" / "paper_yolo.yaml"
 FIGURES = {"BoxPR_curve.png": "shipped_pr_curve.png", "confusion_matrix_normalized.png": "shipped_confusion_matrix.png"}
@@ -162,18 +163,19 @@ def check_campaign(d: Path, weights: Path, whose: str) -> None:
         sections = sorted(k for k, v in config_to_dict(cfg).items() if config_to_dict(campaign)[k] != v)
         raise MllaError(f"{d}: not the YOLO campaign ({CAMPAIGN.name}) beyond the weights: its {', '.join(sections)} differ")
     as_run = cfg.model_copy(update={"detector": cfg.detector.model_copy(update={"yolo_weights": str(weights)})})
-    recorded, now = json.loads(meta.inputs_json), detector_files(as_run)
+    recorded, now = inputs_of(d, meta.inputs_json), detector_files(as_run)
     if recorded != now:
         other = ", ".join(k for k in sorted(set(recorded) | set(now)) if recorded.get(k) != now.get(k))
         raise MllaError(f"{d}: its runs read other files than {whose} ({weights}): {other}")
 
 
 def verdict(rows: list[PairedRow], min_seeds: int) -> str | None:
-    """Why the rule does not hold over ``rows``, or None."""
+    """Why the rule does not hold over ``rows`` (of RULE_ESTIMATORS: other estimators the
+    campaigns hold are not judged), or None."""
     missing = [e for e in RULE_ESTIMATORS if e not in {r.estimator for r in rows}]
     if missing:
         return f"no {', '.join(missing)} on both sides (the rule judges {' and '.join(RULE_ESTIMATORS)})"
-    for r in rows:
+    for r in (r for r in rows if r.estimator in RULE_ESTIMATORS):
         if len(r.seeds) < min_seeds:
             return f"{r.estimator}: {len(r.seeds)} paired seeds, the rule needs {min_seeds}"
         if not r.diff_mean <= 0:  # NaN too
@@ -185,7 +187,8 @@ def verdict(rows: list[PairedRow], min_seeds: int) -> str | None:
 def replace_folder(folder: Path, files: list[tuple[Path, Path]]) -> None:
     """``folder`` with the ``(source, name in folder)`` files put in: written whole beside it
     and swapped in by two renames (between them, for an instant, no folder: the detector
-    fails loudly rather than running weights with another's calibration)."""
+    fails loudly rather than running weights with another's calibration; a failed second
+    rename puts the old folder back)."""
     new, old = folder.with_name(f".{folder.name}.shipping"), folder.with_name(f".{folder.name}.shipped")
     for f in (new, old):
         if f.exists():
@@ -198,7 +201,12 @@ def replace_folder(folder: Path, files: list[tuple[Path, Path]]) -> None:
         shutil.rmtree(new, ignore_errors=True)
         raise
     os.rename(folder, old)
-    os.rename(new, folder)
+    try:
+        os.rename(new, folder)
+    except BaseException:
+        os.rename(old, folder)
+        shutil.rmtree(new, ignore_errors=True)
+        raise
     shutil.rmtree(old)
 
 
@@ -252,7 +260,7 @@ def main(argv: list[str] | None = None) -> None:
             stage(args.weights, args.out, args.val, args.boxes, args.force, args.workers)
         else:
             sys.exit(ship(args.candidate, args.a, args.b, args.min_seeds))
-    except MllaError as exc:
+    except (MllaError, OSError) as exc:  # OSError: a file that cannot be read or written
         print(f"ship_detector.py: {exc}", file=sys.stderr)
         sys.exit(2)
 

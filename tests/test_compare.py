@@ -18,7 +18,7 @@ from tests.test_cli import assert_one_line_error, mlla
 
 def _campaign(path, rmse: dict[int, float], fixes: int, false: int, nees: float = 3.0, est: str = "ekf+mlla"):
     cfg = Config()
-    with open_campaign(path, CampaignMeta(canonical_json(cfg), config_hash(cfg), None)) as store:
+    with open_campaign(path, CampaignMeta(canonical_json(cfg), config_hash(cfg), None, "{}")) as store:
         for seed, x in rmse.items():
             metrics = {"rmse_pos_m": x, "nees_pos_mean": nees, "n_fixes_accepted": fixes, "n_false_fixes_accepted": false}
             store.add([RunRecord(seed, est, None, "h", "0.1.0", metrics),

@@ -5,6 +5,7 @@ A short scenario (30 m traverse, ~1 s to simulate) keeps the campaigns small."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import sqlite3
@@ -76,6 +77,7 @@ def test_database_holds_every_run_with_its_series(campaign):
     assert 0 < bound.metrics["crb_pos_rms_m"] < r.metrics["rmse_pos_m"]
     with open_results(out) as store:
         assert store.meta.config_json == canonical_json(cfg) and store.meta.sweep_param is None
+        assert store.meta.inputs_json == "{}"  # the semantic camera reads no file beside the config
 
 
 def test_sigkill_midway_then_rerun_keeps_finished_rows(campaign, short_yaml, tmp_path):
@@ -265,7 +267,7 @@ def test_unknown_sweep_key(short_yaml, tmp_path):
 
 def test_different_config_in_an_existing_directory(short_yaml, tmp_path):
     other = Config()
-    open_campaign(tmp_path, CampaignMeta(canonical_json(other), config_hash(other), None)).close()
+    open_campaign(tmp_path, CampaignMeta(canonical_json(other), config_hash(other), None, "{}")).close()
     res = mlla("montecarlo", "--config", str(short_yaml), "--runs", "1", "--out", str(tmp_path))
     assert_one_line_error(res, "results.sqlite", "another config")
 
@@ -287,13 +289,19 @@ def test_a_campaign_names_the_files_its_runs_read(tmp_path):
     assert detector_files(cfg) == {"detector_weights": sha256_of(WEIGHTS), "detector_model": sha256_of(w.with_suffix(".onnx")),
                                    "detector_calibration": sha256_of(calibration_path(WEIGHTS))}
     assert detector_files(Config()) == {}
-    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json(cfg))
+    assert detector_files(config_from_dict({"detector": {"source": "yolo"}, "camera": {"enabled": False},
+                                            "trajectory": {"source": "vehicle"}})) == {}
+    at = [(float(px), config_from_dict({"detector": {"source": "yolo", "yolo_weights": str(w), "yolo_imgsz": px}}))
+          for px in (640, 768)]  # a sweep of the width: the export is of 768 px only
+    assert json.loads(inputs_json(at)) == {"640": {k: v for k, v in detector_files(at[1][1]).items() if k != "detector_model"},
+                                           "768": detector_files(at[1][1])}
+    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json([(None, cfg)]))
     open_campaign(tmp_path / "c", meta).close()
     open_campaign(tmp_path / "c", meta).close()  # the same files: resumed
     with open_results(tmp_path / "c") as store:
-        assert store.meta.inputs_json == inputs_json(cfg)
+        assert store.meta.inputs_json == inputs_json([(None, cfg)])
     calibration_path(w).write_text(calibration_path(w).read_text().replace('"imgsz": 768', '"imgsz": 640'))
-    moved = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json(cfg))
+    moved = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json([(None, cfg)]))
     with pytest.raises(ConfigError, match="c/results.sqlite: holds runs of other detector_calibration; use another"):
         open_campaign(tmp_path / "c", moved)
     legacy = tmp_path / "legacy"
@@ -303,7 +311,7 @@ def test_a_campaign_names_the_files_its_runs_read(tmp_path):
     with pytest.raises(ConfigError, match="legacy/results.sqlite: was written before campaigns recorded the files"):
         open_campaign(legacy, moved)
     semantic = Config()
-    old = CampaignMeta(canonical_json(semantic), config_hash(semantic), None, inputs_json(semantic))
+    old = CampaignMeta(canonical_json(semantic), config_hash(semantic), None, inputs_json([(None, semantic)]))
     open_campaign(tmp_path / "old", old).close()
     with sqlite3.connect(tmp_path / "old" / "results.sqlite") as conn:
         conn.execute("DELETE FROM meta WHERE key = 'inputs_json'")

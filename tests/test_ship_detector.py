@@ -55,7 +55,7 @@ def _campaign(path: Path, read: Path, rmse: dict[str, dict[int, float]], named: 
         spec.setdefault(section, {}).update(keys)
     cfg = config_from_dict(spec)
     as_run = cfg.model_copy(update={"detector": cfg.detector.model_copy(update={"yolo_weights": str(read)})})
-    with open_campaign(path, CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json(as_run))) as store:
+    with open_campaign(path, CampaignMeta(canonical_json(cfg), config_hash(cfg), None, inputs_json([(None, as_run)]))) as store:
         store.add([RunRecord(seed, est, None, "h", "0.1.0", {"rmse_pos_m": x, "nees_pos_mean": 3.0, "n_fixes_accepted": 40,
                                                              "n_false_fixes_accepted": 1})
                    for est, by_seed in rmse.items() for seed, x in by_seed.items()])
@@ -224,3 +224,45 @@ def test_a_failed_copy_leaves_the_package_folder_as_it_was(tmp_path):
     (tmp_path / ".weights.shipped").mkdir()
     with pytest.raises(MllaError, match="weights.shipped: left by an interrupted ship"):
         replace_folder(folder, [(tmp_path / "new.pt", folder / "a.pt")])
+
+
+def test_a_failed_swap_puts_the_old_folder_back(tmp_path, monkeypatch):
+    import os
+
+    import ship_detector
+
+    folder = tmp_path / "weights"
+    folder.mkdir()
+    (folder / "a.pt").write_bytes(b"old")
+    (tmp_path / "new.pt").write_bytes(b"new")
+    rename, calls = os.rename, []
+
+    def second_fails(src, dst):
+        calls.append(src)
+        if len(calls) == 2:
+            raise OSError("disk gone")
+        rename(src, dst)
+
+    monkeypatch.setattr(ship_detector.os, "rename", second_fails)
+    with pytest.raises(OSError, match="disk gone"):
+        ship_detector.replace_folder(folder, [(tmp_path / "new.pt", folder / "a.pt")])
+    assert (folder / "a.pt").read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["new.pt", "weights"]
+
+
+def test_only_the_rules_estimators_are_judged_and_a_bad_record_is_refused(world, capsys):
+    from mlla_graph import DataError
+
+    extra = {"ekf+mlla": _rmse(70, -0.02), "graph+mlla-absolute": _rmse(70, -0.02), "graph+mlla": _rmse(70, 0.5)}
+    b = [_campaign(world["tmp"] / "x70", world["cand"] / WEIGHTS.name, extra, named=world["cand"] / WEIGHTS.name),
+         _b(world, -0.02, -0.02, tag="x")[1]]
+    a = [_campaign(world["tmp"] / "ax70", world["package"], {**{e: _rmse(70) for e in ESTIMATORS}, "graph+mlla": _rmse(70)}),
+         world["a"][1]]
+    before = _package_bytes(world)
+    with sqlite3.connect(a[1] / "results.sqlite") as conn:
+        conn.execute("UPDATE meta SET value = '[1, 2]' WHERE key = 'inputs_json'")
+    with pytest.raises(DataError, match="a75: inputs_json is not a JSON object of files"):
+        _ship(world, b, a=a)
+    assert _package_bytes(world) == before
+    a[1] = _campaign(world["tmp"] / "ax75", world["package"], {e: _rmse(75) for e in ESTIMATORS})
+    assert _ship(world, b, a=a) == 0  # graph+mlla's +0.5 m on five seeds is not the rule's
+    assert "| graph+mlla | 70-74 |" in capsys.readouterr().out

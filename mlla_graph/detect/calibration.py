@@ -191,8 +191,11 @@ def detector_files(cfg) -> dict[str, str]:
     """The SHA-256 of each file a simulated run of ``cfg`` reads beside its config: for
     YOLO its weights and the exported model its backend runs (``chosen_model``), and the
     calibration file the matcher takes (``calibration_file``), those that exist; {} for the
-    semantic camera without a calibration. A campaign records them (``eval.store``)."""
+    semantic camera without a calibration, and for a run without the camera (no frames to
+    detect). A campaign records them (``eval.store``)."""
     det = cfg.detector
+    if not cfg.camera.enabled:
+        return {}
     files: dict[str, Path | None] = {}
     if det.source == "yolo":
         weights = configured_weights(det)

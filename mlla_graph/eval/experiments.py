@@ -46,10 +46,14 @@ def config_hash(cfg: Config) -> str:
     return hashlib.sha256(canonical_json(cfg).encode()).hexdigest()
 
 
-def inputs_json(cfg: Config) -> str:
-    """The files a campaign of ``cfg`` reads beside its config, by SHA-256, as canonical JSON
-    (``detect.calibration.detector_files``; ``eval.store``'s ``inputs_json``)."""
-    return json.dumps(detector_files(cfg), sort_keys=True, separators=(",", ":"))
+def inputs_json(points: list[tuple[float | None, Config]]) -> str:
+    """The files a campaign's runs read beside their config, by SHA-256, as canonical JSON
+    (``eval.store``'s ``inputs_json``): ``detect.calibration.detector_files`` of its points'
+    configs (``sweep_points``) where they are all the same, else per point by its value."""
+    files = [detector_files(c) for _, c in points]
+    if all(f == files[0] for f in files):
+        return json.dumps(files[0], sort_keys=True, separators=(",", ":"))
+    return json.dumps({f"{v:g}": f for (v, _), f in zip(points, files)}, sort_keys=True, separators=(",", ":"))
 
 
 def check_estimators(names: Sequence[str]) -> tuple[str, ...]:
@@ -197,8 +201,8 @@ def run_campaign(
     (e.g. a tqdm bar's factory) gets the count of finished tasks and returns an object with
     ``update()`` and ``close()``."""
     estimators = check_estimators(estimators)
-    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None if sweep is None else sweep[0], inputs_json(cfg))
     points = sweep_points(cfg, sweep)  # refuses a bad key or value before the database exists
+    meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None if sweep is None else sweep[0], inputs_json(points))
     with open_campaign(out_dir, meta) as store:
         tasks = plan(points, seeds, estimators, store.finished(), crb)
         total = len(seeds) * len(points)

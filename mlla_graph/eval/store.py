@@ -7,7 +7,8 @@ Tables:
   ``sweep_param`` (the swept dotted config key, '' for a plain Monte Carlo), and
   ``inputs_json``: the SHA-256 of each file the runs read beside the config (a detector's
   weights, exported model and calibration, ``detect.calibration.detector_files``; canonical
-  JSON), absent from a database written before 2026-12-25. A campaign writes only into a
+  JSON; per sweep value where the values read different files), absent from a database
+  written before 2026-12-25. A campaign writes only into a
   database of the same config hash, sweep key and input files (into one without
   ``inputs_json`` only when it reads no such file): the same config with other weights in
   the same file is another campaign.
@@ -58,7 +59,7 @@ class CampaignMeta:
     config_json: str
     config_hash: str
     sweep_param: str | None
-    inputs_json: str | None = "{}"
+    inputs_json: str | None
 
 
 @dataclass(frozen=True, eq=False)
@@ -195,6 +196,17 @@ def _connect_checked(path: Path) -> sqlite3.Connection:
         raise DataError(f"{path}: not a readable results database ({err})") from None
 
 
+def inputs_of(path: Path, text: str) -> dict:
+    """The files of an ``inputs_json`` (module doc) read from ``path``; DataError where it is not one."""
+    try:
+        files = json.loads(text)
+    except ValueError:
+        files = None
+    if not isinstance(files, dict):
+        raise DataError(f"{path}: inputs_json is not a JSON object of files")
+    return files
+
+
 def open_campaign(out_dir: str | Path, meta: CampaignMeta) -> ResultStore:
     """Open (or create) ``out_dir/results.sqlite`` for a campaign; ConfigError when it holds
     a campaign of another config or sweep key, DataError when it is not a results database."""
@@ -226,8 +238,7 @@ def open_campaign(out_dir: str | Path, meta: CampaignMeta) -> ResultStore:
         raise ConfigError(f"{path}: holds {what}; use another --out directory")
     if (stored.inputs_json or "{}") != (meta.inputs_json or "{}"):
         conn.close()
-        theirs = {} if stored.inputs_json is None else json.loads(stored.inputs_json)
-        ours = json.loads(meta.inputs_json or "{}")
+        theirs, ours = inputs_of(path, stored.inputs_json or "{}"), inputs_of(path, meta.inputs_json or "{}")
         what = ("was written before campaigns recorded the files their runs read" if stored.inputs_json is None else
                 "holds runs of other " + ", ".join(k for k in sorted(set(theirs) | set(ours)) if theirs.get(k) != ours.get(k)))
         raise ConfigError(f"{path}: {what}; use another --out directory")
