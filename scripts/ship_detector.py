@@ -48,7 +48,7 @@ from benchlib import ROOT, replace_section  # noqa: E402
 from mlla_graph import MllaError  # noqa: E402
 from mlla_graph.config import config_from_dict, config_to_dict, load_config  # noqa: E402
 from mlla_graph.data.atomic import atomic_directory  # noqa: E402
-from mlla_graph.detect.calibration import calibration_path, detector_files  # noqa: E402
+from mlla_graph.detect.calibration import calibration_path, detector_files, load_calibration  # noqa: E402
 from mlla_graph.detect.yolo import WEIGHTS, sha256_of  # noqa: E402
 from mlla_graph.eval.compare import PairedRow, paired, paired_table  # noqa: E402
 from mlla_graph.eval.store import inputs_of, open_results  # noqa: E402
@@ -126,7 +126,8 @@ def stage(src: Path, out: Path, val: Path, boxes: Path | None, force: bool, work
 
 
 def check_candidate(cand: Path) -> Path:
-    """The candidate's weights, when its exports and calibration are stamped with them."""
+    """The candidate's weights, when its exports and calibration are stamped with them and
+    the calibration is of the YOLO campaign's inference width and input."""
     weights = cand / WEIGHTS.name
     files = shipped_files(weights) + [cand / "calibration.md"] + [cand / name for name in FIGURES]
     missing = [f.name for f in files if not f.is_file()]
@@ -140,6 +141,10 @@ def check_candidate(cand: Path) -> Path:
             raise MllaError(f"{stamp}: no source_sha256") from None
         if source != sha:
             raise MllaError(f"{stamp}: stamped for other weights ({str(source)[:12]}), not {weights.name} ({sha[:12]})")
+    det = load_config(CAMPAIGN).detector
+    if load_calibration(weights, det.yolo_imgsz, det.yolo_skip_sky) is None:  # the campaign would run without it
+        raise MllaError(f"{files[5]}: not fitted at the YOLO campaign's width {det.yolo_imgsz} px "
+                        + ("below the sky" if det.yolo_skip_sky else "on the whole frame"))
     return weights
 
 

@@ -39,7 +39,10 @@ def _weights_set(folder: Path, content: bytes, stamp: str | None = None) -> Path
     int8.write_bytes(b"int8 " + content)
     for f in (onnx_json, int8_json):
         f.write_text(json.dumps({"source_sha256": sha, "width_px": 768}) + "\n")
-    calib.write_text(json.dumps({"source_sha256": sha, "classes": {}}) + "\n")
+    from mlla_graph.detect.calibration import calibration_path
+
+    shipped = json.loads(calibration_path(WEIGHTS).read_text())  # a real calibration, restamped
+    calib.write_text(json.dumps({**shipped, "source_sha256": sha}, indent=1) + "\n")
     (folder / "calibration.md").write_text(f"the held-out boxes of {content.decode()}\n")
     return weights
 
@@ -155,6 +158,13 @@ def test_campaigns_must_have_read_the_files_they_compare(world):
         (stale.parent / name).write_bytes(b"figure")
     refused(b, "yolo26n_lunar.onnx.json: stamped for other weights \\(000000000000\\)", cand=stale.parent)
     refused(b, "--min-seeds 5: the rule needs at least 10", min_seeds=5)
+    wide = _weights_set(world["tmp"] / "wide", b"wide")
+    calib = wide.with_suffix(".calibration.json")
+    calib.write_text(calib.read_text().replace('"imgsz": 768', '"imgsz": 640'))
+    for name in ("BoxPR_curve.png", "confusion_matrix_normalized.png"):
+        (wide.parent / name).write_bytes(b"figure")
+    refused(b, "wide/yolo26n_lunar.calibration.json: not fitted at the YOLO campaign's width 768 px below the sky",
+            cand=wide.parent)
 
 
 def test_cli_errors_are_one_line_with_exit_2(world, tmp_path):
