@@ -327,3 +327,25 @@ def test_corrupt_database(short_yaml, tmp_path):
     assert_one_line_error(mlla("report", str(tmp_path)), "results.sqlite", "not a readable results database")
     with pytest.raises(DataError, match="no results database"):
         write_report(tmp_path / "missing")
+
+
+def test_the_report_names_the_files_the_runs_read(tmp_path):
+    """table.md's header lists a campaign's recorded files (one line; per sweep value where
+    they differ) and says nothing for a campaign that reads none."""
+    from mlla_graph.eval.report import _header
+    from mlla_graph.eval.store import RunRecord
+
+    cfg = Config()
+    runs = [RunRecord(3, "ekf+mlla", None, "h", "0.1.0", {})]
+    for name, files, line in (
+        ("a", {"detector_weights": "ab" * 32}, f"Files the runs read beside the config (SHA-256, `eval/store.py`): "
+                                               f"detector_weights `{'ab' * 32}`."),
+        ("b", {"640": {"detector_weights": "cd"}, "768": {"detector_model": "ef", "detector_weights": "cd"}},
+         "Files the runs read beside the config (SHA-256, `eval/store.py`): at 640: detector_weights `cd`; at 768: "
+         "detector_model `ef`, detector_weights `cd`."),
+    ):
+        meta = CampaignMeta(canonical_json(cfg), config_hash(cfg), None, json.dumps(files))
+        with open_campaign(tmp_path / name, meta) as store:
+            assert _header(store, runs)[4] == line
+    with open_campaign(tmp_path / "c", CampaignMeta(canonical_json(cfg), config_hash(cfg), None, "{}")) as store:
+        assert not any(h.startswith("Files the runs read") for h in _header(store, runs))

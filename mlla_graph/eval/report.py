@@ -134,10 +134,14 @@ def _header(store, records: list[RunRecord]) -> list[str]:
     seeds = sorted({r.seed for r in records})
     versions = ", ".join(sorted({r.version for r in records}))
     sweep = f"; sweep of `{store.meta.sweep_param}`" if store.meta.sweep_param else ""
+    files = json.loads(store.meta.inputs_json or "{}")
+    read = ("Files the runs read beside the config (SHA-256, `eval/store.py`): "
+            + "; ".join(f"{k} `{v}`" if isinstance(v, str) else f"at {k}: " + ", ".join(f"{n} `{h}`" for n, h in v.items())
+                        for k, v in sorted(files.items())) + ".") if files else ""
     return [
         "# Monte Carlo results", "",
         f"Config sha256 `{store.meta.config_hash}`; mlla_graph {versions}; seeds {seeds[0]}-{seeds[-1]} "
-        f"({len(seeds)} seeds){sweep}.", "",
+        f"({len(seeds)} seeds){sweep}.", "", *([read, ""] if read else []),
         "RMSE: per run over the estimates against the truth (no alignment), then mean ± std over runs. Improvement: "
         "1 - RMSE / RMSE of the baseline (the same estimator without MLLA). NEES: the run-averaged NEES (3 dof) at each "
         "time, its time mean, the two-sided 95 % interval of chi2(3N) / N and the share of times inside. False fixes: "
