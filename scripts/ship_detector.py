@@ -165,7 +165,8 @@ def check_campaign(d: Path, weights: Path, whose: str) -> None:
         raise MllaError(f"{d}: its config_json names no detector") from None
     cfg, campaign = config_from_dict(spec, str(d)), load_config(CAMPAIGN)
     if cfg != campaign:
-        sections = sorted(k for k, v in config_to_dict(cfg).items() if config_to_dict(campaign)[k] != v)
+        expected = config_to_dict(campaign)
+        sections = sorted(k for k, v in config_to_dict(cfg).items() if expected[k] != v)
         raise MllaError(f"{d}: not the YOLO campaign ({CAMPAIGN.name}) beyond the weights: its {', '.join(sections)} differ")
     as_run = cfg.model_copy(update={"detector": cfg.detector.model_copy(update={"yolo_weights": str(weights)})})
     recorded, now = inputs_of(d, meta.inputs_json), detector_files(as_run)

@@ -33,7 +33,7 @@ from mlla_graph import DataError
 from mlla_graph.data.atomic import atomic_write_text
 from mlla_graph.eval.experiments import CRB, TIMING_KEYS
 from mlla_graph.eval.montecarlo import ESTIMATORS, RunOutcome, summarize
-from mlla_graph.eval.store import RunRecord, open_results
+from mlla_graph.eval.store import RunRecord, inputs_of, open_results
 
 # The paper's Table 3 [m]: its VINS and SLAM estimate no odometry calibration (the -nocal rows).
 PAPER = {"ekf-nocal": 12.01, "ekf+mlla": 0.41, "graph-nocal": 6.06, "graph-nocal+mlla-relative": 3.53}
@@ -134,7 +134,7 @@ def _header(store, records: list[RunRecord]) -> list[str]:
     seeds = sorted({r.seed for r in records})
     versions = ", ".join(sorted({r.version for r in records}))
     sweep = f"; sweep of `{store.meta.sweep_param}`" if store.meta.sweep_param else ""
-    files = json.loads(store.meta.inputs_json or "{}")
+    files = inputs_of(store.path, store.meta.inputs_json or "{}")
     read = ("Files the runs read beside the config (SHA-256, `eval/store.py`): "
             + "; ".join(f"{k} `{v}`" if isinstance(v, str) else f"at {k}: " + ", ".join(f"{n} `{h}`" for n, h in v.items())
                         for k, v in sorted(files.items())) + ".") if files else ""
